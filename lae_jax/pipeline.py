@@ -1,0 +1,133 @@
+"""The open-loop chain: motion -> encoder -> M/T velocity -> ND, LAE, combined estimator."""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+
+from . import quantizer as qz
+from .encoder import read_encoder
+from .estimators import CombinedResult, LAEResult, combined, lae, nd
+from .mt import mt_velocity
+from .params import EncoderSpec, LAEGains, SwitchParams
+from .readings import EncoderReadings, MTVelocity
+
+
+class EstimatorOptions(NamedTuple):
+    """Static choices of the open-loop chain.
+
+    Parameters
+    ----------
+    stale_bound : bool
+        Cap the M/T velocity while a window stays open (off reproduces the paper).
+    nd_use_window : bool
+        ND divides by T_v instead of Ts.
+    rule : {"hard", "smooth"}
+        Switching rule of the combined estimator.
+    hysteresis : float
+        Hysteresis factor of the hard rule (0: none).
+    temperature : float
+        Gate width of the smooth rule.
+    quantizer : Quantizer
+        Rounding rule of counts and latched ticks.
+    """
+
+    stale_bound: bool = False
+    nd_use_window: bool = False
+    rule: str = "hard"
+    hysteresis: float = 0.0
+    temperature: float = 0.1
+    quantizer: qz.Quantizer = qz.Quantizer()
+
+
+class OpenLoopResult(NamedTuple):
+    """Every stage of the open-loop chain, time-major at the sampling instants.
+
+    Attributes
+    ----------
+    readings : EncoderReadings
+        Counts and latched edges.
+    mt : MTVelocity
+        M/T velocity.
+    a_nd : array [K]
+        Numerical differentiation.
+    lae : LAEResult
+        Low-acceleration estimator.
+    combined : CombinedResult
+        Combined estimator.
+    """
+
+    readings: EncoderReadings
+    mt: MTVelocity
+    a_nd: object
+    lae: LAEResult
+    combined: CombinedResult
+
+
+def open_loop(
+    x,
+    v,
+    spec: EncoderSpec,
+    gains: LAEGains,
+    switch: SwitchParams = SwitchParams(),
+    *,
+    offset=0.0,
+    options: EstimatorOptions = EstimatorOptions(),
+    noise_std=0.0,
+    key=None,
+) -> OpenLoopResult:
+    """Run the estimators of the paper on one motion.
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1]
+        True position (m) and velocity (m/s) on the sub-step grid.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    gains : LAEGains
+        LAE gains.
+    switch : SwitchParams
+        Thresholds of the combined estimator.
+    offset : float
+        Encoder phase in metres.
+    options : EstimatorOptions
+        Static choices (stale bound, rule, quantiser surrogate ...).
+    noise_std : float
+        Position noise in metres (needs ``key``).
+    key : jax.Array, optional
+        PRNG key for the noise.
+
+    Returns
+    -------
+    OpenLoopResult
+    """
+    readings = read_encoder(
+        x, v, spec, offset=offset, quantizer=options.quantizer, noise_std=noise_std, key=key
+    )
+    mt = mt_velocity(readings, spec, stale_bound=options.stale_bound)
+    a_nd = nd(mt, spec, use_window=options.nd_use_window)
+    est = lae(readings.counts, gains, spec)
+    comb = combined(
+        mt, a_nd, est.a, switch, rule=options.rule, hysteresis=options.hysteresis,
+        temperature=options.temperature,
+    )
+    return OpenLoopResult(readings, mt, a_nd, est, comb)
+
+
+def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, options=EstimatorOptions()):
+    """:func:`open_loop` over a batch of motions stored time-major ``[T, B]``.
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1, B]
+        Positions and velocities of B motions.
+    spec, gains, switch, offset, options
+        As in :func:`open_loop`, shared by the batch.
+
+    Returns
+    -------
+    OpenLoopResult
+        Arrays of shape ``[K, B]``.
+    """
+    run = lambda xi, vi: open_loop(xi, vi, spec, gains, switch, offset=offset, options=options)  # noqa: E731
+    return jax.vmap(run, in_axes=(1, 1), out_axes=1)(x, v)
