@@ -196,7 +196,7 @@ def from_velocity(velocity_fn: Callable, t, x0=0.0) -> Trajectory:
 _N_SINES = 4
 _F_MIN_HZ, _F_MAX_HZ = 0.1, 20.0
 _F_CORNER_HZ = 2.0  # sine amplitudes fall as 1/(1 + f/f_c) so accelerations stay moderate
-_RAMP_S = 0.02  # duration of the smooth ramps into and out of a dwell
+_RAMP_S = 0.03  # duration of the smooth ramps into and out of a dwell
 
 
 def _smoothstep5(u):

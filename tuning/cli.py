@@ -1,0 +1,110 @@
+"""``lae-tune``: the command line of lae_jax.
+
+Subcommands (each with ``--help``, ``--out DIR`` and ``--seed``):
+
+* ``paper``: reproduce the paper's open-loop figures and write ``DIR/results.json``;
+* ``bench``: print the throughput of the batched pipeline against the NumPy reference, as JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _enable_x64() -> None:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+
+
+def _cmd_paper(args) -> int:
+    from .paper import reproduce
+
+    results = reproduce(args.out, mapping=args.mapping, progress=not args.quiet)
+    table = results["open_loop"]
+    print(f"wrote figures and results.json to {args.out}")
+    print(f"{'profile':10s} {'method':10s} {'rms_all':>9s} {'rms_lowacc':>10s} {'rms_lowvel':>10s}")
+    for profile, entry in table.items():
+        for method in ("nd", "lae_50hz", "lae_150hz", "combined"):
+            e = entry[method]
+            print(
+                f"{profile:10s} {method:10s} {e['rms_all']:9.4f} {e['rms_low_acceleration']:10.4f} "
+                f"{e['rms_low_velocity']:10.4f}"
+            )
+        print(f"{profile:10s} max M/T window near zero velocity: {entry['max_window_us']:.0f} us")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from .bench import run_bench
+
+    report = run_bench(
+        batch=args.batch, n_samples=args.samples, reference_batch=args.reference_batch,
+        seed=args.seed, out=args.out, progress=not args.quiet,
+    )
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lae-tune``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
+    parser = argparse.ArgumentParser(
+        prog="lae-tune",
+        description="Acceleration estimation from encoder data (Lee & Song, IEEE/ASME Trans. "
+        "Mechatronics 6(1):58-64, 2001): reproduction and benchmarks.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    def common(p, out_default):
+        p.add_argument("--out", default=out_default, help=f"output folder (default: {out_default})")
+        p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("paper", help="reproduce the paper's open-loop figures and results.json")
+    common(p, "out/paper")
+    p.add_argument(
+        "--mapping", choices=("continuous", "pole_matched"), default="continuous",
+        help="LAE gain mapping (default: continuous, what the paper most likely ran)",
+    )
+    p.set_defaults(func=_cmd_paper)
+
+    p = sub.add_parser("bench", help="throughput of the batched pipeline against the NumPy reference (JSON)")
+    common(p, "out/bench")
+    p.add_argument("--batch", type=int, default=1024, help="profiles in the JAX batch (default: 1024)")
+    p.add_argument("--samples", type=int, default=2500, help="sampling periods per profile (default: 2500)")
+    p.add_argument("--reference-batch", type=int, default=2, help="profiles run through the NumPy reference (default: 2)")
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Entry point of ``lae-tune``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
+    args = build_parser().parse_args(argv)
+    _enable_x64()
+    try:
+        return args.func(args)
+    except ValueError as exc:
+        print(f"lae-tune {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
