@@ -144,7 +144,7 @@ def eq12(t, x0=0.0) -> Trajectory:
     ValueError
         If ``t`` is not a finite, strictly increasing 1-D grid.
     """
-    return from_velocity(_eq12_velocity, t, x0)
+    return _eq12_jit(_time_grid(t), x0)
 
 
 def from_velocity(velocity_fn: Callable, t, x0=0.0) -> Trajectory:
@@ -176,14 +176,15 @@ def from_velocity(velocity_fn: Callable, t, x0=0.0) -> Trajectory:
         If ``t`` is not a finite, strictly increasing 1-D grid.
     """
     t = _time_grid(t)
-    vel = jax.vmap(velocity_fn)
-    # One forward-mode pass gives v and dv/dt at every grid point (tangent dt/dt = 1).
-    v, a = jax.jvp(vel, (t,), (jnp.ones_like(t),))
-
     half = 0.5 * (t[1:] - t[:-1])
     mid = 0.5 * (t[1:] + t[:-1])
     nodes = mid[:, None] + half[:, None] * jnp.asarray(_GL_NODES, t.dtype)  # [T-1, 5]
-    v_nodes = jax.vmap(vel)(nodes)  # [T-1, 5, ...]
+    # One forward-mode pass over grid and quadrature nodes together gives v and dv/dt (tangent
+    # dt/dt = 1); a single copy of velocity_fn in the graph keeps compile times short.
+    s = jnp.concatenate([t, nodes.reshape(-1)])
+    v_all, a_all = jax.jvp(jax.vmap(velocity_fn), (s,), (jnp.ones_like(s),))
+    v, a = v_all[: t.size], a_all[: t.size]
+    v_nodes = v_all[t.size :].reshape(nodes.shape + v_all.shape[1:])  # [T-1, 5, ...]
     weights = jnp.asarray(_GL_WEIGHTS, v_nodes.dtype)
     incr = jnp.tensordot(weights, v_nodes, axes=(0, 1))  # [T-1, ...]
     incr = incr * half.reshape(half.shape + (1,) * (incr.ndim - 1)).astype(incr.dtype)
@@ -214,46 +215,48 @@ def _move_bump(u):
     return 64.0 * (u * (1.0 - u)) ** 3
 
 
+_N_PARAMS = 5 + 3 * _N_SINES + 5 + 4 + 3 + 1  # uniforms drawn per profile
+
+
 def _family_velocity(key, t0, horizon, dtype) -> tuple[Callable, Array]:
-    """Draw one member of the default family: its un-normalised velocity function and a key."""
-    ks = jax.random.split(key, 8)
+    """Draw one member of the default family.
 
-    def unif(k, shape=(), lo=0.0, hi=1.0):
-        return jax.random.uniform(k, shape, dtype, lo, hi)
+    Returns its un-normalised velocity function and a uniform number in [0, 1) for the peak
+    speed.  All parameters come from one uniform draw (one random-bits kernel to compile instead
+    of one per parameter group).
+    """
+    u = iter(jax.random.uniform(key, (_N_PARAMS,), dtype))
 
-    def switch(k, p, shape=()):
-        return jax.random.bernoulli(k, p, shape).astype(dtype)
+    def take(n=None):
+        return next(u) if n is None else jnp.stack([next(u) for _ in range(n)])
 
-    # Which components this draw has: background sines always, full-strength sines, a burst,
-    # a move, a dwell, and a zero-crossing offset (on in most draws, so most profiles reverse).
-    on_sines, on_burst, on_move, on_dwell, on_rev = switch(
-        ks[0], jnp.asarray([0.6, 0.5, 0.5, 0.5, 0.8]), (5,)
+    # Which components this draw has: full-strength sines, a burst, a move, a dwell, and a
+    # zero-crossing offset (on in most draws, so most profiles reverse).
+    on_sines, on_burst, on_move, on_dwell, on_rev = (
+        (take() < p).astype(dtype) for p in (0.6, 0.5, 0.5, 0.5, 0.8)
     )
     w_sines = 0.2 + 0.8 * on_sines  # a weak sine background keeps every draw non-degenerate
 
     # Sum of sines: log-uniform frequencies, random phases, amplitudes decreasing with frequency.
-    f = _F_MIN_HZ * (_F_MAX_HZ / _F_MIN_HZ) ** unif(ks[1], (_N_SINES,))
-    amp_phase = unif(ks[2], (2, _N_SINES))
-    amp = (0.2 + 0.8 * amp_phase[0]) / (1.0 + f / _F_CORNER_HZ)
+    f = _F_MIN_HZ * (_F_MAX_HZ / _F_MIN_HZ) ** take(_N_SINES)
+    amp = (0.2 + 0.8 * take(_N_SINES)) / (1.0 + f / _F_CORNER_HZ)
     amp = amp / jnp.sum(amp)
-    phase = 2 * math.pi * amp_phase[1]
+    phase = 2 * math.pi * take(_N_SINES)
 
     # Gaussian-windowed burst: centre anywhere, width 20-150 ms, carrier 5-20 Hz.
-    b = unif(ks[3], (5,))
-    b_centre, b_width = t0 + horizon * b[0], 0.02 + 0.13 * b[1]
-    b_freq, b_phase, b_amp = 5.0 + 15.0 * b[2], 2 * math.pi * b[3], 0.5 + b[4]
+    b_centre, b_width = t0 + horizon * take(), 0.02 + 0.13 * take()
+    b_freq, b_phase, b_amp = 5.0 + 15.0 * take(), 2 * math.pi * take(), 0.5 + take()
 
     # S-curve point-to-point move: 100-400 ms, either direction, inside the horizon if it fits.
-    m = unif(ks[4], (3,))
-    m_dur = 0.1 + 0.3 * m[0]
-    m_start = t0 + jnp.maximum(horizon - m_dur, 0.0) * m[1]
-    m_amp = (0.5 + m[2]) * jnp.where(jax.random.bernoulli(ks[5]), 1.0, -1.0).astype(dtype)
+    m_dur = 0.1 + 0.3 * take()
+    m_start = t0 + jnp.maximum(horizon - m_dur, 0.0) * take()
+    m_amp = (0.5 + take()) * jnp.where(take() < 0.5, 1.0, -1.0).astype(dtype)
 
-    # Dwell: exactly zero velocity on [d_start, d_start + d_len], d_len in 50-200 ms.
-    d = unif(ks[6], (3,))
-    d_len = 0.05 + 0.15 * d[0]
-    d_start = t0 + jnp.maximum(horizon - d_len, 0.0) * d[1]
-    t_cross = t0 + horizon * d[2]
+    # Dwell: exactly zero velocity on [d_start, d_start + d_len], d_len in 50-200 ms but at most
+    # half the horizon, so a short grid is never all dwell.
+    d_len = jnp.minimum(0.05 + 0.15 * take(), 0.5 * horizon)
+    d_start = t0 + jnp.maximum(horizon - d_len, 0.0) * take()
+    t_cross = t0 + horizon * take()
 
     def shape(s):
         sines = jnp.sum(amp * jnp.sin(2 * math.pi * f * s + phase))
@@ -277,7 +280,9 @@ def _family_velocity(key, t0, horizon, dtype) -> tuple[Callable, Array]:
     def velocity(s):
         return gate(s) * (shape(s) - offset)
 
-    return velocity, ks[7]
+    u_peak = take()
+    assert next(u, None) is None  # every drawn number used exactly once
+    return velocity, u_peak
 
 
 def random_profile(key, t, vmax=0.1) -> Trajectory:
@@ -313,13 +318,19 @@ def random_profile(key, t, vmax=0.1) -> Trajectory:
         If ``t`` is not a finite, strictly increasing 1-D grid or ``vmax`` is not > 0.
     """
     check_positive("vmax", vmax, "m/s")
-    t = _time_grid(t)
-    velocity, k_peak = _family_velocity(key, t[0], t[-1] - t[0], t.dtype)
+    return _random_profile_jit(key, _time_grid(t), vmax)
+
+
+def _random_profile(key, t, vmax) -> Trajectory:
+    """Unchecked body of :func:`random_profile` (jitted below)."""
+    velocity, u_peak = _family_velocity(key, t[0], t[-1] - t[0], t.dtype)
     raw = from_velocity(velocity, t)
     vmax = jnp.asarray(vmax, t.dtype)
-    peak = jax.random.uniform(k_peak, (), t.dtype, jnp.minimum(0.02, 0.2 * vmax), vmax)
+    vlow = jnp.minimum(0.02, 0.2 * vmax)
+    peak = vlow + (vmax - vlow) * u_peak
     # Truth is linear in the scale, so scale x, v, a together (x(t[0]) = 0 stays 0).
-    scale = peak / jnp.max(jnp.abs(raw.v))
+    vpeak = jnp.max(jnp.abs(raw.v))
+    scale = jnp.where(vpeak > 0, peak / jnp.where(vpeak > 0, vpeak, 1.0), 0.0)
     return Trajectory(t, scale * raw.x, scale * raw.v, scale * raw.a)
 
 
@@ -357,7 +368,19 @@ def random_family(key, n_profiles: int, t, vmax=0.1) -> Trajectory:
     if n < 1:
         raise ValueError(f"n_profiles must be an integer >= 1, got {n}")
     check_positive("vmax", vmax, "m/s")
-    t = _time_grid(t)
+    return _random_family_jit(key, n, _time_grid(t), vmax)
+
+
+def _random_family(key, n, t, vmax) -> Trajectory:
+    """Unchecked body of :func:`random_family` (jitted below)."""
     keys = jax.random.split(key, n)
     out_axes = Trajectory(t=None, x=1, v=1, a=1)
-    return jax.vmap(random_profile, in_axes=(0, None, None), out_axes=out_axes)(keys, t, vmax)
+    return jax.vmap(_random_profile, in_axes=(0, None, None), out_axes=out_axes)(keys, t, vmax)
+
+
+# The profiles are built from many small operations: compiling each as a whole is much faster
+# than running them op by op, and nests freely inside a caller's jit or vmap.  Inputs are checked
+# by the public functions before these are called.
+_eq12_jit = jax.jit(lambda t, x0: from_velocity(_eq12_velocity, t, x0))
+_random_profile_jit = jax.jit(_random_profile)
+_random_family_jit = jax.jit(_random_family, static_argnums=1)

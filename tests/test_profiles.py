@@ -212,7 +212,7 @@ def test_jit_matches_eager():
     eager = profiles.random_family(key, 4, t)
     jitted = jax.jit(profiles.random_family, static_argnums=1)(key, 4, t)
     for qe, qj in zip(eager, jitted):
-        np.testing.assert_allclose(qj, qe, rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(qj, qe, rtol=0, atol=1e-12 * np.abs(np.asarray(qe)).max())
     s = jax.jit(profiles.sine)(t, 0.05, 2.0, 0.1)
     np.testing.assert_allclose(s.v, profiles.sine(t, 0.05, 2.0, 0.1).v, atol=1e-15)
     e = jax.jit(profiles.eq12)(t)

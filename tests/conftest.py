@@ -1,0 +1,20 @@
+"""Test configuration: float64 on, and JAX's strict dtype promotion where a test asks for it."""
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+
+@pytest.fixture
+def strict_promotion():
+    """Run a test under ``jax_numpy_dtype_promotion='strict'`` (no silent up-casts)."""
+    with jax.numpy_dtype_promotion("strict"):
+        yield
+
+
+@pytest.fixture
+def spec():
+    """The paper's encoder: 0.5 um per count, Ts = 400 us, 1 us clock, 10 sub-steps."""
+    from lae_jax.params import encoder_spec
+
+    return encoder_spec()
