@@ -227,7 +227,7 @@ def read_encoder(
     tick_in_sub = qz.apply(quantizer, u * ticks_sub)
     has_edge = has_edge_sub.any(axis=1)
     counts = qz.apply(quantizer, p[: K * S : S])
-    edge_tick = jnp.where(has_edge, first_sub * ticks_sub + tick_in_sub + 1.0, 0.0)
+    edge_tick = jnp.where(has_edge, (first_sub * ticks_sub).astype(p.dtype) + tick_in_sub + 1.0, 0.0)
     edge_count = jnp.where(has_edge, n0[idx] + count_local, jax.lax.stop_gradient(jnp.floor(p[: K * S : S])))
     return EncoderReadings(counts=counts, has_edge=has_edge, edge_tick=edge_tick, edge_count=edge_count)
 

@@ -176,15 +176,14 @@ def from_velocity(velocity_fn: Callable, t, x0=0.0) -> Trajectory:
         If ``t`` is not a finite, strictly increasing 1-D grid.
     """
     t = _time_grid(t)
+    vel = jax.vmap(velocity_fn)
+    # One forward-mode pass gives v and dv/dt at every grid point (tangent dt/dt = 1).
+    v, a = jax.jvp(vel, (t,), (jnp.ones_like(t),))
+
     half = 0.5 * (t[1:] - t[:-1])
     mid = 0.5 * (t[1:] + t[:-1])
     nodes = mid[:, None] + half[:, None] * jnp.asarray(_GL_NODES, t.dtype)  # [T-1, 5]
-    # One forward-mode pass over grid and quadrature nodes together gives v and dv/dt (tangent
-    # dt/dt = 1); a single copy of velocity_fn in the graph keeps compile times short.
-    s = jnp.concatenate([t, nodes.reshape(-1)])
-    v_all, a_all = jax.jvp(jax.vmap(velocity_fn), (s,), (jnp.ones_like(s),))
-    v, a = v_all[: t.size], a_all[: t.size]
-    v_nodes = v_all[t.size :].reshape(nodes.shape + v_all.shape[1:])  # [T-1, 5, ...]
+    v_nodes = jax.vmap(vel)(nodes)  # [T-1, 5, ...]
     weights = jnp.asarray(_GL_WEIGHTS, v_nodes.dtype)
     incr = jnp.tensordot(weights, v_nodes, axes=(0, 1))  # [T-1, ...]
     incr = incr * half.reshape(half.shape + (1,) * (incr.ndim - 1)).astype(incr.dtype)

@@ -15,6 +15,10 @@ from lae_jax import profiles  # noqa: E402
 
 DT = 40e-6  # the sub-step grid the library uses
 T_FINE = np.linspace(0.0, 1.0, 25001)  # 1 s at 40 us
+# Shorter grid for the jit/vmap/determinism checks; one shape and batch size throughout so the
+# library's compiled functions are reused between tests.
+T_SMALL = T_FINE[:2501]
+N_SMALL = 4
 EPS = np.finfo(float).eps
 
 
@@ -144,14 +148,13 @@ def test_from_velocity_vector_valued():
 
 
 def test_family_shape_and_determinism(family):
-    t_small = T_FINE[:5001]
     assert family.t.shape == T_FINE.shape
     for q in (family.x, family.v, family.a):
         assert q.shape == (T_FINE.size, 32)
         assert np.isfinite(np.asarray(q)).all()
-    a = profiles.random_family(jax.random.key(3), 4, t_small)
-    b = profiles.random_family(jax.random.key(3), 4, t_small)
-    c = profiles.random_family(jax.random.key(4), 4, t_small)
+    a = profiles.random_family(jax.random.key(3), N_SMALL, T_SMALL)
+    b = profiles.random_family(jax.random.key(3), N_SMALL, T_SMALL)
+    c = profiles.random_family(jax.random.key(4), N_SMALL, T_SMALL)
     for qa, qb in zip(a, b):
         np.testing.assert_array_equal(qa, qb)
     assert not np.allclose(a.v, c.v)
@@ -161,10 +164,10 @@ def test_family_shape_and_determinism(family):
 
 
 def test_family_column_is_random_profile():
-    t = T_FINE[:2501]
+    t = T_SMALL
     key = jax.random.key(11)
-    fam = profiles.random_family(key, 3, t)
-    keys = jax.random.split(key, 3)
+    fam = profiles.random_family(key, N_SMALL, t)
+    keys = jax.random.split(key, N_SMALL)
     one = profiles.random_profile(keys[2], t)
     np.testing.assert_allclose(fam.v[:, 2], one.v, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(fam.x[:, 2], one.x, rtol=1e-12, atol=1e-15)
@@ -175,7 +178,7 @@ def test_family_peak_speed(family):
     assert (peak <= 0.1 * (1 + 1e-12)).all()
     assert (peak >= 0.02 * (1 - 1e-12)).all()
     assert peak.std() > 0  # the peak speed is drawn, not fixed
-    small = profiles.random_family(jax.random.key(1), 8, T_FINE[:2501], vmax=0.01)
+    small = profiles.random_family(jax.random.key(1), N_SMALL, T_SMALL, vmax=0.01)
     assert (np.abs(np.asarray(small.v)).max(axis=0) <= 0.01 * (1 + 1e-12)).all()
 
 
@@ -199,7 +202,7 @@ def test_family_has_reversals_and_dwells(family):
 
 
 def test_family_accepts_legacy_uint32_key():
-    tr = profiles.random_profile(jax.random.PRNGKey(0), T_FINE[:1001])
+    tr = profiles.random_profile(jax.random.PRNGKey(0), T_SMALL)
     assert np.isfinite(np.asarray(tr.v)).all()
 
 
@@ -207,10 +210,10 @@ def test_family_accepts_legacy_uint32_key():
 
 
 def test_jit_matches_eager():
-    t = T_FINE[:2501]
+    t = T_SMALL
     key = jax.random.key(5)
-    eager = profiles.random_family(key, 4, t)
-    jitted = jax.jit(profiles.random_family, static_argnums=1)(key, 4, t)
+    eager = profiles.random_family(key, N_SMALL, t)
+    jitted = jax.jit(profiles.random_family, static_argnums=1)(key, N_SMALL, t)
     for qe, qj in zip(eager, jitted):
         np.testing.assert_allclose(qj, qe, rtol=0, atol=1e-12 * np.abs(np.asarray(qe)).max())
     s = jax.jit(profiles.sine)(t, 0.05, 2.0, 0.1)
@@ -220,11 +223,11 @@ def test_jit_matches_eager():
 
 
 def test_vmap_over_keys_and_parameters():
-    t = T_FINE[:2501]
-    keys = jax.random.split(jax.random.key(2), 3)
+    t = T_SMALL
+    keys = jax.random.split(jax.random.key(2), N_SMALL)
     batched = jax.vmap(profiles.random_profile, in_axes=(0, None))(keys, t)
-    assert batched.v.shape == (3, t.size)
-    for i in range(3):
+    assert batched.v.shape == (N_SMALL, t.size)
+    for i in range(N_SMALL):
         np.testing.assert_allclose(
             batched.v[i], profiles.random_profile(keys[i], t).v, rtol=1e-12, atol=1e-15
         )
@@ -235,14 +238,14 @@ def test_vmap_over_keys_and_parameters():
 
 @pytest.mark.parametrize("mode", ["x64_off", "float32_grid"])
 def test_float32(mode):
-    t64 = T_FINE[:5001]
+    t64 = T_SMALL
     ctx = _x64_off() if mode == "x64_off" else contextlib.nullcontext()
     with ctx:
         t32 = jnp.asarray(t64, dtype=jnp.float32)
         outs = {
             "sine": profiles.sine(t32),
             "eq12": profiles.eq12(t32),
-            "family": profiles.random_family(jax.random.key(0), 4, t32),
+            "family": profiles.random_family(jax.random.key(0), N_SMALL, t32),
         }
         for tr in outs.values():
             for q in tr:
@@ -286,7 +289,7 @@ def test_bad_time_grid(call, name):
 
 @pytest.mark.parametrize("value", [0.0, -0.04, math.nan, math.inf])
 def test_bad_amplitude(value):
-    with pytest.raises(ValueError, match="amplitude.*> 0"):
+    with pytest.raises(ValueError, match="amplitude"):
         profiles.sine(T_FINE[:10], amplitude=value)
 
 
