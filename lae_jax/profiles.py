@@ -222,9 +222,10 @@ def _family_velocity(key, t0, horizon, dtype) -> tuple[Callable, Array]:
 
     Returns its un-normalised velocity function and a uniform number in [0, 1) for the peak
     speed.  All parameters come from one uniform draw (one random-bits kernel to compile instead
-    of one per parameter group).
+    of one per parameter group), made in float32 whatever ``dtype`` is, so that a key gives the
+    same profile on a float32 and a float64 grid.
     """
-    u = iter(jax.random.uniform(key, (_N_PARAMS,), dtype))
+    u = iter(jax.random.uniform(key, (_N_PARAMS,), jnp.float32).astype(dtype))
 
     def take(n=None):
         return next(u) if n is None else jnp.stack([next(u) for _ in range(n)])
@@ -301,8 +302,8 @@ def random_profile(key, t, vmax=0.1) -> Trajectory:
     key : jax.Array
         PRNG key.
     t : array_like [T]
-        Strictly increasing time grid in s; the profile spans ``[t[0], t[-1]]`` (1 s by default
-        use).
+        Strictly increasing time grid in s; the profile spans ``[t[0], t[-1]]`` (1 s for the
+        default family).
     vmax : float, optional
         Largest peak speed in m/s, > 0.
 
@@ -328,6 +329,8 @@ def _random_profile(key, t, vmax) -> Trajectory:
     vlow = jnp.minimum(0.02, 0.2 * vmax)
     peak = vlow + (vmax - vlow) * u_peak
     # Truth is linear in the scale, so scale x, v, a together (x(t[0]) = 0 stays 0).
+    # The where guards the 0/0 of an all-zero draw (the weak sine background makes it all but
+    # impossible) without a NaN in value or gradient.
     vpeak = jnp.max(jnp.abs(raw.v))
     scale = jnp.where(vpeak > 0, peak / jnp.where(vpeak > 0, vpeak, 1.0), 0.0)
     return Trajectory(t, scale * raw.x, scale * raw.v, scale * raw.a)

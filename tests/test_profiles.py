@@ -1,4 +1,4 @@
-"""Tests of lae_jax.profiles: exact truth, the random family's properties, jit/vmap/float32, errors."""
+"""Tests of lae_jax.profiles: exact truth, the random family, jit/vmap/float32, input errors."""
 import contextlib
 import math
 
@@ -233,7 +233,8 @@ def test_vmap_over_keys_and_parameters():
         )
     amplitudes = jnp.array([0.01, 0.02, 0.04])
     v = jax.vmap(lambda amp: profiles.sine(t, amp).v)(amplitudes)
-    np.testing.assert_allclose(v, np.asarray(amplitudes)[:, None] * np.cos(2 * np.pi * t), atol=1e-15)
+    expected = np.asarray(amplitudes)[:, None] * np.cos(2 * np.pi * t)
+    np.testing.assert_allclose(v, expected, atol=1e-15)
 
 
 @pytest.mark.parametrize("mode", ["x64_off", "float32_grid"])
@@ -255,6 +256,10 @@ def test_float32(mode):
     ref = profiles.eq12(t64)
     np.testing.assert_allclose(outs["eq12"].v, ref.v, atol=1e-6 * np.abs(ref.v).max())
     np.testing.assert_allclose(outs["eq12"].x, ref.x, atol=1e-5 * np.abs(ref.x).max())
+    # A key draws the same profile whatever the precision.
+    fam = profiles.random_family(jax.random.key(0), N_SMALL, t64)
+    for q32, q64 in zip(outs["family"][1:], fam[1:]):
+        np.testing.assert_allclose(q32, q64, rtol=0, atol=1e-4 * np.abs(np.asarray(q64)).max())
 
 
 # --- validation --------------------------------------------------------------------------------

@@ -177,7 +177,19 @@ def _reversal_window(run: ProfileRun, half_width_s: float):
 
 
 def figure_3(run: ProfileRun, spec: EncoderSpec):
-    """Pulses m and auxiliary time dT of every M/T publication around a reversal."""
+    """Paper Fig. 3: pulses m and auxiliary time dT of every M/T publication around a reversal.
+
+    Parameters
+    ----------
+    run : ProfileRun
+        The 1 Hz sine run.
+    spec : EncoderSpec
+        Sampling configuration.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
     sel, _ = _reversal_window(run, 0.012)
@@ -198,7 +210,19 @@ def figure_3(run: ProfileRun, spec: EncoderSpec):
 
 
 def figure_7(run: ProfileRun, spec: EncoderSpec):
-    """M/T velocity against the truth around zero velocity, and the counts behind the glitch."""
+    """Paper Fig. 7: M/T velocity against the truth around zero velocity, and the counts behind it.
+
+    Parameters
+    ----------
+    run : ProfileRun
+        The 5 Hz sine run.
+    spec : EncoderSpec
+        Sampling configuration.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
     sel, _ = _reversal_window(run, 0.004)
@@ -226,7 +250,17 @@ def figure_7(run: ProfileRun, spec: EncoderSpec):
 
 
 def figure_12(run: ProfileRun):
-    """LAE at 50 Hz and 150 Hz on the same counts."""
+    """Paper Fig. 12: the LAE at 50 Hz and 150 Hz on the same counts.
+
+    Parameters
+    ----------
+    run : ProfileRun
+        The 1 Hz sine run.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
     t = np.asarray(run.truth.t)
@@ -244,7 +278,17 @@ def figure_12(run: ProfileRun):
 
 
 def figure_13(run: ProfileRun):
-    """eq. (12): velocity, ND, LAE and the combined estimator."""
+    """Paper Fig. 13: eq. (12) velocity, ND, LAE and the combined estimator.
+
+    Parameters
+    ----------
+    run : ProfileRun
+        The eq. (12) run.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     import matplotlib.pyplot as plt
 
     t = np.asarray(run.truth.t)

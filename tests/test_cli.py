@@ -1,0 +1,34 @@
+import subprocess
+import sys
+
+import pytest
+
+from tuning.cli import build_parser, main
+
+
+def test_every_subcommand_has_help_out_and_seed():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    assert {"paper", "bench"} <= set(sub.choices)
+    for name, p in sub.choices.items():
+        help_text = p.format_help()
+        assert "--out" in help_text and "--seed" in help_text, name
+
+
+def test_help_runs_as_a_program():
+    out = subprocess.run([sys.executable, "-m", "tuning.cli", "--help"], capture_output=True, text=True, check=True)
+    assert "paper" in out.stdout and "bench" in out.stdout
+
+
+def test_bad_argument_reports_a_clear_error(capsys):
+    assert main(["bench", "--batch", "0", "--quiet"]) == 2
+    assert "batch must be an integer >= 1" in capsys.readouterr().err
+
+
+def test_small_bench_reports_both_throughputs(tmp_path, capsys):
+    assert main(["bench", "--batch", "4", "--samples", "60", "--reference-batch", "1", "--out", str(tmp_path), "--quiet"]) == 0
+    import json
+
+    report = json.loads((tmp_path / "bench.json").read_text())["open_loop"]
+    assert report["jax_samples_per_s"] > 0 and report["reference_samples_per_s"] > 0
+    assert report["speedup_vs_reference"] == pytest.approx(report["jax_samples_per_s"] / report["reference_samples_per_s"])
