@@ -1,0 +1,20 @@
+"""The notebooks are executed, so the walk-throughs cannot drift from the API."""
+from pathlib import Path
+
+import jupytext
+import pytest
+from nbclient import NotebookClient
+
+NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
+
+
+@pytest.mark.parametrize("name, overrides", [("paper.py", {"DURATION_S = 1.0": "DURATION_S = 0.3"})])
+def test_notebook_executes(name, overrides, tmp_path):
+    text = (NOTEBOOKS / name).read_text()
+    for old, new in overrides.items():
+        assert old in text, f"{name} no longer has the line {old!r} the test shortens"
+        text = text.replace(old, new)
+    nb = jupytext.reads(text, fmt="py:percent")
+    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
+    errors = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", []) if o.get("output_type") == "error"]
+    assert not errors
