@@ -13,6 +13,7 @@ surrogates of the count and the latch, and through edge times by the implicit-fu
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -147,10 +148,8 @@ def _edge_in_piece(c, brk, floors, piece, within):
 
 
 def _counts_path(x, spec: EncoderSpec, offset, noise_std, key):
-    """Position path in counts (with optional measurement noise) and Hermite tangents."""
-    if noise_std is not None and (not is_concrete(noise_std) or float(noise_std) > 0):
-        if key is None:
-            raise ValueError("noise_std > 0 needs a PRNG key (argument key)")
+    """Position path in counts, with measurement noise when a key is given."""
+    if key is not None:
         x = x + noise_std * jax.random.normal(key, x.shape, x.dtype)
     return (x + offset) / spec.resolution
 
@@ -208,6 +207,13 @@ def read_encoder(
     """
     _check_path(x, v, spec)
     check_nonnegative("noise_std", noise_std, "m")
+    if key is None and not (is_concrete(noise_std) and float(noise_std) == 0.0):
+        raise ValueError("noise_std > 0 needs a PRNG key (argument key)")
+    return _read_encoder(x, v, spec, offset, quantizer, noise_std, key)
+
+
+@partial(jax.jit, static_argnums=(2, 4))
+def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
     S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
     p = _counts_path(x, spec, offset, noise_std, key)
     m = v * (spec.substep_period / spec.resolution)  # tangent in counts per sub-step

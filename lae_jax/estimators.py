@@ -7,6 +7,7 @@ DESIGN.md section 4 (checked against :mod:`lae_jax.reference`).
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -76,6 +77,7 @@ def nd(mt: MTVelocity, spec: EncoderSpec, *, use_window: bool = False):
     return jnp.where(tv > 0, mt.dv / jnp.where(tv > 0, tv, 1.0), 0.0)
 
 
+@partial(jax.jit, static_argnames=("spec",))
 def lae(counts, gains: LAEGains, spec: EncoderSpec) -> LAEResult:
     """Low-acceleration estimator: a PD-driven double integrator tracking the encoder position.
 

@@ -8,6 +8,7 @@ give ``n_c - n_o = -1`` without displacement: the zero-velocity glitch of paper 
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -27,6 +28,7 @@ class _Window(NamedTuple):
     fresh: object  # a value was published for the coming instant
 
 
+@partial(jax.jit, static_argnames=("spec", "stale_bound"))
 def mt_velocity(readings: EncoderReadings, spec: EncoderSpec, *, stale_bound: bool = False) -> MTVelocity:
     """M/T velocity visible at each sampling instant.
 

@@ -122,7 +122,8 @@ def profile_metrics(run: ProfileRun, spec: EncoderSpec) -> dict:
     -------
     dict
         ``max_window_us`` and, per method, ``rms_all``, ``rms_low_acceleration``,
-        ``rms_low_velocity`` (m/s^2); the combined entry adds ``lae_fraction``.
+        ``rms_low_velocity``, ``max_error`` (m/s^2), the RMS error after the best constant delay
+        and that delay (s); the combined entry adds ``lae_fraction``.
     """
     a_ref, v_true = run.truth.a, run.truth.v
     out = {
@@ -137,11 +138,14 @@ def profile_metrics(run: ProfileRun, spec: EncoderSpec) -> dict:
     }
     for method, a_est in methods.items():
         err = metrics.region_errors(a_est, a_ref, v_true, spec.Ts)
+        shifted, delay = metrics.best_shift_rms(a_est, a_ref, spec.Ts)
         out[method] = {
             "rms_all": float(err.rms_all),
             "rms_low_acceleration": float(err.rms_low_acceleration),
             "rms_low_velocity": float(err.rms_low_velocity),
             "max_error": float(err.max_error),
+            "rms_all_after_best_shift": float(shifted),
+            "best_shift_s": float(delay),
         }
     keep = metrics.valid_mask(a_ref.shape[0], spec.Ts)
     out["combined"]["lae_fraction"] = float(jnp.mean(run.result.combined.use_lae[keep]))
