@@ -217,24 +217,52 @@ def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
     S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
     p = _counts_path(x, spec, offset, noise_std, key)
     m = v * (spec.substep_period / spec.resolution)  # tangent in counts per sub-step
-    n0, c = _local_cubic(p[:-1], p[1:], m[:-1], m[1:])
-    c_fixed = jax.tree_util.tree_map(jax.lax.stop_gradient, c)
-    brk, floors = _pieces(c_fixed)
-    edges_per_piece = jnp.abs(jnp.diff(floors, axis=0))  # [3, M]
-    has_edge_sub = (edges_per_piece.sum(axis=0) > 0).reshape(K, S)
+    windows = lambda a: jnp.concatenate([a[:-1].reshape(K, S), a[S::S, None]], axis=1)  # noqa: E731
+    return period_readings(windows(p), windows(m), spec, quantizer)
 
-    first_sub = jnp.argmax(has_edge_sub, axis=1)  # first sub-step of each period with an edge
-    idx = jnp.arange(K) * S + first_sub
-    c_first = tuple(ci[idx] for ci in c)
-    piece = jnp.argmax(edges_per_piece[:, idx] > 0, axis=0)
-    u, count_local = _edge_in_piece(c_first, brk[:, idx], floors[:, idx], piece, 0.0)
+
+def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:
+    """Count at the start and first latched edge of sampling periods given in counts.
+
+    The building block of :func:`read_encoder` and of the closed loop, which produces one
+    period of motion at a time.
+
+    Parameters
+    ----------
+    p : array [..., substeps + 1]
+        Position in counts, ``(x + offset)/R``, at the sub-step boundaries of each period
+        (both ends included).
+    m : array [..., substeps + 1]
+        Velocity in counts per sub-step, ``v*h/R``, at the same points.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    quantizer : Quantizer
+        Rounding rule for the count and the latched tick.
+
+    Returns
+    -------
+    EncoderReadings
+        Fields shaped like ``p[..., 0]``.
+    """
+    n0, c = _local_cubic(p[..., :-1], p[..., 1:], m[..., :-1], m[..., 1:])
+    c_fixed = jax.tree_util.tree_map(jax.lax.stop_gradient, c)
+    brk, floors = _pieces(c_fixed)  # [4, ..., S]
+    edges_per_piece = jnp.abs(jnp.diff(floors, axis=0))  # [3, ..., S]
+    has_edge_sub = edges_per_piece.sum(axis=0) > 0
+
+    first_sub = jnp.argmax(has_edge_sub, axis=-1)  # first sub-step of each period with an edge
+    pick = lambda a: jnp.take_along_axis(a, first_sub[..., None], axis=-1)[..., 0]  # noqa: E731
+    pick_all = lambda a: jax.vmap(pick)(a)  # over the leading piece/breakpoint axis  # noqa: E731
+    piece = jnp.argmax(pick_all(edges_per_piece) > 0, axis=0)
+    u, count_local = _edge_in_piece(tuple(pick(ci) for ci in c), pick_all(brk), pick_all(floors), piece, 0.0)
 
     ticks_sub = spec.ticks_per_substep
     tick_in_sub = qz.apply(quantizer, u * ticks_sub)
-    has_edge = has_edge_sub.any(axis=1)
-    counts = qz.apply(quantizer, p[: K * S : S])
+    has_edge = has_edge_sub.any(axis=-1)
+    start = p[..., 0]
+    counts = qz.apply(quantizer, start)
     edge_tick = jnp.where(has_edge, (first_sub * ticks_sub).astype(p.dtype) + tick_in_sub + 1.0, 0.0)
-    edge_count = jnp.where(has_edge, n0[idx] + count_local, jax.lax.stop_gradient(jnp.floor(p[: K * S : S])))
+    edge_count = jnp.where(has_edge, pick(n0) + count_local, jax.lax.stop_gradient(jnp.floor(start)))
     return EncoderReadings(counts=counts, has_edge=has_edge, edge_tick=edge_tick, edge_count=edge_count)
 
 

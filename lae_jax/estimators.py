@@ -77,6 +77,66 @@ def nd(mt: MTVelocity, spec: EncoderSpec, *, use_window: bool = False):
     return jnp.where(tv > 0, mt.dv / jnp.where(tv > 0, tv, 1.0), 0.0)
 
 
+class LAEState(NamedTuple):
+    """State of the LAE between sampling instants, in counts.
+
+    Attributes
+    ----------
+    lead : array
+        ``x1(k)/R - n(k-1)``: the predicted position relative to the last count.
+    vel : array
+        ``x2(k)/R`` in counts per second.
+    last_count : array
+        ``n(k-1)``.
+    """
+
+    lead: object
+    vel: object
+    last_count: object
+
+
+def lae_init(count0) -> LAEState:
+    """LAE state with ``x1(0) = x(0)`` and ``x2(0) = 0``.
+
+    Parameters
+    ----------
+    count0 : array
+        First count ``n(0)``.
+
+    Returns
+    -------
+    LAEState
+    """
+    zero = jnp.zeros_like(count0)
+    return LAEState(zero, zero, count0)
+
+
+def lae_step(state: LAEState, count, gains: LAEGains, Ts: float):
+    """One LAE update at a sampling instant.
+
+    Parameters
+    ----------
+    state : LAEState
+        State from the previous instant.
+    count : array
+        Count ``n(k)`` read now.
+    gains : LAEGains
+        ``KD1`` (1/s^2) and ``KD2`` (1/s).
+    Ts : float
+        Sampling period.
+
+    Returns
+    -------
+    tuple
+        ``(next_state, (acc, err, vel))`` with the acceleration ``a_e/R`` in counts/s^2, the
+        tracking error ``n - x1/R`` and the velocity ``x2/R`` at this instant.
+    """
+    err = (count - state.last_count) - state.lead  # exact for whole counts
+    acc = gains.KD1 * err - gains.KD2 * state.vel
+    lead = -err + Ts * state.vel + (Ts * Ts / 2) * acc
+    return LAEState(lead, state.vel + Ts * acc, count), (acc, err, state.vel)
+
+
 @partial(jax.jit, static_argnames=("spec",))
 def lae(counts, gains: LAEGains, spec: EncoderSpec) -> LAEResult:
     """Low-acceleration estimator: a PD-driven double integrator tracking the encoder position.
@@ -96,26 +156,42 @@ def lae(counts, gains: LAEGains, spec: EncoderSpec) -> LAEResult:
         Estimated acceleration, position and velocity; initial state ``x1(0) = x(0)``,
         ``x2(0) = 0``.
     """
-    Ts, R = spec.Ts, spec.resolution
     dtype = counts.dtype
-    kd1 = jnp.asarray(gains.KD1, dtype)
-    kd2 = jnp.asarray(gains.KD2, dtype)
-    steps = jnp.diff(counts, append=counts[-1:])  # n(k+1) - n(k), exact for whole counts
-
-    def step(carry, dn):
-        err, vel = carry  # err = n(k) - x1(k)/R, vel = x2(k)/R (counts/s)
-        acc = kd1 * err - kd2 * vel
-        nxt = (err + dn - Ts * vel - (Ts * Ts / 2) * acc, vel + Ts * acc)
-        return nxt, (acc, err, vel)
-
-    zero = jnp.zeros((), dtype)
-    _, (acc, err, vel) = jax.lax.scan(step, (zero, zero), steps)
+    gains = LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype))
+    step = lambda state, n: lae_step(state, n, gains, spec.Ts)  # noqa: E731
+    _, (acc, err, vel) = jax.lax.scan(step, lae_init(counts[0]), counts)
+    R = spec.resolution
     return LAEResult(a=acc * R, x=(counts - err) * R, v=vel * R)
 
 
 def _lae_condition(v, dv, switch: SwitchParams, scale=1.0):
     absv = jnp.abs(v)
     return (absv < switch.vmin * scale) | (jnp.abs(dv) < switch.C * scale * absv)
+
+
+def select_lae(on_lae, v, dv, switch: SwitchParams, hysteresis: float = 0.0):
+    """Hard switching rule at one instant: whether the combined estimator uses the LAE.
+
+    Parameters
+    ----------
+    on_lae : bool array
+        Whether the LAE was selected at the previous instant (only used with hysteresis).
+    v, dv : array
+        M/T velocity and its change at the latest publication.
+    switch : SwitchParams
+        Thresholds ``vmin`` and ``C``.
+    hysteresis : float
+        Leave the LAE only when both thresholds are exceeded by the factor ``1 + hysteresis``.
+
+    Returns
+    -------
+    bool array
+        The selection now.
+    """
+    enter = _lae_condition(v, dv, switch)
+    if hysteresis == 0.0:
+        return enter
+    return jnp.where(on_lae, _lae_condition(v, dv, switch, 1.0 + hysteresis), enter)
 
 
 def combined(
@@ -166,16 +242,9 @@ def combined(
         g2 = jax.nn.sigmoid((jnp.log(switch.C * absv) - jnp.log(jnp.abs(mt.dv) + _TINY)) / temperature)
         w = 1.0 - (1.0 - g1) * (1.0 - g2)  # smooth "Condition 1 or Condition 2"
         return CombinedResult(a=w * a_lae + (1.0 - w) * a_nd, use_lae=w)
-    enter = _lae_condition(mt.v, mt.dv, switch)
     if hysteresis == 0.0:
-        use = enter
+        use = _lae_condition(mt.v, mt.dv, switch)
     else:
-        stay = _lae_condition(mt.v, mt.dv, switch, 1.0 + hysteresis)
-
-        def step(on_lae, inputs):
-            enter_k, stay_k = inputs
-            now = jnp.where(on_lae, stay_k, enter_k)
-            return now, now
-
-        _, use = jax.lax.scan(step, jnp.ones((), bool), (enter, stay))
+        step = lambda on, vdv: (lambda now: (now, now))(select_lae(on, *vdv, switch, hysteresis))  # noqa: E731
+        _, use = jax.lax.scan(step, jnp.ones((), bool), (mt.v, mt.dv))
     return CombinedResult(a=jnp.where(use, a_lae, a_nd), use_lae=use)

@@ -5,6 +5,10 @@ edge opens the next window.  ``v = (n_c - n_o)*R/(t_c - t_o)`` becomes visible a
 instant after the closing edge and is held.  When no edge comes the window stays open (its length
 grows past Ts, paper Fig. 3).  With signed counts a forward and a backward crossing of one edge
 give ``n_c - n_o = -1`` without displacement: the zero-velocity glitch of paper Fig. 7.
+
+The state machine is split into :func:`mt_output` (what the controller sees at ``t_k``) and
+:func:`mt_update` (taking in the first edge of period k), so the closed loop can interleave it
+with the plant; :func:`mt_velocity` scans both over recorded readings.
 """
 from __future__ import annotations
 
@@ -18,14 +22,112 @@ from .params import EncoderSpec
 from .readings import EncoderReadings, MTVelocity
 
 
-class _Window(NamedTuple):
-    age: object  # ticks from the opening edge to the coming sampling instant (-1: none yet)
-    count: object  # count right after the opening edge
-    v: object  # latest published velocity (m/s)
-    dv: object  # change at the latest publication
-    length: object  # ticks of the latest published window
-    pulses: object  # n_c - n_o of the latest published window
-    fresh: object  # a value was published for the coming instant
+class MTState(NamedTuple):
+    """State of the M/T counter between sampling instants.
+
+    Attributes
+    ----------
+    age : array
+        Ticks from the opening edge to the coming sampling instant (-1: no edge yet); kept
+        relative to the instant so float32 holds every tick.
+    count : array
+        Count right after the opening edge.
+    v, dv : array
+        Latest visible velocity and its change at the latest publication (m/s).
+    length, pulses : array
+        Ticks and count difference of the latest published window.
+    fresh : bool array
+        A value was published for the coming instant.
+    """
+
+    age: object
+    count: object
+    v: object
+    dv: object
+    length: object
+    pulses: object
+    fresh: object
+
+
+def mt_init(dtype=None) -> MTState:
+    """State before the first edge.
+
+    Parameters
+    ----------
+    dtype : dtype, optional
+        Floating dtype of the state (default: JAX's default float).
+
+    Returns
+    -------
+    MTState
+    """
+    zero = jnp.zeros((), dtype or jnp.result_type(float))
+    return MTState(zero - 1.0, zero, zero, zero, zero, zero, jnp.zeros((), bool))
+
+
+def mt_output(state: MTState, spec: EncoderSpec, stale_bound: bool = False) -> MTVelocity:
+    """What the controller reads at the sampling instant the state has reached.
+
+    Parameters
+    ----------
+    state : MTState
+        Counter state after the previous period's edges.
+    spec : EncoderSpec
+        Resolution and clock.
+    stale_bound : bool
+        Cap ``|v|`` at ``R/(t_k - t_o)`` while the open window is longer than the latest
+        published one.
+
+    Returns
+    -------
+    MTVelocity
+        Scalars for this instant.
+    """
+    is_open = state.age >= 0
+    open_ticks = jnp.where(is_open, state.age, 0.0)
+    v = state.v
+    if stale_bound:
+        cap = spec.resolution / (jnp.maximum(open_ticks, 1.0) * spec.clock_period)
+        stale = is_open & (state.length > 0) & (open_ticks > state.length)
+        v = jnp.where(stale, jnp.sign(state.v) * jnp.minimum(jnp.abs(state.v), cap), state.v)
+    return MTVelocity(v, state.dv, state.fresh, state.length, state.pulses, open_ticks)
+
+
+def mt_update(state: MTState, seen: MTVelocity, reading: EncoderReadings, spec: EncoderSpec) -> MTState:
+    """Take in the first edge of the period that starts at the current instant.
+
+    Parameters
+    ----------
+    state : MTState
+        Counter state at the instant.
+    seen : MTVelocity
+        :func:`mt_output` at the instant (``dv`` is taken against the value seen).
+    reading : EncoderReadings
+        This period's row: ``has_edge``, ``edge_tick``, ``edge_count``.
+    spec : EncoderSpec
+        Resolution, clock and ticks per period.
+
+    Returns
+    -------
+    MTState
+        State at the next instant.
+    """
+    N, dt = spec.ticks_per_period, spec.clock_period
+    has_edge, edge_tick, edge_count = reading.has_edge, reading.edge_tick, reading.edge_count
+    is_open = state.age >= 0
+    close = has_edge & is_open
+    length = state.age + edge_tick
+    pulses = edge_count - state.count
+    v_new = pulses * spec.resolution / (jnp.where(close, length, 1.0) * dt)
+    return MTState(
+        age=jnp.where(has_edge, N - edge_tick, jnp.where(is_open, state.age + N, state.age)),
+        count=jnp.where(has_edge, edge_count, state.count),
+        v=jnp.where(close, v_new, seen.v),
+        dv=jnp.where(close, v_new - seen.v, state.dv),
+        length=jnp.where(close, length, state.length),
+        pulses=jnp.where(close, pulses, state.pulses),
+        fresh=close,
+    )
 
 
 @partial(jax.jit, static_argnames=("spec", "stale_bound"))
@@ -48,37 +150,10 @@ def mt_velocity(readings: EncoderReadings, spec: EncoderSpec, *, stale_bound: bo
     MTVelocity
         Time-major arrays of length K.
     """
-    N, dt, R = spec.ticks_per_period, spec.clock_period, spec.resolution
-    dtype = readings.counts.dtype
-    zero = jnp.zeros((), dtype)
 
-    def step(w: _Window, inputs):
-        has_edge, edge_tick, edge_count = inputs
-        is_open = w.age >= 0
-        open_ticks = jnp.where(is_open, w.age, zero)
-        v_seen = w.v
-        if stale_bound:
-            capped = jnp.minimum(jnp.abs(w.v), R / (jnp.maximum(open_ticks, 1.0) * dt))
-            stale = is_open & (w.length > 0) & (open_ticks > w.length)
-            v_seen = jnp.where(stale, jnp.sign(w.v) * capped, w.v)
-        out = MTVelocity(v_seen, w.dv, w.fresh, w.length, w.pulses, open_ticks)
+    def step(state, reading):
+        seen = mt_output(state, spec, stale_bound)
+        return mt_update(state, seen, reading, spec), seen
 
-        close = has_edge & is_open
-        # Ages are kept relative to the current instant so float32 keeps every tick.
-        length = w.age + edge_tick
-        pulses = edge_count - w.count
-        v_new = pulses * R / (jnp.where(close, length, 1.0) * dt)
-        nxt = _Window(
-            age=jnp.where(has_edge, N - edge_tick, jnp.where(is_open, w.age + N, w.age)),
-            count=jnp.where(has_edge, edge_count, w.count),
-            v=jnp.where(close, v_new, v_seen),
-            dv=jnp.where(close, v_new - v_seen, w.dv),
-            length=jnp.where(close, length, w.length),
-            pulses=jnp.where(close, pulses, w.pulses),
-            fresh=close,
-        )
-        return nxt, out
-
-    init = _Window(-jnp.ones((), dtype), zero, zero, zero, zero, zero, jnp.zeros((), bool))
-    _, out = jax.lax.scan(step, init, (readings.has_edge, readings.edge_tick, readings.edge_count))
+    _, out = jax.lax.scan(step, mt_init(readings.counts.dtype), readings)
     return out

@@ -108,6 +108,17 @@ def find_edges(x, v, spec, offset=0.0, grid_s=None):
     leave its hull, so they contain no edge.
     """
     x, v, K = _check_motion(x, v, spec)
+    return _substep_edges(x, v, spec, offset, grid_s, 0, False)
+
+
+def _substep_edges(x, v, spec, offset, grid_s, j_start, first_only):
+    """Edges of the path on sub-steps ``j_start ..``: the body of :func:`find_edges`.
+
+    ``x, v`` hold ``J + 1`` samples (any ``J >= 1``), sample ``i`` at ``t = (j_start + i)*h``;
+    edge times are ``(j_start + j + s)*h`` exactly as :func:`find_edges` computes them on the
+    whole path.  With ``first_only`` the search stops at the first edge (the first entry of the
+    full list).
+    """
     R = spec.resolution
     h = spec.substep_period
     if grid_s is None:
@@ -121,7 +132,7 @@ def find_edges(x, v, spec, offset=0.0, grid_s=None):
         return np.floor((pos + offset) / R)
 
     times, counts_after = [], []
-    for j in range(K * spec.substeps):
+    for j in range(x.shape[0] - 1):
         x0, v0, x1, v1 = x[j], v[j], x[j + 1], v[j + 1]
         hull = (x0, x0 + h * v0 / 3.0, x1 - h * v1 / 3.0, x1)
         if count_of(min(hull)) == count_of(max(hull)):
@@ -146,8 +157,11 @@ def find_edges(x, v, spec, offset=0.0, grid_s=None):
                         hi = mid
                     else:
                         lo = mid
-                times.append((j + hi) * h)
+                times.append((j_start + j + hi) * h)
                 counts_after.append(float(b if up else b - 1))
+                if first_only:
+                    return (np.asarray(times, dtype=np.float64),
+                            np.asarray(counts_after, dtype=np.float64))
     return np.asarray(times, dtype=np.float64), np.asarray(counts_after, dtype=np.float64)
 
 
@@ -227,36 +241,59 @@ def mt_velocity(readings, spec, stale_bound=False):
     edge_tick = np.rint(np.asarray(readings.edge_tick, dtype=np.float64)).astype(np.int64)
     edge_count = np.rint(np.asarray(readings.edge_count, dtype=np.float64)).astype(np.int64)
     K = has_edge.shape[0]
-    R, N, c = spec.resolution, spec.ticks_per_period, spec.clock_period
 
     out_v, out_dv = np.zeros(K), np.zeros(K)
     out_pub = np.zeros(K, dtype=bool)
     out_wt, out_pulses, out_open = np.zeros(K), np.zeros(K), np.zeros(K)
 
-    window_open, k_o, off_o, n_o = False, 0, 0, 0
-    v_pub, dv_pub, wt_pub, pulses_pub, n_pub = 0.0, 0.0, 0, 0, 0
-    pending = False
+    machine = _MTMachine(spec, stale_bound)
     for k in range(K):
-        # outputs visible at t_k
-        open_ticks = k * N - (k_o * N + off_o) if window_open else 0
-        v_vis = v_pub
-        if stale_bound and window_open and n_pub > 0 and open_ticks > wt_pub:
-            v_vis = math.copysign(min(abs(v_pub), R / (open_ticks * c)), v_pub)
-        out_v[k], out_dv[k], out_pub[k] = v_vis, dv_pub, pending
-        out_wt[k], out_pulses[k], out_open[k] = wt_pub, pulses_pub, open_ticks
-        pending = False
-        # period k's first edge closes the open window and opens the next one
+        # outputs visible at t_k, then period k's first edge
+        out_v[k], out_dv[k], out_pub[k], out_wt[k], out_pulses[k], out_open[k] = machine.visible(k)
         if has_edge[k]:
-            if window_open:
-                ticks = (k - k_o) * N + edge_tick[k] - off_o
-                pulses = edge_count[k] - n_o
-                v_new = pulses * R / (ticks * c)
-                dv_pub = v_new - v_vis
-                v_pub, wt_pub, pulses_pub = v_new, int(ticks), int(pulses)
-                n_pub += 1
-                pending = True
-            window_open, k_o, off_o, n_o = True, k, int(edge_tick[k]), int(edge_count[k])
+            machine.edge(k, int(edge_tick[k]), int(edge_count[k]))
     return MTVelocity(out_v, out_dv, out_pub, out_wt, out_pulses, out_open)
+
+
+class _MTMachine:
+    """Per-step state of the synchronous M/T counter (the loop body of :func:`mt_velocity`).
+
+    Call :meth:`visible` at ``t_k`` first, then :meth:`edge` with the first edge of period ``k``
+    (if it has one).  ``dv`` of a publication is measured against the value returned by the
+    latest :meth:`visible`.
+    """
+
+    def __init__(self, spec, stale_bound):
+        self.R, self.N, self.c = spec.resolution, spec.ticks_per_period, spec.clock_period
+        self.stale_bound = bool(stale_bound)
+        self.window_open, self.k_o, self.off_o, self.n_o = False, 0, 0, 0
+        self.v_pub, self.dv_pub, self.wt_pub, self.pulses_pub, self.n_pub = 0.0, 0.0, 0, 0, 0
+        self.pending = False
+        self.v_vis = 0.0
+
+    def visible(self, k):
+        """Outputs at ``t_k``: ``(v, dv, published, window_ticks, pulses, open_ticks)``."""
+        N = self.N
+        open_ticks = k * N - (self.k_o * N + self.off_o) if self.window_open else 0
+        v_vis = self.v_pub
+        if self.stale_bound and self.window_open and self.n_pub > 0 and open_ticks > self.wt_pub:
+            v_vis = math.copysign(min(abs(self.v_pub), self.R / (open_ticks * self.c)), self.v_pub)
+        out = (v_vis, self.dv_pub, self.pending, self.wt_pub, self.pulses_pub, open_ticks)
+        self.v_vis = v_vis
+        self.pending = False
+        return out
+
+    def edge(self, k, tick, count):
+        """First edge of period ``k`` (latched offset ``tick`` in ``[1, N]``, count after it)."""
+        if self.window_open:
+            ticks = (k - self.k_o) * self.N + tick - self.off_o
+            pulses = count - self.n_o
+            v_new = pulses * self.R / (ticks * self.c)
+            self.dv_pub = v_new - self.v_vis
+            self.v_pub, self.wt_pub, self.pulses_pub = v_new, int(ticks), int(pulses)
+            self.n_pub += 1
+            self.pending = True
+        self.window_open, self.k_o, self.off_o, self.n_o = True, k, int(tick), int(count)
 
 
 def nd(mt, spec, use_window=False):
@@ -352,18 +389,24 @@ def combined(v, dv, a_nd, a_lae, vmin, C, hysteresis=0.0):
     a, use_lae = np.zeros(K), np.zeros(K, dtype=bool)
     mode_lae = True
     for k in range(K):
-        cond = abs(v[k]) < vmin or abs(dv[k]) < C * abs(v[k])
-        if hysteresis == 0:
-            mode_lae = cond
-        elif not mode_lae and cond:
-            mode_lae = True
-        elif mode_lae:
-            g = 1.0 + hysteresis
-            if abs(v[k]) >= vmin * g and abs(dv[k]) >= C * g * abs(v[k]):
-                mode_lae = False
+        mode_lae = _switch_step(mode_lae, v[k], dv[k], vmin, C, hysteresis)
         use_lae[k] = mode_lae
         a[k] = a_lae[k] if mode_lae else a_nd[k]
     return a, use_lae
+
+
+def _switch_step(mode_lae, v, dv, vmin, C, hysteresis):
+    """One step of the switching rule of :func:`combined`: the new mode (True = LAE)."""
+    cond = abs(v) < vmin or abs(dv) < C * abs(v)
+    if hysteresis == 0:
+        return cond
+    if not mode_lae and cond:
+        return True
+    if mode_lae:
+        g = 1.0 + hysteresis
+        if abs(v) >= vmin * g and abs(dv) >= C * g * abs(v):
+            return False
+    return mode_lae
 
 
 def open_loop(x, v, spec, KD1, KD2, vmin, C, offset=0.0, stale_bound=False, hysteresis=0.0):
@@ -409,3 +452,301 @@ def open_loop(x, v, spec, KD1, KD2, vmin, C, offset=0.0, stale_bound=False, hyst
         "a_combined": a_comb,
         "use_lae": use_lae,
     }
+
+
+# -- closed velocity loop (paper Sec. IV, eq. 13) ---------------------------------------------
+
+
+def stribeck(s, coulomb, static, stribeck_velocity):
+    """Sliding friction magnitude ``g(s) = Fc + max(Fs - Fc, 0)*exp(-(s/vs)^2)``.
+
+    Parameters
+    ----------
+    s : float
+        Velocity in m/s (the curve is even in it).
+    coulomb : float
+        Coulomb friction Fc in N.
+    static : float
+        Break-away friction Fs in N; below ``coulomb`` it means no Stribeck hump.
+    stribeck_velocity : float
+        Stribeck velocity vs in m/s, > 0.
+
+    Returns
+    -------
+    float
+        Friction magnitude in N; ``g(0) = max(Fs, Fc)``.
+    """
+    return coulomb + max(static - coulomb, 0.0) * math.exp(-((s / stribeck_velocity) ** 2))
+
+
+def _sign(x):
+    return 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+
+
+def friction_step(v, force, mass, h, coulomb, viscous, static, stribeck_velocity):
+    """One implicit (Moreau) step of ``m dv/dt = force - friction`` of length ``h``.
+
+    Parameters
+    ----------
+    v : float
+        Velocity at the start of the step in m/s.
+    force : float
+        Applied force, held over the step, in N.
+    mass : float
+        Moving mass in kg, > 0.
+    h : float
+        Step length in s, > 0.
+    coulomb : float
+        Coulomb friction Fc in N.
+    viscous : float
+        Viscous coefficient Fv in N s/m (implicit).
+    static : float
+        Break-away friction Fs in N.
+    stribeck_velocity : float
+        Stribeck velocity vs in m/s.
+
+    Returns
+    -------
+    v_new : float
+        Velocity at the end of the step in m/s.
+    friction_force : float
+        Friction force over the step in N: ``p_free/h`` when the mover sticks, else
+        ``Fv*v_new + Fmag*sign(p_free)``.
+
+    Notes
+    -----
+    ``p_free = m*v + h*force``; the motion *continues* when ``sign(p_free)*sign(v) > 0`` and then
+    ``Fmag = g(|v|)`` (:func:`stribeck`); otherwise (start from rest, or a force that would
+    reverse the mover) ``Fmag = max(Fs, Fc)``.  ``v_new = sign(p_free)*max(|p_free| - h*Fmag, 0)
+    / (m + h*Fv)``: exactly 0 (a stick) when ``|p_free| <= h*Fmag``.
+    """
+    p_free = mass * v + h * force
+    direction = _sign(p_free)
+    continuing = direction * _sign(v) > 0
+    fmag = stribeck(v, coulomb, static, stribeck_velocity) if continuing else max(static, coulomb)
+    v_new = direction * max(abs(p_free) - h * fmag, 0.0) / (mass + h * viscous)
+    if v_new == 0:
+        return 0.0, p_free / h
+    return v_new, viscous * v_new + fmag * direction
+
+
+def plant_period(x, v, u_amp, u_apply, spec, *, mass, force_constant, back_emf, coulomb, viscous,
+                 static, stribeck_velocity, amplifier_hz=0.0, cogging_amplitude=0.0,
+                 cogging_period=1e-3, cogging_phase=0.0, disturbance=0.0):
+    """Advance the motor and mover over one sampling period, ``substeps`` sub-steps of ``h``.
+
+    Parameters
+    ----------
+    x, v : float
+        Position (m) and velocity (m/s) at the start of the period.
+    u_amp : float
+        Amplifier output (V) at the start of the period.
+    u_apply : float
+        Voltage command held over the period (V).
+    spec : EncoderSpec
+        Gives ``Ts`` and ``substeps`` (``h = Ts/substeps``).
+    mass : float
+        Moving mass in kg.
+    force_constant : float
+        Force per amplifier volt in N/V.
+    back_emf : float
+        Back-EMF damping in N s/m (explicit: uses the sub-step's starting velocity).
+    coulomb, viscous, static, stribeck_velocity : float
+        Friction parameters, see :func:`friction_step`.
+    amplifier_hz : float, optional
+        First-order amplifier bandwidth in Hz; 0 means an ideal amplifier (``u_amp = u_apply``).
+    cogging_amplitude, cogging_period, cogging_phase : float, optional
+        Cogging force ``A*sin(2*pi*x/period + phase)`` at the sub-step's starting position.
+    disturbance : float, optional
+        Extra force in N over the whole period.
+
+    Returns
+    -------
+    xs, vs : float64 arrays [substeps + 1]
+        Position and velocity at the sub-step boundaries (``xs[0] = x``).
+    u_amp : float
+        Amplifier output at the end of the period.
+
+    Notes
+    -----
+    Per sub-step, from its starting state: amplifier ``u_amp += (1 - exp(-2*pi*f*h))*(u_apply -
+    u_amp)`` (or ``u_amp = u_apply``), force ``Kf*u_amp - Ke*v + cogging(x) + disturbance``,
+    :func:`friction_step`, and ``x_new = x + h*(v + v_new)/2``.
+    """
+    S, h = spec.substeps, spec.substep_period
+    alpha = 1.0 - math.exp(-2.0 * math.pi * amplifier_hz * h) if amplifier_hz > 0 else 1.0
+    xs, vs = np.zeros(S + 1), np.zeros(S + 1)
+    xs[0], vs[0] = x, v
+    for j in range(S):
+        if amplifier_hz > 0:
+            u_amp = u_amp + alpha * (u_apply - u_amp)
+        else:
+            u_amp = u_apply
+        force = force_constant * u_amp - back_emf * v + disturbance
+        if cogging_amplitude != 0:
+            force += cogging_amplitude * math.sin((2 * math.pi) * x / cogging_period + cogging_phase)
+        v_new, _ = friction_step(v, force, mass, h, coulomb, viscous, static, stribeck_velocity)
+        x = x + h * (v + v_new) / 2.0
+        v = v_new
+        xs[j + 1], vs[j + 1] = x, v
+    return xs, vs, u_amp
+
+
+ESTIMATORS = ("nd", "lae", "combined")
+
+
+def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, viscous, static,
+                stribeck_velocity, Kp, Ki, Ka, u_max, KD1, KD2, estimator="lae", vmin=0.0012,
+                C=0.05, hysteresis=0.0, x0=0.0, offset=0.0, stale_bound=True,
+                computation_delay=False, amplifier_hz=0.0, cogging_amplitude=0.0,
+                cogging_period=1e-3, cogging_phase=0.0, disturbance=None):
+    """Closed velocity loop with acceleration feedback (paper Sec. IV, eq. 13), per sample.
+
+    Parameters
+    ----------
+    v_ref, a_ref : array [K]
+        Reference velocity (m/s) and acceleration (m/s^2) at ``t_k = k*Ts``.
+    spec : EncoderSpec
+        Encoder, clock and sub-step configuration.
+    mass, force_constant, back_emf : float
+        Plant: kg, N/V, N s/m (see :func:`plant_period`).
+    coulomb, viscous, static, stribeck_velocity : float
+        Friction (see :func:`friction_step`).
+    Kp, Ki, Ka : float
+        Controller gains: ``u = Kp*e + Ki*I + Ka*(a_ref - a_e)``, ``e = v_ref - v_mt``
+        (V s/m, V/m, V s^2/m).
+    u_max : float
+        Command saturation in V, > 0 (``inf`` for none).
+    KD1, KD2 : float
+        LAE gains (1/s^2, 1/s).
+    estimator : {"nd", "lae", "combined"}, optional
+        Which acceleration ``a_e`` is fed back.
+    vmin, C, hysteresis : float, optional
+        Switching rule of :func:`combined` (evaluated whatever the estimator).
+    x0 : float, optional
+        Initial position in m (the mover starts at rest).
+    offset : float, optional
+        Encoder offset: counts are ``floor((x + offset)/R)``.
+    stale_bound : bool, optional
+        Stale bound of :func:`mt_velocity` (on by default here).
+    computation_delay : bool, optional
+        Apply the command computed at ``t_k`` over period ``k + 1`` instead of ``k``.
+    amplifier_hz : float, optional
+        First-order amplifier bandwidth in Hz (0: ideal).
+    cogging_amplitude, cogging_period, cogging_phase : float, optional
+        Cogging force (see :func:`plant_period`).
+    disturbance : array [K], optional
+        Extra force in N over period ``k``.
+
+    Returns
+    -------
+    dict
+        Arrays [K] at ``t_k``: ``x``, ``v`` (true state), ``counts``, ``v_mt``, ``dv``,
+        ``published``, ``a_nd``, ``a_lae``, ``a_e``, ``use_lae``, ``u`` (after saturation),
+        ``u_applied`` (held over period k), ``saturated``, ``integral`` (before its update),
+        ``u_amp`` (amplifier output at ``t_k``); floats ``x_end``, ``v_end`` (state at ``t_K``);
+        and ``x_path``, ``v_path`` [K*substeps + 1], the sub-step grid of the whole run (feed
+        it to :func:`open_loop` to re-derive the measurements).
+
+    Notes
+    -----
+    Step ``k``: counts and the M/T outputs visible at ``t_k`` (:func:`mt_velocity` semantics),
+    ``a_nd = dv/Ts``, the literal LAE on ``R*counts`` (:func:`lae`), the switching rule, the
+    controller with clamping anti-windup (``I += Ts*e`` only when ``|u_raw| <= u_max``), the
+    plant over period ``k`` (:func:`plant_period`), and the first edge of the period's path
+    (:func:`find_edges` semantics, edge times on the global grid) fed to the M/T state.  An edge
+    whose latched tick falls past the period (a crossing within rounding of ``t_{k+1}``) is the
+    first edge of period ``k + 1``, as in :func:`read_encoder`; one that rounds before ``t_k``
+    (which :func:`read_encoder` would give to period ``k - 1``, already past) is latched at
+    offset 1.
+    """
+    v_ref = np.asarray(v_ref, dtype=np.float64)
+    a_ref = np.asarray(a_ref, dtype=np.float64)
+    if v_ref.ndim != 1 or v_ref.shape != a_ref.shape:
+        raise ValueError(f"v_ref and a_ref must be 1-D of equal length, got {v_ref.shape}, {a_ref.shape}")
+    K = v_ref.shape[0]
+    if disturbance is not None:
+        disturbance = np.asarray(disturbance, dtype=np.float64)
+        if disturbance.shape != (K,):
+            raise ValueError(f"disturbance must have shape ({K},), got {disturbance.shape}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    if not mass > 0:
+        raise ValueError(f"mass must be > 0 kg, got {mass!r}")
+    if not u_max > 0:
+        raise ValueError(f"u_max must be > 0 V, got {u_max!r}")
+    if not amplifier_hz >= 0:
+        raise ValueError(f"amplifier_hz must be >= 0, got {amplifier_hz!r}")
+    if not hysteresis >= 0:
+        raise ValueError(f"hysteresis must be >= 0, got {hysteresis!r}")
+
+    R, Ts, S, N, c = spec.resolution, spec.Ts, spec.substeps, spec.ticks_per_period, spec.clock_period
+    plant = dict(mass=mass, force_constant=force_constant, back_emf=back_emf, coulomb=coulomb,
+                 viscous=viscous, static=static, stribeck_velocity=stribeck_velocity,
+                 amplifier_hz=amplifier_hz, cogging_amplitude=cogging_amplitude,
+                 cogging_period=cogging_period, cogging_phase=cogging_phase)
+
+    names_f = ("x", "v", "counts", "v_mt", "dv", "a_nd", "a_lae", "a_e", "u", "u_applied",
+               "integral", "u_amp")
+    names_b = ("published", "use_lae", "saturated")
+    out = {n: np.zeros(K) for n in names_f}
+    out.update({n: np.zeros(K, dtype=bool) for n in names_b})
+    x_path, v_path = np.zeros(K * S + 1), np.zeros(K * S + 1)
+
+    x, v, u_amp, integ, u_prev = float(x0), 0.0, 0.0, 0.0, 0.0
+    x_path[0] = x
+    machine = _MTMachine(spec, stale_bound)
+    mode_lae = True
+    lae_x1 = lae_x2 = None
+    carried = None  # an edge found in period k-1 that latched in period k
+    for k in range(K):
+        # 1. measurement at t_k
+        n_k = math.floor((x + offset) / R)
+        v_mt, dv, published, _, _, _ = machine.visible(k)
+        # 2. estimators
+        a_nd = dv / Ts
+        xk = R * n_k
+        if lae_x1 is None:
+            lae_x1, lae_x2 = xk, 0.0
+        a_lae = KD1 * (xk - lae_x1) - KD2 * lae_x2
+        lae_x1, lae_x2 = lae_x1 + Ts * lae_x2 + Ts * Ts / 2.0 * a_lae, lae_x2 + Ts * a_lae
+        mode_lae = _switch_step(mode_lae, v_mt, dv, vmin, C, hysteresis)
+        a_comb = a_lae if mode_lae else a_nd
+        a_e = {"nd": a_nd, "lae": a_lae, "combined": a_comb}[estimator]
+        # 3. controller with clamping anti-windup
+        e = v_ref[k] - v_mt
+        u_raw = Kp * e + Ki * integ + Ka * (a_ref[k] - a_e)
+        u = min(max(u_raw, -u_max), u_max)
+        saturated = abs(u_raw) > u_max
+        rec = dict(x=x, v=v, counts=n_k, v_mt=v_mt, dv=dv, published=published, a_nd=a_nd,
+                   a_lae=a_lae, a_e=a_e, use_lae=mode_lae, u=u, saturated=saturated,
+                   integral=integ, u_amp=u_amp)
+        if not saturated:
+            integ = integ + Ts * e
+        # 4. applied voltage
+        u_apply = u_prev if computation_delay else u
+        u_prev = u
+        rec["u_applied"] = u_apply
+        for name, value in rec.items():
+            out[name][k] = value
+        # 5. plant over the period, then its first edge
+        dist = 0.0 if disturbance is None else float(disturbance[k])
+        xs, vs, u_amp = plant_period(x, v, u_amp, u_apply, spec, disturbance=dist, **plant)
+        x_path[k * S:(k + 1) * S + 1], v_path[k * S:(k + 1) * S + 1] = xs, vs
+        first = carried
+        carried = None
+        if first is None:
+            times, after = _substep_edges(xs, vs, spec, offset, None, k * S, True)
+            if times.size:
+                L = math.floor(times[0] / c) + 1
+                tick = L - k * N
+                if tick > N:
+                    carried = (tick - N, int(after[0]))
+                else:
+                    first = (max(tick, 1), int(after[0]))
+        if first is not None:
+            machine.edge(k, first[0], first[1])
+        x, v = float(xs[-1]), float(vs[-1])
+    out["x_end"], out["v_end"] = x, v
+    out["x_path"], out["v_path"] = x_path, v_path
+    return out
