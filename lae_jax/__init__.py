@@ -13,7 +13,7 @@ from .gains import check_jury, lae_gains
 from .mt import mt_velocity
 from .params import EncoderSpec, LAEGains, SwitchParams, encoder_spec
 from .pipeline import EstimatorOptions, OpenLoopResult, open_loop, open_loop_batch
-from .quantizer import Quantizer, quantizer
+from .quantizer import Quantizer
 from .readings import EncoderReadings, MTVelocity
 
 __version__ = "0.1.0"
@@ -21,6 +21,6 @@ __version__ = "0.1.0"
 __all__ = [
     "EncoderReadings", "EncoderSpec", "EstimatorOptions", "LAEGains", "MTVelocity", "OpenLoopResult",
     "Quantizer", "SwitchParams", "check_jury", "combined", "encoder_spec", "find_edges", "lae",
-    "lae_gains", "mt_velocity", "nd", "open_loop", "open_loop_batch", "quantizer", "read_encoder",
+    "lae_gains", "mt_velocity", "nd", "open_loop", "open_loop_batch", "read_encoder",
     "substep_times",
 ]

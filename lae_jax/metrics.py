@@ -193,3 +193,105 @@ def max_window_near_zero(window_ticks, published, v_true, clock_period: float, s
     if skip_s > 0:
         region = region & valid_mask(v_true.shape[0], Ts, skip_s)
     return jnp.max(jnp.where(region, window_ticks, 0.0)) * clock_period
+
+
+STOP_SPEED_COUNTS_PER_TS = 0.1  # "stopped": below 0.1 count per sampling period
+STOP_MERGE_S = 2e-3  # gaps shorter than this inside a stop are merged
+STOP_SEARCH_S = 0.2  # a stop is looked for within this distance of a reference reversal
+
+
+class StopRegion(NamedTuple):
+    """Stop region at one reversal of the reference.
+
+    Attributes
+    ----------
+    reversal_s : float
+        Time of the reference's reversal.
+    start_s, end_s : float
+        Interval during which the mover's speed stays below the threshold.
+    duration_s : float
+        Its length (0 when the mover never slowed below the threshold nearby).
+    floor_s : float
+        The same measure on the reference itself (perfect tracking).
+    excess_s : float
+        ``duration_s - floor_s``.
+    """
+
+    reversal_s: float
+    start_s: float
+    end_s: float
+    duration_s: float
+    floor_s: float
+    excess_s: float
+
+
+def _slow_intervals(speed, threshold, Ts, merge_s):
+    """Index intervals [a, b] where ``speed < threshold``, gaps shorter than ``merge_s`` merged."""
+    import numpy as np
+
+    slow = np.asarray(speed) < threshold
+    idx = np.nonzero(slow)[0]
+    if idx.size == 0:
+        return []
+    gap = int(round(merge_s / Ts))
+    breaks = np.nonzero(np.diff(idx) > gap + 1)[0]
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    return list(zip(starts.tolist(), ends.tolist()))
+
+
+def stop_regions(v_true, v_ref, Ts: float, resolution: float, skip_s: float = SKIP_S) -> list:
+    """Stop region at every reversal of the reference (DESIGN.md section 4).
+
+    The stop region is the contiguous interval containing the reversal (or, when the mover
+    lags, the nearest one within 0.2 s) during which the mover's true speed stays below 0.1
+    count per Ts, gaps shorter than 2 ms merged.  Its floor is the same measure for perfect
+    tracking of the reference.
+
+    Parameters
+    ----------
+    v_true : array [K]
+        True velocity of the mover.
+    v_ref : array [K]
+        Reference velocity.
+    Ts : float
+        Sampling period.
+    resolution : float
+        Encoder resolution R (sets the threshold ``0.1*R/Ts``).
+    skip_s : float
+        Reversals before this time are ignored.
+
+    Returns
+    -------
+    list of StopRegion
+        One per reversal of the reference.
+    """
+    import numpy as np
+
+    v_true, v_ref = np.asarray(v_true, float), np.asarray(v_ref, float)
+    threshold = STOP_SPEED_COUNTS_PER_TS * resolution / Ts
+    sign = np.sign(v_ref)
+    flips = np.nonzero((sign[1:] * sign[:-1] < 0) | ((sign[1:] == 0) & (sign[:-1] != 0)))[0] + 1
+    mover = _slow_intervals(np.abs(v_true), threshold, Ts, STOP_MERGE_S)
+    ideal = _slow_intervals(np.abs(v_ref), threshold, Ts, STOP_MERGE_S)
+    out = []
+    for i in flips:
+        if i * Ts < skip_s:
+            continue
+
+        def nearest(intervals):
+            best, dist = None, STOP_SEARCH_S / Ts
+            for a, b in intervals:
+                d = 0 if a <= i <= b else min(abs(a - i), abs(b - i))
+                if d <= dist:
+                    best, dist = (a, b), d
+            return best
+
+        got, floor = nearest(mover), nearest(ideal)
+        floor_s = (floor[1] - floor[0] + 1) * Ts if floor else 0.0
+        if got is None:
+            out.append(StopRegion(i * Ts, i * Ts, i * Ts, 0.0, floor_s, -floor_s))
+            continue
+        dur = (got[1] - got[0] + 1) * Ts
+        out.append(StopRegion(i * Ts, got[0] * Ts, got[1] * Ts, dur, floor_s, dur - floor_s))
+    return out

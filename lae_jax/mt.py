@@ -76,7 +76,7 @@ def mt_output(state: MTState, spec: EncoderSpec, stale_bound: bool = False) -> M
         Resolution and clock.
     stale_bound : bool
         Cap ``|v|`` at ``R/(t_k - t_o)`` while the open window is longer than the latest
-        published one.
+        published one and no edge came during the last period.
 
     Returns
     -------
@@ -88,7 +88,10 @@ def mt_output(state: MTState, spec: EncoderSpec, stale_bound: bool = False) -> M
     v = state.v
     if stale_bound:
         cap = spec.resolution / (jnp.maximum(open_ticks, 1.0) * spec.clock_period)
-        stale = is_open & (state.length > 0) & (open_ticks > state.length)
+        # Stale only when no edge came in the whole last period (the window then opened before
+        # it, age >= N): then R/(t_k - t_o) <= R/Ts bounds the speed.  At speed the window
+        # opened in the last period and its age is no evidence of slowness.
+        stale = is_open & (state.length > 0) & (open_ticks > state.length) & (open_ticks >= spec.ticks_per_period)
         v = jnp.where(stale, jnp.sign(state.v) * jnp.minimum(jnp.abs(state.v), cap), state.v)
     return MTVelocity(v, state.dv, state.fresh, state.length, state.pulses, open_ticks)
 

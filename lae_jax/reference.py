@@ -8,6 +8,12 @@ Low-Acceleration Regions Based on Encoder Position Data", IEEE/ASME Trans. Mecha
 
 Pipeline: :func:`find_edges` -> :func:`read_encoder` -> :func:`mt_velocity` -> :func:`nd` and
 :func:`lae` -> :func:`combined`; :func:`open_loop` chains them.
+
+Closed velocity loop (paper Sec. IV, eq. 13): :func:`closed_loop` runs, per sampling period, the
+same measurement and estimator steps (as per-step state machines with the semantics above), the
+PI + acceleration-feedback controller with clamping anti-windup, and the plant
+(:func:`plant_period`: amplifier, motor force, cogging, :func:`friction_step`) on the sub-step
+grid, whose path feeds the encoder.
 """
 from __future__ import annotations
 
@@ -26,6 +32,10 @@ __all__ = [
     "lae",
     "combined",
     "open_loop",
+    "stribeck",
+    "friction_step",
+    "plant_period",
+    "closed_loop",
 ]
 
 #: Bisection stops when the bracket of an edge time is at most this long (seconds).
@@ -654,11 +664,12 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
     ``a_nd = dv/Ts``, the literal LAE on ``R*counts`` (:func:`lae`), the switching rule, the
     controller with clamping anti-windup (``I += Ts*e`` only when ``|u_raw| <= u_max``), the
     plant over period ``k`` (:func:`plant_period`), and the first edge of the period's path
-    (:func:`find_edges` semantics, edge times on the global grid) fed to the M/T state.  An edge
-    whose latched tick falls past the period (a crossing within rounding of ``t_{k+1}``) is the
-    first edge of period ``k + 1``, as in :func:`read_encoder`; one that rounds before ``t_k``
-    (which :func:`read_encoder` would give to period ``k - 1``, already past) is latched at
-    offset 1.
+    (:func:`find_edges` semantics, edge times ``(k*S + j + s)*h`` as on the whole path) fed to
+    the M/T state with latched offset ``floor(t_e/clock_period) + 1 - k*N`` clipped to
+    ``[1, N]``.  The crossing lies in ``(t_k, t_{k+1}]``, so an offset outside that range is
+    floating-point rounding of ``t_e/clock_period`` within 1e-13 s of a sampling instant; there
+    (only) :func:`read_encoder` on ``x_path`` would move the edge to the neighbouring period
+    instead, elsewhere :func:`open_loop` on ``x_path, v_path`` reproduces the measurements.
     """
     v_ref = np.asarray(v_ref, dtype=np.float64)
     a_ref = np.asarray(a_ref, dtype=np.float64)
@@ -698,7 +709,6 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
     machine = _MTMachine(spec, stale_bound)
     mode_lae = True
     lae_x1 = lae_x2 = None
-    carried = None  # an edge found in period k-1 that latched in period k
     for k in range(K):
         # 1. measurement at t_k
         n_k = math.floor((x + offset) / R)
@@ -733,19 +743,11 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
         dist = 0.0 if disturbance is None else float(disturbance[k])
         xs, vs, u_amp = plant_period(x, v, u_amp, u_apply, spec, disturbance=dist, **plant)
         x_path[k * S:(k + 1) * S + 1], v_path[k * S:(k + 1) * S + 1] = xs, vs
-        first = carried
-        carried = None
-        if first is None:
-            times, after = _substep_edges(xs, vs, spec, offset, None, k * S, True)
-            if times.size:
-                L = math.floor(times[0] / c) + 1
-                tick = L - k * N
-                if tick > N:
-                    carried = (tick - N, int(after[0]))
-                else:
-                    first = (max(tick, 1), int(after[0]))
-        if first is not None:
-            machine.edge(k, first[0], first[1])
+        times, after = _substep_edges(xs, vs, spec, offset, None, k * S, True)
+        if times.size:
+            # the crossing lies in (t_k, t_{k+1}]: a latched offset outside [1, N] is rounding
+            tick = min(max(math.floor(times[0] / c) + 1 - k * N, 1), N)
+            machine.edge(k, tick, int(after[0]))
         x, v = float(xs[-1]), float(vs[-1])
     out["x_end"], out["v_end"] = x, v
     out["x_path"], out["v_path"] = x_path, v_path

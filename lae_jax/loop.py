@@ -1,0 +1,295 @@
+"""The velocity loop of paper Sec. IV (eq. 13) as one differentiable ``lax.scan`` kernel.
+
+``u = Kp*(v_r - v) + Ki*I + Ka*(a_r - a_e)`` with ``v`` the published M/T velocity and ``a_e`` the
+chosen estimator, both read at ``t_k``; ``I`` is the forward-Euler integral of ``v_r - v``,
+frozen while ``u`` saturates (clamping anti-windup); ``u`` is held over ``[t_k, t_k+1)``, or one
+period later with a computation delay.  Each period the plant is integrated in sub-steps and the
+encoder reads its path, so the loop sees exactly what a DSP would: counts and latched edges.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import quantizer as qz
+from .encoder import period_readings
+from .estimators import LAEState, lae_init, lae_step, select_lae
+from .mt import MTState, mt_init, mt_output, mt_update
+from .params import EncoderSpec, LAEGains, SwitchParams
+from .plant import PlantParams, PlantState, plant_init, plant_period
+from .validation import check_finite_array, check_nonnegative, check_positive, is_concrete
+
+ESTIMATORS = ("nd", "lae", "combined")
+#: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.
+PAPER_KP, PAPER_KI, PAPER_KA = 60.0, 2000.0, 25.0
+
+
+class ControllerGains(NamedTuple):
+    """PI velocity controller with acceleration feedback (paper eq. 13).
+
+    Parameters
+    ----------
+    Kp : array
+        Proportional gain in V/(m/s).
+    Ki : array
+        Integral gain in V/m.
+    Ka : array
+        Acceleration gain in V/(m/s^2).
+    u_max : array
+        Output saturation in V.
+    """
+
+    Kp: object = PAPER_KP
+    Ki: object = PAPER_KI
+    Ka: object = 0.0
+    u_max: object = 10.0
+
+
+class EstimatorGains(NamedTuple):
+    """Tunable parameters of the estimator that feeds the Ka term.
+
+    Parameters
+    ----------
+    lae : LAEGains
+        LAE gains.
+    switch : SwitchParams
+        Thresholds of the combined estimator.
+    """
+
+    lae: LAEGains
+    switch: SwitchParams = SwitchParams()
+
+
+class LoopConfig(NamedTuple):
+    """Static choices of the loop.
+
+    Parameters
+    ----------
+    estimator : {"nd", "lae", "combined"}
+        Which acceleration feeds the Ka term.
+    stale_bound : bool
+        M/T stale bound (on in the loop, so a stopped mover reads towards zero).
+    computation_delay : bool
+        Apply ``u`` one period late.
+    hysteresis : float
+        Hysteresis of the combined rule.
+    quantizer : Quantizer
+        Count and latch rounding (a surrogate for gradients).
+    checkpoint : bool
+        Rematerialise the scan body in the backward pass (bounded memory for long gradients).
+    """
+
+    estimator: str = "lae"
+    stale_bound: bool = True
+    computation_delay: bool = False
+    hysteresis: float = 0.0
+    quantizer: qz.Quantizer = qz.Quantizer()
+    checkpoint: bool = False
+
+
+class LoopState(NamedTuple):
+    """Carry of the closed-loop scan.
+
+    Attributes
+    ----------
+    plant : PlantState
+        Axis state at ``t_k``.
+    mt : MTState
+        M/T counter.
+    lae : LAEState
+        LAE state.
+    integral : array
+        Integral of the velocity error.
+    u_prev : array
+        Last command (for the computation delay).
+    on_lae : bool array
+        Last switching decision (for hysteresis).
+    """
+
+    plant: PlantState
+    mt: MTState
+    lae: LAEState
+    integral: object
+    u_prev: object
+    on_lae: object
+
+
+class LoopResult(NamedTuple):
+    """Time responses of the closed loop at the sampling instants ``t_k``.
+
+    Attributes
+    ----------
+    x, v : array [K]
+        True position (m) and velocity (m/s).
+    counts : array [K]
+        Encoder count.
+    v_mt, dv : array [K]
+        Published M/T velocity and its latest change.
+    published : bool array [K]
+        M/T publication instants.
+    a_nd, a_lae, a_e : array [K]
+        ND, LAE and the acceleration used by the controller (m/s^2).
+    use_lae : bool array [K]
+        The combined rule's choice.
+    u, u_applied : array [K]
+        Command after saturation, and the voltage applied over the period.
+    saturated : bool array [K]
+        Whether the command saturated.
+    integral : array [K]
+        Integrator state before its update.
+    """
+
+    x: object
+    v: object
+    counts: object
+    v_mt: object
+    dv: object
+    published: object
+    a_nd: object
+    a_lae: object
+    a_e: object
+    use_lae: object
+    u: object
+    u_applied: object
+    saturated: object
+    integral: object
+
+
+def check_controller(gains: ControllerGains) -> None:
+    """Validate concrete controller gains.
+
+    Parameters
+    ----------
+    gains : ControllerGains
+        Gains to check: Kp, Ki, Ka >= 0 and finite (NaN refused), u_max > 0.
+    """
+    for name in ("Kp", "Ki", "Ka"):
+        check_nonnegative(name, getattr(gains, name))
+    check_positive("u_max", gains.u_max, "V")
+
+
+def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGains, est: EstimatorGains,
+               spec: EncoderSpec, config: LoopConfig, offset):
+    v_ref, a_ref, disturbance = inputs
+    R, Ts = spec.resolution, spec.Ts
+    # -- measurement at t_k
+    count = qz.apply(config.quantizer, (state.plant.x + offset) / R)
+    seen = mt_output(state.mt, spec, config.stale_bound)
+    lae_state, (acc, _, _) = lae_step(state.lae, count, est.lae, Ts)
+    a_lae = acc * R
+    a_nd = seen.dv / Ts
+    on_lae = select_lae(state.on_lae, seen.v, seen.dv, est.switch, config.hysteresis)
+    a_e = {"nd": a_nd, "lae": a_lae, "combined": jnp.where(on_lae, a_lae, a_nd)}[config.estimator]
+    # -- controller
+    err = v_ref - seen.v
+    u_raw = ctrl.Kp * err + ctrl.Ki * state.integral + ctrl.Ka * (a_ref - a_e)
+    u = jnp.clip(u_raw, -ctrl.u_max, ctrl.u_max)
+    saturated = jnp.abs(u_raw) > ctrl.u_max
+    integral = jnp.where(saturated, state.integral, state.integral + Ts * err)
+    u_applied = state.u_prev if config.computation_delay else u
+    # -- plant over the period, and the encoder on its path
+    plant_next, path = plant_period(state.plant, u_applied, plant, spec, disturbance)
+    scale = spec.substep_period / R
+    reading = period_readings((path.x + offset) / R, path.v * scale, spec, config.quantizer)
+    mt_next = mt_update(state.mt, seen, reading, spec)
+    out = LoopResult(
+        x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
+        a_nd=a_nd, a_lae=a_lae, a_e=a_e, use_lae=on_lae, u=u, u_applied=u_applied, saturated=saturated,
+        integral=state.integral,
+    )
+    return LoopState(plant_next, mt_next, lae_state, integral, u, on_lae), out
+
+
+def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None) -> LoopState:
+    """Loop at rest at ``x0`` with empty estimator histories.
+
+    Parameters
+    ----------
+    x0 : float
+        Initial position in m.
+    spec : EncoderSpec
+        Encoder configuration.
+    config : LoopConfig
+        Static choices (the quantiser rounds the first count).
+    offset : float
+        Encoder phase in m.
+    dtype : dtype, optional
+        Floating dtype.
+
+    Returns
+    -------
+    LoopState
+    """
+    plant = plant_init(x0, dtype)
+    count0 = qz.apply(config.quantizer, (plant.x + offset) / spec.resolution)
+    zero = jnp.zeros_like(plant.x)
+    return LoopState(plant, mt_init(plant.x.dtype), lae_init(count0), zero, zero, jnp.ones((), bool))
+
+
+@partial(jax.jit, static_argnames=("spec", "config"))
+def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset):
+    init = loop_init(x0, spec, config, offset, v_ref.dtype)
+    step = partial(_loop_step, plant=plant, ctrl=controller, est=estimator, spec=spec, config=config, offset=offset)
+    if config.checkpoint:
+        step = jax.checkpoint(step)
+    _, out = jax.lax.scan(step, init, (v_ref, a_ref, disturbance))
+    return out
+
+
+def closed_loop(
+    v_ref,
+    a_ref,
+    plant: PlantParams,
+    controller: ControllerGains,
+    estimator: EstimatorGains,
+    spec: EncoderSpec,
+    *,
+    config: LoopConfig = LoopConfig(),
+    x0=0.0,
+    offset=0.0,
+    disturbance=None,
+) -> LoopResult:
+    """Simulate the velocity loop with acceleration feedback.
+
+    Parameters
+    ----------
+    v_ref, a_ref : array [K]
+        Reference velocity (m/s) and acceleration (m/s^2) at ``t_k = k*Ts``.
+    plant : PlantParams
+        The axis.
+    controller : ControllerGains
+        Kp, Ki, Ka and the saturation.
+    estimator : EstimatorGains
+        LAE gains and switching thresholds.
+    spec : EncoderSpec
+        Encoder, sampling and sub-steps.
+    config : LoopConfig
+        Static choices (estimator, stale bound, delay, surrogates, checkpointing).
+    x0 : float
+        Initial position in m (the axis starts at rest).
+    offset : float
+        Encoder phase in m.
+    disturbance : array [K], optional
+        Extra force in N over each period.
+
+    Returns
+    -------
+    LoopResult
+        Time-major responses of length K.
+    """
+    if config.estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {config.estimator!r}")
+    if jnp.ndim(v_ref) != 1 or jnp.shape(v_ref) != jnp.shape(a_ref):
+        raise ValueError(f"v_ref and a_ref must be 1-D of equal length, got {jnp.shape(v_ref)} and {jnp.shape(a_ref)}")
+    check_finite_array("v_ref", v_ref)
+    check_finite_array("a_ref", a_ref)
+    check_controller(controller)
+    v_ref = jnp.asarray(v_ref)
+    a_ref = jnp.asarray(a_ref, v_ref.dtype)
+    disturbance = jnp.zeros_like(v_ref) if disturbance is None else jnp.asarray(disturbance, v_ref.dtype)
+    if disturbance.shape != v_ref.shape:
+        raise ValueError(f"disturbance must have the shape of v_ref {v_ref.shape}, got {disturbance.shape}")
+    return _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset)
