@@ -130,6 +130,8 @@ class LoopResult(NamedTuple):
         Published M/T velocity and its latest change.
     published : bool array [K]
         M/T publication instants.
+    window_ticks, pulses : array [K]
+        Length (ticks) and count difference of the latest published M/T window.
     a_nd, a_lae, a_e : array [K]
         ND, LAE and the acceleration used by the controller (m/s^2).
     use_lae : bool array [K]
@@ -148,6 +150,8 @@ class LoopResult(NamedTuple):
     v_mt: object
     dv: object
     published: object
+    window_ticks: object
+    pulses: object
     a_nd: object
     a_lae: object
     a_e: object
@@ -197,6 +201,7 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     mt_next = mt_update(state.mt, seen, reading, spec)
     out = LoopResult(
         x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
+        window_ticks=seen.window_ticks, pulses=seen.pulses,
         a_nd=a_nd, a_lae=a_lae, a_e=a_e, use_lae=on_lae, u=u, u_applied=u_applied, saturated=saturated,
         integral=state.integral,
     )

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 LOW_VELOCITY = 0.005  # m/s: "low velocity" is |v_true| below this
@@ -295,3 +296,36 @@ def stop_regions(v_true, v_ref, Ts: float, resolution: float, skip_s: float = SK
         dur = (got[1] - got[0] + 1) * Ts
         out.append(StopRegion(i * Ts, got[0] * Ts, got[1] * Ts, dur, floor_s, dur - floor_s))
     return out
+
+
+def soft_stop_time(v_true, Ts: float, resolution: float, temperature: float = 0.25, mask=None):
+    """Smooth surrogate of the time spent stopped, for gradient tuning.
+
+    Each sample counts ``sigmoid(log(threshold/|v|)/temperature)`` of a period, a soft version
+    of ``|v| < threshold`` with ``threshold = 0.1*R/Ts``; it tends to the hard count of slow
+    samples as the temperature tends to 0.
+
+    Parameters
+    ----------
+    v_true : array [K, ...]
+        True velocity of the mover.
+    Ts : float
+        Sampling period.
+    resolution : float
+        Encoder resolution R.
+    temperature : float
+        Gate width in natural-log units of the speed ratio, > 0.
+    mask : bool array [K, ...], optional
+        Samples to include (e.g. a window around a reversal).
+
+    Returns
+    -------
+    array
+        Soft stopped time in seconds (reduced over the time axis).
+    """
+    threshold = STOP_SPEED_COUNTS_PER_TS * resolution / Ts
+    ratio = jnp.log(threshold) - jnp.log(jnp.abs(v_true) + 1e-30)
+    gate = jax.nn.sigmoid(ratio / temperature)
+    if mask is not None:
+        gate = jnp.where(mask, gate, 0.0)
+    return Ts * jnp.sum(gate, axis=0)

@@ -592,9 +592,8 @@ def plant_period(x, v, u_amp, u_apply, spec, *, mass, force_constant, back_emf, 
             u_amp = u_amp + alpha * (u_apply - u_amp)
         else:
             u_amp = u_apply
-        force = force_constant * u_amp - back_emf * v + disturbance
-        if cogging_amplitude != 0:
-            force += cogging_amplitude * math.sin((2 * math.pi) * x / cogging_period + cogging_phase)
+        cogging = cogging_amplitude * math.sin((2 * math.pi) * x / cogging_period + cogging_phase)
+        force = force_constant * u_amp - back_emf * v + cogging + disturbance
         v_new, _ = friction_step(v, force, mass, h, coulomb, viscous, static, stribeck_velocity)
         x = x + h * (v + v_new) / 2.0
         v = v_new
@@ -674,7 +673,9 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
     v_ref = np.asarray(v_ref, dtype=np.float64)
     a_ref = np.asarray(a_ref, dtype=np.float64)
     if v_ref.ndim != 1 or v_ref.shape != a_ref.shape:
-        raise ValueError(f"v_ref and a_ref must be 1-D of equal length, got {v_ref.shape}, {a_ref.shape}")
+        raise ValueError(
+            f"v_ref and a_ref must be 1-D of equal length, got {v_ref.shape} and {a_ref.shape}"
+        )
     K = v_ref.shape[0]
     if disturbance is not None:
         disturbance = np.asarray(disturbance, dtype=np.float64)
@@ -691,7 +692,8 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
     if not hysteresis >= 0:
         raise ValueError(f"hysteresis must be >= 0, got {hysteresis!r}")
 
-    R, Ts, S, N, c = spec.resolution, spec.Ts, spec.substeps, spec.ticks_per_period, spec.clock_period
+    R, Ts, S = spec.resolution, spec.Ts, spec.substeps
+    N, c = spec.ticks_per_period, spec.clock_period
     plant = dict(mass=mass, force_constant=force_constant, back_emf=back_emf, coulomb=coulomb,
                  viscous=viscous, static=static, stribeck_velocity=stribeck_velocity,
                  amplifier_hz=amplifier_hz, cogging_amplitude=cogging_amplitude,

@@ -186,7 +186,8 @@ def test_friction_step_sticks_exactly_below_break_away():
     # a slow mover pushed back by less than break-away stops exactly instead of reversing
     assert ref.friction_step(1e-6, -1.1, m, H, **args)[0] == 0.0
     # sliding uses the Stribeck curve at |v|; at rest the break-away force
-    assert ref.stribeck(0.0, **{k: PLANT[k] for k in ("coulomb", "static", "stribeck_velocity")}) == fs
+    curve = {k: PLANT[k] for k in ("coulomb", "static", "stribeck_velocity")}
+    assert ref.stribeck(0.0, **curve) == fs
     assert ref.stribeck(5e-3, 1.0, 1.2, 1e-3) == pytest.approx(1.0 + 0.2 * math.exp(-25.0))
     # a static below coulomb means no hump
     assert ref.stribeck(0.0, 1.0, 0.0, 1e-3) == 1.0

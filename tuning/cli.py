@@ -33,6 +33,13 @@ def _cmd_paper(args) -> int:
                 f"{e['rms_low_velocity']:10.4f}"
             )
         print(f"{profile:10s} max M/T window near zero velocity: {entry['max_window_us']:.0f} us")
+    loop = results["closed_loop"]
+    for name, label in (("pi", "PI"), ("pi_ka", "PI + Ka = 25")):
+        print(
+            f"closed loop {label:13s} stop region {loop['stop_region_ms'][name]:5.1f} ms "
+            f"(floor {loop['stop_region_floor_ms'][name]:.1f} ms), "
+            f"rms velocity error {loop['rms_velocity_error'][name]:.2e} m/s"
+        )
     return 0
 
 
@@ -67,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    p = sub.add_parser("paper", help="reproduce the paper's open-loop figures and results.json")
+    p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")
     common(p, "out/paper")
     p.add_argument(
         "--mapping", choices=("continuous", "pole_matched"), default="continuous",

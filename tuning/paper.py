@@ -1,8 +1,10 @@
-"""Reproduction of the open-loop simulations of Lee & Song (2001), figure by figure.
+"""Reproduction of the simulations of Lee & Song (2001), figure by figure.
 
 Runs the paper's profiles (eq. (3) sines at 1 Hz and 5 Hz, eq. (12)) through the encoder, the
-M/T method and the three estimators, writes one PNG per figure with the paper's caption, and
-``results.json`` with the RMS errors by region and the longest M/T window near zero velocity.
+M/T method and the three estimators, and the paper-like rig through the velocity loop
+(:mod:`tuning.paper_loop`); writes one PNG per figure with the paper's caption, and
+``results.json`` with the RMS errors by region, the longest M/T window near zero velocity, the
+stop regions and velocity errors of the loop, and its frequency response.
 """
 from __future__ import annotations
 
@@ -341,13 +343,19 @@ def reproduce(out_dir, spec: EncoderSpec | None = None, mapping: str = "continuo
     matplotlib.use("Agg")
     from tqdm import tqdm
 
+    from . import paper_loop
+
     spec = spec or encoder_spec()
     out_dir = Path(out_dir)
-    steps = tqdm(total=len(PROFILES) + 7, desc="paper", disable=not progress, unit="step")
+    steps = tqdm(total=len(PROFILES) + 13, desc="paper", disable=not progress, unit="step")
     runs = {}
     for name in PROFILES:
         runs[name] = run_profile(name, spec, mapping)
         steps.update()
+    loop_runs = paper_loop.calibration_runs(spec)
+    steps.update()
+    sweep = paper_loop.frequency_response(spec)
+    steps.update()
     s1, s5, e12 = runs["sine_1hz"], runs["sine_5hz"], runs["eq12"]
     figures = {
         "fig3": lambda: figure_3(s1, spec),
@@ -357,6 +365,10 @@ def reproduce(out_dir, spec: EncoderSpec | None = None, mapping: str = "continuo
         "fig10": lambda: _accel_figure("fig10", s5.truth.t, s5.truth.a, s5.result.lae.a, "LAE (50 Hz, zeta 0.707)"),
         "fig12": lambda: figure_12(s1),
         "fig13": lambda: figure_13(e12),
+        "fig4": lambda: paper_loop.figure_4(loop_runs, s1, spec),
+        "fig11": lambda: paper_loop.figure_11(loop_runs, spec),
+        "fig15": lambda: paper_loop.figure_15(loop_runs, spec),
+        "frequency_response": lambda: paper_loop.figure_frequency_response(sweep),
     }
     for key, make in figures.items():
         save_figure_atomic(make(), out_dir / f"{key}.png")
@@ -376,6 +388,16 @@ def reproduce(out_dir, spec: EncoderSpec | None = None, mapping: str = "continuo
             "duration_s": DURATION_S,
         },
         "open_loop": {name: profile_metrics(run, spec) for name, run in runs.items()},
+        "closed_loop": paper_loop.loop_metrics(loop_runs, spec),
+        "frequency_response": sweep,
     }
+    results["setup"]["closed_loop"] = {
+        "rig": "lae_jax.rig.paper_rig",
+        "reference": "eq. (3), 0.2 Hz, V = 0.04 m/s",
+        "duration_s": paper_loop.DURATION_S,
+        "settle_s": paper_loop.SETTLE_S,
+        "Kp": 60.0, "Ki": 2000.0, "Ka": paper_loop.PAPER_KA, "estimator": "lae 50 Hz, pole matched",
+    }
+    steps.update()
     write_json_atomic(out_dir / "results.json", results)
     return results
