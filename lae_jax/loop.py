@@ -234,14 +234,37 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     return LoopState(plant, mt_init(plant.x.dtype), lae_init(count0), zero, zero, jnp.ones((), bool))
 
 
-@partial(jax.jit, static_argnames=("spec", "config"))
-def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset):
-    init = loop_init(x0, spec, config, offset, v_ref.dtype)
+def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, controller: ControllerGains,
+            estimator: EstimatorGains, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0):
+    """Scan the loop from a given state (the kernel under :func:`closed_loop`).
+
+    Exposed so that long horizons can be cut into segments (truncated back-propagation,
+    multiple shooting) by the tuning code.
+
+    Parameters
+    ----------
+    state : LoopState
+        State at the first instant (see :func:`loop_init`).
+    v_ref, a_ref, disturbance : array [K]
+        Reference velocity, acceleration and input disturbance force.
+    plant, controller, estimator, spec, config, offset
+        As in :func:`closed_loop`.
+
+    Returns
+    -------
+    tuple
+        ``(final_state, LoopResult)``.
+    """
     step = partial(_loop_step, plant=plant, ctrl=controller, est=estimator, spec=spec, config=config, offset=offset)
     if config.checkpoint:
         step = jax.checkpoint(step)
-    _, out = jax.lax.scan(step, init, (v_ref, a_ref, disturbance))
-    return out
+    return jax.lax.scan(step, state, (v_ref, a_ref, disturbance))
+
+
+@partial(jax.jit, static_argnames=("spec", "config"))
+def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset):
+    init = loop_init(x0, spec, config, offset, v_ref.dtype)
+    return rollout(init, v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, offset)[1]
 
 
 def closed_loop(

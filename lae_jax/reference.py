@@ -233,7 +233,7 @@ def mt_velocity(readings, spec, stale_bound=False):
         Encoder configuration.
     stale_bound : bool, optional
         Cap ``|v|`` at ``R/(open_ticks*clock_period)`` while the open window is longer than the
-        latest published one.
+        latest published one and no edge came during the whole last period.
 
     Returns
     -------
@@ -286,7 +286,9 @@ class _MTMachine:
         N = self.N
         open_ticks = k * N - (self.k_o * N + self.off_o) if self.window_open else 0
         v_vis = self.v_pub
-        if self.stale_bound and self.window_open and self.n_pub > 0 and open_ticks > self.wt_pub:
+        # stale only after a whole period without edges (the window opened before it)
+        if (self.stale_bound and self.window_open and self.n_pub > 0 and open_ticks > self.wt_pub
+                and open_ticks >= N):
             v_vis = math.copysign(min(abs(self.v_pub), self.R / (open_ticks * self.c)), self.v_pub)
         out = (v_vis, self.dv_pub, self.pending, self.wt_pub, self.pulses_pub, open_ticks)
         self.v_vis = v_vis

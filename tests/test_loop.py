@@ -181,3 +181,48 @@ def test_bad_plant_raises(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         plant_params(**args)
+
+
+def _reference_kwargs(plant, ctrl, est, config, **extra):
+    f = plant.friction
+    return dict(
+        mass=float(plant.mass), force_constant=float(plant.force_constant), back_emf=float(plant.back_emf),
+        coulomb=float(f.coulomb), viscous=float(f.viscous), static=float(f.static),
+        stribeck_velocity=float(f.stribeck_velocity), amplifier_hz=float(plant.amplifier_hz),
+        cogging_amplitude=float(plant.cogging.amplitude), cogging_period=float(plant.cogging.period),
+        cogging_phase=float(plant.cogging.phase),
+        Kp=float(ctrl.Kp), Ki=float(ctrl.Ki), Ka=float(ctrl.Ka), u_max=float(ctrl.u_max),
+        KD1=float(est.lae.KD1), KD2=float(est.lae.KD2), vmin=float(est.switch.vmin), C=float(est.switch.C),
+        estimator=config.estimator, hysteresis=config.hysteresis, stale_bound=config.stale_bound,
+        computation_delay=config.computation_delay, **extra,
+    )
+
+
+@pytest.mark.parametrize(
+    "estimator, Ka, delay, cogging, C",
+    [("lae", 25.0, False, 0.0, 0.05), ("nd", 5.0, True, 0.05, 0.05), ("combined", 25.0, False, 0.02, 0.004)],
+)
+def test_closed_loop_matches_numpy_reference(estimator, Ka, delay, cogging, C, spec):
+    from lae_jax import reference
+    from lae_jax.friction import cogging_params
+
+    t = 1.1 + jnp.arange(500) * spec.Ts  # through the reversal at 1.25 s
+    w = 2 * np.pi * 0.2
+    v_ref, a_ref = 0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t)
+    rig = paper_rig()
+    plant = rig._replace(cogging=cogging_params(cogging, 2.3e-5, 0.4))
+    ctrl = paper_controller(Ka)
+    est = EstimatorGains(lae_gains(50.0, 0.707, spec.Ts), SwitchParams(0.0012, C))
+    config = LoopConfig(estimator=estimator, computation_delay=delay, hysteresis=0.2 if estimator == "combined" else 0.0)
+    dist = 0.05 * jnp.sin(jnp.arange(500) / 9.0)
+    got = closed_loop(v_ref, a_ref, plant, ctrl, est, spec, config=config, x0=0.37e-6, offset=0.11e-6, disturbance=dist)
+    want = reference.closed_loop(
+        np.asarray(v_ref), np.asarray(a_ref), spec, x0=0.37e-6, offset=0.11e-6, disturbance=np.asarray(dist),
+        **_reference_kwargs(plant, ctrl, est, config),
+    )
+    assert np.asarray(want["published"]).sum() > 50
+    for name in ("x", "v", "counts", "v_mt", "dv", "published", "a_nd", "a_lae", "a_e", "use_lae", "u",
+                 "u_applied", "saturated", "integral"):
+        w_ = np.asarray(want[name], float)
+        scale = max(np.abs(w_).max(), 1e-12)
+        np.testing.assert_allclose(np.asarray(getattr(got, name), float), w_, atol=1e-8 * scale, err_msg=name)

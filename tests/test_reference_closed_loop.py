@@ -51,14 +51,14 @@ def test_path_reproduces_open_loop_measurements(estimator):
     """The recorded sub-step path, fed to the open-loop oracle, gives the same measurements."""
     offset, x0 = 0.3 * R, 1.7e-6
     _, out = reversal(K=600, t0=1.0, estimator=estimator, Ka=0.8, offset=offset, x0=x0,
-                      hysteresis=0.1, cogging_amplitude=0.2, cogging_period=2e-5)
+                      hysteresis=0.1, cogging_amplitude=0.2, cogging_period=2e-5, C=0.002)
     K = 600
     assert out["x_path"].shape == (K * S + 1,)
     assert out["x"][0] == x0 and out["v"][0] == 0
     assert np.array_equal(out["x"], out["x_path"][:-1:S])
     assert np.array_equal(out["v"], out["v_path"][:-1:S])
     assert out["x_end"] == out["x_path"][-1] and out["v_end"] == out["v_path"][-1]
-    ol = ref.open_loop(out["x_path"], out["v_path"], SPEC, CTRL["KD1"], CTRL["KD2"], 0.0012, 0.05,
+    ol = ref.open_loop(out["x_path"], out["v_path"], SPEC, CTRL["KD1"], CTRL["KD2"], 0.0012, 0.002,
                        offset=offset, stale_bound=True, hysteresis=0.1)
     assert out["published"].sum() > 20
     for key in ("counts", "v_mt", "dv", "published", "a_nd", "a_lae", "use_lae"):
