@@ -111,6 +111,137 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
             "jax": jax.__version__,
         },
     }
+    report["closed_loop"] = closed_loop_bench(batch, n_samples, seed, progress=progress)
     if out is not None:
         write_json_atomic(Path(out) / "bench.json", report)
     return report
+
+
+def _loop_batch_fn(spec, config):
+    from lae_jax.loop import EstimatorGains, closed_loop
+    from lae_jax.rig import paper_controller, paper_rig
+
+    def run(v_ref, a_ref, Ka):
+        est = EstimatorGains(lae_gains(50.0, 0.707, spec.Ts), SwitchParams(jnp.asarray(0.0012), jnp.asarray(0.05)))
+        one = lambda vr, ar: closed_loop(vr, ar, paper_rig(), paper_controller(Ka), est, spec, config=config).v  # noqa: E731
+        return jax.vmap(one, in_axes=(1, 1), out_axes=1)(v_ref, a_ref)
+
+    return run
+
+
+def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_periods=10_000, progress=True) -> dict:
+    """Closed-loop throughput, gradient cost and gradient memory.
+
+    Parameters
+    ----------
+    batch : int
+        References in the forward batch.
+    n_periods : int
+        Controller periods per reference.
+    seed : int
+        PRNG seed of the reference family.
+    grad_batch : int
+        References in the batch whose gradient is timed against its forward run.
+    memory_periods : int
+        Horizon of the gradient whose compiled memory is measured with and without
+        ``jax.checkpoint``.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        Periods per second (JAX and reference), gradient/forward time ratio, temporary memory of
+        the gradient in MiB, and the gradient norm against horizon.
+    """
+    from tqdm import tqdm
+
+    from lae_jax.loop import LoopConfig
+    from lae_jax.quantizer import quantizer
+
+    from .gradients import gradient_vs_horizon, tracking_loss
+
+    spec = encoder_spec()
+    bar = tqdm(total=6, desc="bench closed loop", disable=not progress)
+    t = jnp.arange(n_periods) * spec.Ts
+    fam = jax.jit(profiles.random_family, static_argnums=(1,))(jax.random.PRNGKey(seed + 1), batch, t, 0.05)
+    forward = jax.jit(_loop_batch_fn(spec, LoopConfig()))
+    jax.block_until_ready(forward(fam.v, fam.a, 25.0))
+    start = time.perf_counter()
+    jax.block_until_ready(forward(fam.v, fam.a, 25.0))
+    fwd_s = time.perf_counter() - start
+    bar.update()
+
+    # gradient cost relative to the forward run, on the same (smaller) batch and surrogate model
+    config = LoopConfig(quantizer=quantizer("smooth", 0.3), checkpoint=True)
+    run = _loop_batch_fn(spec, config)
+    vr, ar = fam.v[:, :grad_batch], fam.a[:, :grad_batch]
+    loss = lambda Ka: jnp.mean((vr - run(vr, ar, Ka)) ** 2)  # noqa: E731
+    f_small = jax.jit(loss)
+    g_small = jax.jit(jax.value_and_grad(loss))
+    timings = {}
+    for name, fn in (("forward", f_small), ("value_and_grad", g_small)):
+        jax.block_until_ready(fn(25.0))
+        start = time.perf_counter()
+        jax.block_until_ready(fn(25.0))
+        timings[name] = time.perf_counter() - start
+    bar.update()
+
+    # temporary memory of the gradient over a long horizon, with and without rematerialisation
+    p = jnp.log(jnp.asarray((60.0, 2000.0, 25.0, 50.0, 0.707)))
+    memory = {}
+    for ckpt in (True, False):
+        compiled = jax.jit(jax.grad(tracking_loss), static_argnums=(1, 2, 3, 4)).lower(p, memory_periods, spec, 0, ckpt).compile()
+        analysis = compiled.memory_analysis()
+        memory["checkpoint" if ckpt else "no_checkpoint"] = (
+            None if analysis is None else analysis.temp_size_in_bytes / 2**20
+        )
+        bar.update()
+
+    # the NumPy reference loop on one reference, scaled
+    ref_periods = min(n_periods, 500)
+    rig_kwargs = _reference_rig_kwargs(spec)
+    start = time.perf_counter()
+    reference.closed_loop(np.asarray(fam.v[:ref_periods, 0]), np.asarray(fam.a[:ref_periods, 0]), spec, **rig_kwargs)
+    ref_s = time.perf_counter() - start
+    bar.update()
+    horizon = gradient_vs_horizon(spec)
+    bar.update()
+    bar.close()
+    jax_rate = batch * n_periods / fwd_s
+    ref_rate = ref_periods / ref_s
+    return {
+        "loop": "paper-like rig, PI + Ka = 25 through the 50 Hz LAE, 10 sub-steps per period, float64",
+        "batch": batch,
+        "periods_per_reference": n_periods,
+        "jax_seconds": fwd_s,
+        "jax_periods_per_s": jax_rate,
+        "reference_periods": ref_periods,
+        "reference_seconds": ref_s,
+        "reference_periods_per_s": ref_rate,
+        "speedup_vs_reference": jax_rate / ref_rate,
+        "gradient": {
+            "batch": grad_batch,
+            "periods": n_periods,
+            "forward_s": timings["forward"],
+            "value_and_grad_s": timings["value_and_grad"],
+            "cost_ratio": timings["value_and_grad"] / timings["forward"],
+            "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body",
+        },
+        "gradient_memory_mib": {"periods": memory_periods, **memory},
+        "gradient_vs_horizon": horizon,
+    }
+
+
+def _reference_rig_kwargs(spec):
+    from lae_jax.rig import paper_controller, paper_rig
+
+    rig, ctrl = paper_rig(), paper_controller(25.0)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    f = rig.friction
+    return dict(
+        mass=rig.mass, force_constant=rig.force_constant, back_emf=rig.back_emf, coulomb=f.coulomb,
+        viscous=f.viscous, static=f.static, stribeck_velocity=f.stribeck_velocity,
+        amplifier_hz=rig.amplifier_hz, Kp=ctrl.Kp, Ki=ctrl.Ki, Ka=ctrl.Ka, u_max=ctrl.u_max,
+        KD1=float(g.KD1), KD2=float(g.KD2),
+    )
