@@ -23,12 +23,19 @@ def test_help_runs_as_a_program():
 def test_bad_argument_reports_a_clear_error(capsys):
     assert main(["bench", "--batch", "0", "--quiet"]) == 2
     assert "batch must be an integer >= 1" in capsys.readouterr().err
+    assert main(["bench", "--horizons", "0.1,fast", "--quiet"]) == 2
+    assert "--horizons must be comma-separated seconds" in capsys.readouterr().err
 
 
 def test_small_bench_reports_both_throughputs(tmp_path, capsys):
-    assert main(["bench", "--batch", "4", "--samples", "60", "--reference-batch", "1", "--out", str(tmp_path), "--quiet"]) == 0
+    args = ["bench", "--batch", "4", "--samples", "60", "--reference-batch", "1", "--grad-batch", "2",
+            "--memory-periods", "100", "--horizons", "0.01,0.02", "--out", str(tmp_path), "--quiet"]
+    assert main(args) == 0
     import json
 
     report = json.loads((tmp_path / "bench.json").read_text())["open_loop"]
     assert report["jax_samples_per_s"] > 0 and report["reference_samples_per_s"] > 0
     assert report["speedup_vs_reference"] == pytest.approx(report["jax_samples_per_s"] / report["reference_samples_per_s"])
+    loop = json.loads((tmp_path / "bench.json").read_text())["closed_loop"]
+    assert loop["jax_periods_per_s"] > 0 and loop["gradient"]["cost_ratio"] > 0
+    assert [round(r["horizon_s"], 4) for r in loop["gradient_vs_horizon"]["rows"]] == [0.01, 0.02]

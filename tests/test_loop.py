@@ -226,3 +226,18 @@ def test_closed_loop_matches_numpy_reference(estimator, Ka, delay, cogging, C, s
         w_ = np.asarray(want[name], float)
         scale = max(np.abs(w_).max(), 1e-12)
         np.testing.assert_allclose(np.asarray(getattr(got, name), float), w_, atol=1e-8 * scale, err_msg=name)
+
+
+def test_lugre_plant_sticks_at_reversal_in_the_loop(spec):
+    from lae_jax.friction import lugre_params
+
+    rig = paper_rig()
+    plant = rig._replace(friction=lugre_params(1e7, 1000.0, rig.friction))  # stiff bristles: 0.04 um
+    t = 1.1 + jnp.arange(600) * spec.Ts
+    w = 2 * np.pi * 0.2
+    r = closed_loop(0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t), plant, paper_controller(), _est(), spec)
+    v = np.asarray(r.v)
+    assert np.all(np.isfinite(v))
+    stops = metrics.stop_regions(v, 0.04 * np.cos(w * np.asarray(t)), spec.Ts, spec.resolution, skip_s=0.0)
+    # presliding lets the mover creep, but it still dwells well past the reference's own floor
+    assert stops and stops[0].duration_s > 2 * stops[0].floor_s

@@ -74,3 +74,20 @@ def test_literal_combined_rule_routes_most_samples_to_the_lae(paper_out):
     """DESIGN.md: with the paper's thresholds most eq. (12) samples satisfy a condition."""
     eq12 = json.loads((paper_out / "results.json").read_text())["open_loop"]["eq12"]
     assert eq12["combined"]["lae_fraction"] > 0.8
+
+
+def test_closed_loop_results_and_figures(paper_out):
+    results = json.loads((paper_out / "results.json").read_text())
+    loop = results["closed_loop"]
+    stop, rms = loop["stop_region_ms"], loop["rms_velocity_error"]
+    assert set(stop) == set(rms) == {"pi", "pi_ka"}
+    # paper Fig. 15: acceleration feedback through the LAE shortens the stop at reversal
+    assert 25.0 < stop["pi"] < 45.0 and stop["pi_ka"] < stop["pi"] / 2
+    assert loop["stop_region_floor_ms"]["pi"] > 0 and loop["stop_region_excess_ms"]["pi"] > 0
+    assert all(np.isfinite(v) and v > 0 for v in rms.values())
+    fr = results["frequency_response"]
+    assert len(fr["pi"]["magnitude_db"]) == len(fr["freq_hz"])
+    # tracking at the lowest frequency, roll-off of the PI loop at the highest
+    assert abs(fr["pi"]["magnitude_db"][0]) < 1.0 and fr["pi"]["magnitude_db"][-1] < -10.0
+    for fig in ("fig4", "fig11", "fig15", "frequency_response"):
+        assert (paper_out / f"{fig}.png").read_bytes()[:4] == b"\x89PNG"

@@ -30,7 +30,8 @@ def _pipeline(x, v, spec, gains, switch):
     return jnp.sum(out.a_nd) + jnp.sum(out.lae.a) + jnp.sum(out.combined.a) + jnp.sum(out.mt.v)
 
 
-def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, out=None, progress=True) -> dict:
+def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, out=None, progress=True,
+              grad_batch=64, memory_periods=10_000, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0)) -> dict:
     """Measure samples per second of the JAX pipeline and of :mod:`lae_jax.reference`.
 
     Parameters
@@ -49,6 +50,8 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
         Folder for ``bench.json``.
     progress : bool
         Show a progress bar.
+    grad_batch, memory_periods, horizons_s
+        Sizes of the closed-loop gradient measurements (see :func:`closed_loop_bench`).
 
     Returns
     -------
@@ -57,7 +60,9 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     """
     from tqdm import tqdm
 
-    for name, val in (("batch", batch), ("n_samples", n_samples), ("reference_batch", reference_batch), ("chunk", chunk)):
+    sizes = (("batch", batch), ("n_samples", n_samples), ("reference_batch", reference_batch), ("chunk", chunk),
+             ("grad_batch", grad_batch), ("memory_periods", memory_periods))
+    for name, val in sizes:
         if not isinstance(val, int) or val < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
     chunk = min(chunk, batch)
@@ -111,7 +116,11 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
             "jax": jax.__version__,
         },
     }
-    report["closed_loop"] = closed_loop_bench(batch, n_samples, seed, progress=progress)
+    if grad_batch > batch:
+        raise ValueError(f"grad_batch ({grad_batch}) must not exceed batch ({batch})")
+    if not horizons_s or min(horizons_s) <= 0:
+        raise ValueError(f"horizons_s must be positive seconds, got {horizons_s!r}")
+    report["closed_loop"] = closed_loop_bench(batch, n_samples, seed, grad_batch, memory_periods, horizons_s, progress)
     if out is not None:
         write_json_atomic(Path(out) / "bench.json", report)
     return report
@@ -129,7 +138,8 @@ def _loop_batch_fn(spec, config):
     return run
 
 
-def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_periods=10_000, progress=True) -> dict:
+def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_periods=10_000,
+                      horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0), progress=True) -> dict:
     """Closed-loop throughput, gradient cost and gradient memory.
 
     Parameters
@@ -145,6 +155,8 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     memory_periods : int
         Horizon of the gradient whose compiled memory is measured with and without
         ``jax.checkpoint``.
+    horizons_s : sequence of float
+        Horizons of the gradient-norm study.
     progress : bool
         Show a progress bar.
 
@@ -205,7 +217,7 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     reference.closed_loop(np.asarray(fam.v[:ref_periods, 0]), np.asarray(fam.a[:ref_periods, 0]), spec, **rig_kwargs)
     ref_s = time.perf_counter() - start
     bar.update()
-    horizon = gradient_vs_horizon(spec)
+    horizon = gradient_vs_horizon(spec, horizons_s)
     bar.update()
     bar.close()
     jax_rate = batch * n_periods / fwd_s

@@ -46,9 +46,14 @@ def _cmd_paper(args) -> int:
 def _cmd_bench(args) -> int:
     from .bench import run_bench
 
+    try:
+        horizons = tuple(float(h) for h in args.horizons.split(","))
+    except ValueError:
+        raise ValueError(f"--horizons must be comma-separated seconds, got {args.horizons!r}") from None
     report = run_bench(
         batch=args.batch, n_samples=args.samples, reference_batch=args.reference_batch,
-        seed=args.seed, out=args.out, progress=not args.quiet,
+        seed=args.seed, out=args.out, progress=not args.quiet, grad_batch=args.grad_batch,
+        memory_periods=args.memory_periods, horizons_s=horizons,
     )
     print(json.dumps(report, indent=2))
     return 0
@@ -87,6 +92,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=1024, help="profiles in the JAX batch (default: 1024)")
     p.add_argument("--samples", type=int, default=2500, help="sampling periods per profile (default: 2500)")
     p.add_argument("--reference-batch", type=int, default=2, help="profiles run through the NumPy reference (default: 2)")
+    p.add_argument("--grad-batch", type=int, default=64, help="references in the timed closed-loop gradient (default: 64)")
+    p.add_argument("--memory-periods", type=int, default=10_000,
+                   help="horizon of the gradient whose memory is measured (default: 10000)")
+    p.add_argument("--horizons", default="0.05,0.1,0.2,0.5,1,2",
+                   help="horizons in s of the gradient-norm study (default: 0.05,0.1,0.2,0.5,1,2)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

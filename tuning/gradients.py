@@ -86,7 +86,7 @@ def gradient_vs_horizon(spec: EncoderSpec, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0,
     spec : EncoderSpec
         Encoder and sampling.
     horizons_s : sequence of float
-        Horizons in seconds (each a multiple of ``segment_s``).
+        Horizons in seconds (rounded down to a multiple of ``segment_s`` when longer).
     segment_s : float
         Truncation length in seconds.
     progress : bool
@@ -103,10 +103,11 @@ def gradient_vs_horizon(spec: EncoderSpec, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0,
     seg = int(round(segment_s / spec.Ts))
     rows = []
     for horizon in tqdm(horizons_s, desc="gradient vs horizon", disable=not progress):
-        K = int(round(horizon / spec.Ts))
-        K -= K % seg
+        K = max(int(round(horizon / spec.Ts)), 1)
+        cut = min(seg, K)  # a horizon shorter than a segment is not truncated
+        K -= K % cut
         loss, g_full = jax.value_and_grad(tracking_loss)(p, K, spec)
-        g_trunc = jax.grad(tracking_loss)(p, K, spec, seg)
+        g_trunc = jax.grad(tracking_loss)(p, K, spec, cut)
         rows.append({
             "horizon_s": K * spec.Ts,
             "loss_mm2_per_s2": float(loss),
