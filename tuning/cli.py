@@ -2,7 +2,10 @@
 
 Subcommands (each with ``--help``, ``--out DIR`` and ``--seed``):
 
-* ``paper``: reproduce the paper's open-loop figures and write ``DIR/results.json``;
+* ``tune``: tune the estimator and Ka, evaluate on held-out work, export ``gains.json`` and
+  ``lae_gains.h`` (the main job);
+* ``evaluate``: Monte-Carlo evaluation of a gains file beside the paper's gains;
+* ``paper``: reproduce the paper's figures and write ``DIR/results.json``;
 * ``bench``: print the throughput of the batched pipeline against the NumPy reference, as JSON.
 """
 from __future__ import annotations
@@ -43,6 +46,56 @@ def _cmd_paper(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    from .tune import tune
+
+    report = tune(
+        args.out, estimator=args.estimator, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration,
+        budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, eval_profiles=args.eval_profiles,
+        eval_plants=args.eval_plants, progress=not args.quiet,
+    )
+    _print_evaluation(report["held_out"])
+    print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out} ({report['seconds']:.0f} s)")
+    return 0
+
+
+def _print_evaluation(held: dict) -> None:
+    tuned, paper = held["tuned"], held["paper"]
+    print("held-out evaluation (hard quantiser, hard switching):")
+    print(f"  gains   tuned: " + ", ".join(f"{k} = {v:.4g}" for k, v in tuned["gains"].items()))
+    print(f"          paper: " + ", ".join(f"{k} = {v:.4g}" for k, v in paper["gains"].items()))
+    print(f"  {'metric (m/s^2)':24s} {'paper mean/median/p95':>28s} {'tuned mean/median/p95':>28s}")
+    for key in ("rms_all", "rms_low_velocity", "rms_low_acceleration", "max_error"):
+        fmt = lambda d: f"{d['mean']:.4f}/{d['median']:.4f}/{d['p95']:.4f}"  # noqa: E731
+        print(f"  {key:24s} {fmt(paper['open_loop'][key]):>28s} {fmt(tuned['open_loop'][key]):>28s}")
+    for key, unit in (("stop_region_ms", "ms"), ("rms_velocity_error", "m/s"), ("ripple_rms_v", "V"),
+                      ("saturation_fraction", "")):
+        fmt = lambda d: f"{d['mean']:.3g}/{d['median']:.3g}/{d['p95']:.3g}"  # noqa: E731
+        print(f"  {key + (' (' + unit + ')' if unit else ''):24s} {fmt(paper['closed_loop'][key]):>28s} "
+              f"{fmt(tuned['closed_loop'][key]):>28s}")
+    for name in ("paper", "tuned"):
+        m = held[name]["closed_loop"]["margins"]
+        print(f"  {name} linearised margins: {m['gain_margin_db']:.1f} dB, {m['phase_margin_deg']:.1f} deg")
+    print("  ratios tuned/paper: " + ", ".join(f"{k} = {v:.3f}" for k, v in held["ratios"].items()))
+
+
+def _cmd_evaluate(args) -> int:
+    from .evaluate import evaluate
+    from .gainsfile import read_gains
+    from .space import TunableGains
+
+    gains = read_gains(args.gains)
+    tuned = TunableGains(gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
+    held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / gains["Ts"])),
+                    args.plants, gains["mapping"], progress=not args.quiet)
+    from lae_jax.io import write_json_atomic
+
+    write_json_atomic(f"{args.out}/evaluation.json", held)
+    _print_evaluation(held)
+    print(f"wrote {args.out}/evaluation.json")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from .bench import run_bench
 
@@ -78,6 +131,26 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--out", default=out_default, help=f"output folder (default: {out_default})")
         p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("tune", help="tune the estimator and Ka on the embedded rig and profile family, export gains")
+    common(p, "out/tune")
+    p.add_argument("--estimator", choices=("combined", "lae"), default="combined", help="estimator to tune (default: combined)")
+    p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
+    p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
+    p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")
+    p.add_argument("--grad-steps", type=int, default=60, help="gradient steps (default: 60)")
+    p.add_argument("--plants", type=int, default=8, help="training plant draws for Ka (default: 8)")
+    p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--eval-plants", type=int, default=32, help="held-out plant draws (default: 32)")
+    p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a gains file beside the paper's gains")
+    common(p, "out/evaluate")
+    p.add_argument("--gains", required=True, help="gains.json written by lae-tune tune")
+    p.add_argument("--profiles", type=int, default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
+    p.add_argument("--plants", type=int, default=32, help="plant draws (default: 32)")
+    p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")
     common(p, "out/paper")

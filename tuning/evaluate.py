@@ -1,0 +1,171 @@
+"""Monte-Carlo evaluation with the hard quantiser and hard switching (``lae-tune evaluate``).
+
+Held-out profiles come from a key that tuning never uses; perturbed plants are drawn within
+:data:`tuning.objectives.PLANT_RANGES` with a random encoder phase.  Every metric is reported as
+mean, median and 95th percentile over profiles (open loop) or plant draws (closed loop), for the
+given gains beside the paper's.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax import metrics
+from lae_jax.params import encoder_spec
+
+from . import objectives as obj
+from .space import PAPER, TunableGains
+
+HELD_OUT_SALT = 1_000_003  # held-out keys are PRNGKey(seed + HELD_OUT_SALT): never a tuning key
+
+
+def held_out_key(seed: int):
+    """PRNG key of the held-out profiles and plants for ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    jax.Array
+    """
+    return jax.random.PRNGKey(seed + HELD_OUT_SALT)
+
+
+def summarise(values) -> dict:
+    """Mean, median and 95th percentile of per-profile or per-draw values.
+
+    Parameters
+    ----------
+    values : array
+        Values (NaN entries are ignored).
+
+    Returns
+    -------
+    dict
+    """
+    v = np.asarray(values, float)
+    return {"mean": float(np.nanmean(v)), "median": float(np.nanmedian(v)), "p95": float(np.nanpercentile(v, 95))}
+
+
+def open_loop_report(gains: TunableGains, data, spec, estimator: str, mapping="pole_matched") -> dict:
+    """Per-profile region errors of the hard estimator, summarised, plus the pooled RMS.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains to evaluate.
+    data : EstimationSet
+        Held-out batch.
+    spec : EncoderSpec
+        Encoder and sampling.
+    estimator : {"lae", "combined"}
+        Estimator.
+    mapping : str
+        LAE gain mapping.
+
+    Returns
+    -------
+    dict
+    """
+    a, use = obj.estimate(gains, data, spec, estimator, "hard", mapping=mapping)
+    err = metrics.region_errors(a, data.a_true, data.v_true, spec.Ts)
+    pooled = obj.pooled_errors(a, data)
+    out = {name: summarise(getattr(err, name)) for name in err._fields}
+    out["pooled"] = dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"), map(float, pooled)))
+    out["lae_fraction"] = float(jnp.mean(jnp.where(data.keep, use, 0)) / jnp.mean(data.keep))
+    return out
+
+
+def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping="pole_matched") -> dict:
+    """Closed-loop metrics over plant draws, summarised, with the nominal loop's margins.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains to evaluate.
+    draws : PlantDraws
+        Perturbed plants.
+    spec : EncoderSpec
+        Encoder and sampling.
+    estimator : {"lae", "combined"}
+        Estimator the gains were tuned for (Ka always acts on their LAE, see
+        :data:`tuning.objectives.LOOP_ESTIMATOR`).
+    mapping : str
+        LAE gain mapping.
+
+    Returns
+    -------
+    dict
+    """
+    del estimator
+    ref = obj.calibration(spec)
+    config = obj.LoopConfig(estimator=obj.LOOP_ESTIMATOR)
+    res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, config, mapping)
+    scores = obj.loop_scores(res, ref.v, spec)
+    margin = obj.loop_margins(gains, spec, mapping=mapping)
+    score, violations = obj.closed_loop_score(scores, margin)
+    out = {name: summarise(v) for name, v in scores.items()}
+    out["margins"] = {"gain_margin_db": margin.gain_margin_db, "phase_margin_deg": margin.phase_margin_deg,
+                      "stable": margin.stable}
+    out["objective"] = score
+    out["limit_violations"] = violations
+    return out
+
+
+def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
+             n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None) -> dict:
+    """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains to evaluate.
+    estimator : {"lae", "combined"}
+        Estimator the gains belong to.
+    seed : int
+        Run seed (the held-out key is derived from it, never used in tuning).
+    n_profiles : int
+        Held-out profiles.
+    n_periods : int
+        Periods per profile.
+    n_plants : int
+        Plant draws.
+    mapping : str
+        LAE gain mapping of ``gains`` (the paper's gains use the same one).
+    progress : bool
+        Show a progress bar.
+    spec : EncoderSpec, optional
+        Encoder (default: the paper's).
+
+    Returns
+    -------
+    dict
+        ``{"tuned": {...}, "paper": {...}, "ratios": {...}, "setup": {...}}``.
+    """
+    from tqdm import tqdm
+
+    spec = spec or encoder_spec()
+    k_prof, k_plant = jax.random.split(held_out_key(seed))
+    bar = tqdm(total=5, desc="evaluate", disable=not progress)
+    data = obj.estimation_set(k_prof, n_profiles, n_periods, spec)
+    bar.update()
+    draws = obj.draw_plants(k_plant, n_plants, spec)
+    out = {"setup": {"seed": seed, "held_out_key": f"PRNGKey(seed + {HELD_OUT_SALT})", "n_profiles": n_profiles,
+                     "n_periods": n_periods, "n_plants": n_plants, "plant_ranges": obj.PLANT_RANGES,
+                     "limits": obj.LIMITS, "quantiser": "hard", "switching": "hard", "estimator": estimator}}
+    for name, g in (("tuned", gains), ("paper", PAPER)):
+        out[name] = {"gains": {k: float(v) for k, v in g._asdict().items()},
+                     "open_loop": open_loop_report(g, data, spec, estimator, mapping)}
+        bar.update()
+        out[name]["closed_loop"] = closed_loop_report(g, draws, spec, estimator, mapping)
+        bar.update()
+    bar.close()
+    t, p = out["tuned"]["open_loop"]["pooled"], out["paper"]["open_loop"]["pooled"]
+    out["ratios"] = {f"{k}_tuned_over_paper": t[k] / p[k] for k in t}
+    tc, pc = out["tuned"]["closed_loop"], out["paper"]["closed_loop"]
+    out["ratios"]["stop_region_p95_tuned_over_paper"] = tc["stop_region_ms"]["p95"] / pc["stop_region_ms"]["p95"]
+    return out

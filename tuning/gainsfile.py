@@ -1,0 +1,147 @@
+"""``gains.json`` (schema version 1, DESIGN.md section 5): writing, reading and checking.
+
+``KD1`` and ``KD2`` are authoritative; ``wb_hz`` and ``zeta`` must agree with them through
+``mapping`` to 1e-9 relative, and the gains must lie in the Jury region, else the file is refused.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from lae_jax.gains import MAPPINGS, check_jury, lae_gains
+from lae_jax.io import write_json_atomic
+from lae_jax.params import LAEGains
+
+SCHEMA_VERSION = 1
+ESTIMATORS = ("lae", "combined")
+REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "wb_hz", "zeta", "mapping",
+            "KD1", "KD2", "vmin", "C", "Ka", "Kp", "Ki", "u_max", "provenance")
+_AGREE = 1e-9
+
+
+def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_max=10.0,
+               mapping="pole_matched", provenance=None) -> dict:
+    """Assemble a gains dictionary with ``KD1``/``KD2`` computed from ``wb_hz``/``zeta``.
+
+    Parameters
+    ----------
+    estimator : {"lae", "combined"}
+        Estimator the gains belong to.
+    spec : EncoderSpec
+        Encoder and sampling they were tuned for.
+    wb_hz, zeta : float
+        LAE bandwidth and damping.
+    vmin, C : float
+        Switching thresholds.
+    Ka, Kp, Ki, u_max : float
+        Controller gains and saturation.
+    mapping : str
+        Gain mapping.
+    provenance : dict, optional
+        Seed, profile family, objective and metrics.
+
+    Returns
+    -------
+    dict
+        Validated content of ``gains.json``.
+    """
+    g = lae_gains(float(wb_hz), float(zeta), spec.Ts, mapping)
+    gains = {
+        "schema_version": SCHEMA_VERSION, "estimator": estimator, "Ts": spec.Ts, "resolution": spec.resolution,
+        "clock_period": spec.clock_period, "wb_hz": float(wb_hz), "zeta": float(zeta), "mapping": mapping,
+        "KD1": float(g.KD1), "KD2": float(g.KD2), "vmin": float(vmin), "C": float(C), "Ka": float(Ka),
+        "Kp": float(Kp), "Ki": float(Ki), "u_max": float(u_max), "provenance": provenance or {},
+    }
+    validate(gains)
+    return gains
+
+
+def validate(gains: dict) -> dict:
+    """Check a gains dictionary; raise ValueError naming what is wrong.
+
+    Parameters
+    ----------
+    gains : dict
+        Parsed ``gains.json``.
+
+    Returns
+    -------
+    dict
+        The same dictionary.
+    """
+    if not isinstance(gains, dict):
+        raise ValueError(f"gains file must hold a JSON object, got {type(gains).__name__}")
+    missing = [k for k in REQUIRED if k not in gains]
+    if missing:
+        raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
+    if gains["schema_version"] != SCHEMA_VERSION:
+        raise ValueError(f"gains file has schema_version {gains['schema_version']!r}; this version reads {SCHEMA_VERSION}")
+    if gains["estimator"] not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {gains['estimator']!r}")
+    if gains["mapping"] not in MAPPINGS:
+        raise ValueError(f"mapping must be one of {MAPPINGS}, got {gains['mapping']!r}")
+    for key in REQUIRED[2:-1]:
+        if key in ("mapping", "estimator"):
+            continue
+        val = gains[key]
+        if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
+            raise ValueError(f"{key} must be a finite number, got {val!r}")
+    for key in ("Ts", "resolution", "clock_period", "wb_hz", "zeta", "vmin", "C", "u_max"):
+        if gains[key] <= 0:
+            raise ValueError(f"{key} must be > 0, got {gains[key]!r}")
+    for key in ("Ka", "Kp", "Ki"):
+        if gains[key] < 0:
+            raise ValueError(f"{key} must be >= 0, got {gains[key]!r}")
+    check_jury(LAEGains(gains["KD1"], gains["KD2"]), gains["Ts"])
+    g = lae_gains(gains["wb_hz"], gains["zeta"], gains["Ts"], gains["mapping"])
+    for key, want in (("KD1", float(g.KD1)), ("KD2", float(g.KD2))):
+        if abs(gains[key] - want) > _AGREE * abs(want):
+            raise ValueError(
+                f"{key} = {gains[key]!r} disagrees with wb_hz = {gains['wb_hz']!r}, zeta = {gains['zeta']!r} "
+                f"through mapping {gains['mapping']!r} (gives {want!r}); KD1 and KD2 are authoritative: "
+                f"fix wb_hz and zeta"
+            )
+    return gains
+
+
+def write_gains(path, gains: dict) -> Path:
+    """Validate and write ``gains.json`` atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination.
+    gains : dict
+        Content.
+
+    Returns
+    -------
+    Path
+    """
+    validate(gains)
+    return write_json_atomic(path, gains)
+
+
+def read_gains(path) -> dict:
+    """Read and validate a gains file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``gains.json``.
+
+    Returns
+    -------
+    dict
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".json":
+        raise ValueError(f"gains file must be a .json file (schema version {SCHEMA_VERSION}), got {path.name!r}")
+    if not path.is_file():
+        raise ValueError(f"gains file {str(path)!r} does not exist")
+    try:
+        gains = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"gains file {str(path)!r} is not valid JSON: {exc}") from None
+    return validate(gains)

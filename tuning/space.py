@@ -1,0 +1,117 @@
+"""The tuning space: every tunable gain mapped from an unconstrained real, so any step is valid.
+
+Each gain is ``lo + (hi - lo)*sigmoid(theta)`` (in log space for the scale parameters), so the
+optimiser can never leave the valid range: the bandwidth stays below the aliasing limit, the
+damping positive, the thresholds positive and ``Ka >= 0``.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class TunableGains(NamedTuple):
+    """The gains ``lae-tune tune`` searches.
+
+    Parameters
+    ----------
+    wb_hz : array
+        LAE bandwidth in Hz.
+    zeta : array
+        LAE damping ratio.
+    vmin : array
+        Condition 1 threshold in m/s.
+    C : array
+        Condition 2 threshold.
+    Ka : array
+        Acceleration feedback gain in V s^2/m.
+    """
+
+    wb_hz: object
+    zeta: object
+    vmin: object
+    C: object
+    Ka: object
+
+
+#: The paper's gains (Lee & Song 2001: Figs. 12, 13, 15).
+PAPER = TunableGains(wb_hz=50.0, zeta=0.707, vmin=0.0012, C=0.05, Ka=25.0)
+#: Search bounds; ``log`` marks parameters searched on a log scale.
+BOUNDS = {
+    "wb_hz": (5.0, 400.0, True),
+    "zeta": (0.3, 2.0, False),
+    "vmin": (1e-4, 0.05, True),
+    "C": (1e-3, 1.0, True),
+    "Ka": (0.0, 150.0, False),
+}
+NAMES = TunableGains._fields
+#: Which gains each estimator's open-loop stage tunes.
+ESTIMATOR_PARAMS = {"lae": ("wb_hz", "zeta"), "combined": ("wb_hz", "zeta", "vmin", "C")}
+
+
+def from_unconstrained(theta) -> TunableGains:
+    """Map an unconstrained vector to gains inside :data:`BOUNDS`.
+
+    Parameters
+    ----------
+    theta : array [5]
+        One real per gain, in the order of :class:`TunableGains`.
+
+    Returns
+    -------
+    TunableGains
+    """
+    out = []
+    for i, name in enumerate(NAMES):
+        lo, hi, log = BOUNDS[name]
+        s = jax.nn.sigmoid(theta[..., i])
+        out.append(jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if log else lo + (hi - lo) * s)
+    return TunableGains(*out)
+
+
+def to_unconstrained(gains: TunableGains):
+    """Inverse of :func:`from_unconstrained`.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains strictly inside :data:`BOUNDS`.
+
+    Returns
+    -------
+    jax.Array
+        ``theta`` of shape [5].
+    """
+    theta = []
+    for name in NAMES:
+        lo, hi, log = BOUNDS[name]
+        val = float(getattr(gains, name))
+        if not lo <= val <= hi:
+            raise ValueError(f"{name} must lie in [{lo:g}, {hi:g}] to be tuned, got {val!r}")
+        frac = (math.log(val) - math.log(lo)) / (math.log(hi) - math.log(lo)) if log else (val - lo) / (hi - lo)
+        frac = min(max(frac, 1e-9), 1 - 1e-9)
+        theta.append(math.log(frac / (1 - frac)))
+    return jnp.asarray(theta)
+
+
+def mask(names) -> np.ndarray:
+    """Boolean mask over the five gains selecting ``names``.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Gains that move.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape [5].
+    """
+    unknown = set(names) - set(NAMES)
+    if unknown:
+        raise ValueError(f"unknown gain(s) {sorted(unknown)}; tunable gains are {NAMES}")
+    return np.array([n in names for n in NAMES])
