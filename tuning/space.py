@@ -69,7 +69,8 @@ def from_unconstrained(theta) -> TunableGains:
     for i, name in enumerate(NAMES):
         lo, hi, log = BOUNDS[name]
         s = jax.nn.sigmoid(theta[..., i])
-        out.append(jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if log else lo + (hi - lo) * s)
+        val = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if log else lo + (hi - lo) * s
+        out.append(jnp.clip(val, lo, hi))  # exp(log(lo)) may round a hair outside the bound
     return TunableGains(*out)
 
 

@@ -1,0 +1,177 @@
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lae_jax.params import encoder_spec
+from tuning import objectives as obj
+from tuning.gainsfile import make_gains, read_gains, validate, write_gains
+from tuning.gradient import gradient_tune
+from tuning.search import batched, cross_entropy, random_search
+from tuning.space import BOUNDS, NAMES, PAPER, TunableGains, from_unconstrained, mask, to_unconstrained
+
+SPEC = encoder_spec()
+
+
+def test_every_unconstrained_point_maps_inside_the_bounds():
+    theta = jax.random.normal(jax.random.PRNGKey(0), (1000, 5)) * 30
+    g = from_unconstrained(theta)
+    for name in NAMES:
+        lo, hi, _ = BOUNDS[name]
+        vals = np.asarray(getattr(g, name))
+        assert np.all((vals >= lo) & (vals <= hi)), name
+
+
+def test_unconstrained_round_trip():
+    back = from_unconstrained(to_unconstrained(PAPER))
+    for name in NAMES:
+        assert float(getattr(back, name)) == pytest.approx(float(getattr(PAPER, name)), rel=1e-9)
+    with pytest.raises(ValueError, match="wb_hz must lie in"):
+        to_unconstrained(PAPER._replace(wb_hz=5000.0))
+    with pytest.raises(ValueError, match="unknown gain"):
+        mask(("wb_hz", "Kd"))
+
+
+def _toy(theta):
+    return jnp.sum((theta - jnp.array([1.0, -0.5, 0.3, 0.0, 0.0])) ** 2)
+
+
+def test_random_search_and_cross_entropy_find_a_quadratic_minimum():
+    objective = batched(_toy)
+    theta0 = jnp.zeros(5)
+    active = mask(("wb_hz", "zeta", "vmin"))
+    rs = random_search(objective, jax.random.PRNGKey(1), theta0, active, 256)
+    ce = cross_entropy(objective, jax.random.PRNGKey(2), theta0, active, 12, 32)
+    assert rs.evaluations == 256 and ce.evaluations == 12 * 32
+    assert ce.value < rs.value < float(_toy(theta0))
+    assert ce.value < 1e-2
+    for r in (rs, ce):
+        hist = [h[1] for h in r.history]
+        assert all(b <= a for a, b in zip(hist, hist[1:]))  # best-so-far never rises
+        np.testing.assert_array_equal(r.theta[3:], 0.0)  # inactive gains stay put
+
+
+def test_gradient_tune_converges_skips_nan_updates_and_compiles_once():
+    traces = []
+
+    def surrogate(theta, temperature):
+        traces.append(1)
+        return _toy(theta) * (1 + 0 * temperature)
+
+    res = gradient_tune(surrogate, jax.jit(_toy), jnp.zeros(5), mask(("wb_hz", "zeta", "vmin")), 200, learning_rate=0.05)
+    assert res.value < 1e-3
+    assert len(traces) == 2  # one trace for the jitted step, one eager call at the start
+
+    nan_loss = lambda theta, temperature: jnp.sqrt(-jnp.sum(theta**2) - 1.0)  # noqa: E731
+    res = gradient_tune(nan_loss, jax.jit(_toy), jnp.ones(5), mask(("wb_hz",)), 5)
+    np.testing.assert_array_equal(res.theta, np.ones(5))  # every non-finite update was skipped
+
+
+@pytest.fixture(scope="module")
+def small_set():
+    return obj.estimation_set(jax.random.PRNGKey(3), 4, 500, SPEC)
+
+
+def test_smooth_objective_tends_to_hard_objective(small_set):
+    hard = float(obj.open_loop_objective(PAPER, small_set, SPEC))
+    gaps = [abs(float(obj.open_loop_objective(PAPER, small_set, SPEC, rule="smooth", temperature=t)) - hard)
+            for t in (1.0, 0.1, 0.01)]
+    assert gaps[2] < gaps[0] and gaps[2] < 0.05 * hard
+
+
+def test_open_loop_objective_gradient_matches_finite_differences(small_set):
+    f = lambda th: obj.open_loop_objective(from_unconstrained(th), small_set, SPEC, rule="smooth", temperature=0.3)  # noqa: E731
+    theta = to_unconstrained(PAPER._replace(wb_hz=70.0, C=0.02))
+    g = jax.grad(f)(theta)
+    for i in range(4):
+        d = jnp.zeros(5).at[i].set(1e-6)
+        fd = (f(theta + d) - f(theta - d)) / 2e-6
+        assert float(g[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-9)
+    assert float(g[4]) == 0.0  # Ka plays no part in the open loop
+
+
+def test_zero_profiles_and_plants_are_refused():
+    with pytest.raises(ValueError, match="n_profiles must be an integer >= 1"):
+        obj.estimation_set(jax.random.PRNGKey(0), 0, 500, SPEC)
+    with pytest.raises(ValueError, match="n_periods"):
+        obj.estimation_set(jax.random.PRNGKey(0), 2, 10, SPEC)
+    with pytest.raises(ValueError, match="plant draws"):
+        obj.draw_plants(jax.random.PRNGKey(0), 0, SPEC)
+
+
+def test_plant_draws_stay_in_their_ranges():
+    d = obj.draw_plants(jax.random.PRNGKey(4), 200, SPEC)
+    nominal = obj.paper_rig()
+    ratio = np.asarray(d.plants.mass) / nominal.mass
+    assert ratio.min() >= 0.8 and ratio.max() <= 1.2
+    fs_fc = np.asarray(d.plants.friction.static) / np.asarray(d.plants.friction.coulomb)
+    assert fs_fc.min() >= 1.1 and fs_fc.max() <= 1.5
+    assert np.all((np.asarray(d.offsets) >= 0) & (np.asarray(d.offsets) < SPEC.resolution))
+
+
+def _gains(**change):
+    g = make_gains("combined", SPEC, 80.0, 0.6, 0.003, 0.01, 10.0, provenance={"seed": 0})
+    g.update(change)
+    return g
+
+
+def test_gains_file_round_trip(tmp_path):
+    path = write_gains(tmp_path / "gains.json", _gains())
+    assert read_gains(path) == json.loads(path.read_text())
+    assert not [p for p in tmp_path.iterdir() if p.name != "gains.json"]  # nothing left from the atomic write
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (dict(schema_version=2), "schema_version 2"),
+        (dict(KD2=1e5), "KD2 must lie in the Jury region"),
+        (dict(KD1=-5.0), "KD1 must be finite and > 0"),
+        (dict(wb_hz=81.0), "disagrees with wb_hz"),
+        (dict(estimator="kalman"), "estimator must be one of"),
+        (dict(Ka=-1.0), "Ka must be >= 0"),
+        (dict(vmin=float("nan")), "vmin must be a finite number"),
+    ],
+)
+def test_bad_gains_are_refused(change, match):
+    with pytest.raises(ValueError, match=match):
+        validate(_gains(**change))
+
+
+def test_missing_key_and_bad_files_are_refused(tmp_path):
+    g = _gains()
+    del g["Ka"]
+    with pytest.raises(ValueError, match="missing key\\(s\\): Ka"):
+        validate(g)
+    bad = tmp_path / "gains.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        read_gains(bad)
+    with pytest.raises(ValueError, match="must be a .json file"):
+        read_gains(tmp_path / "gains.toml")
+    with pytest.raises(ValueError, match="does not exist"):
+        read_gains(tmp_path / "missing.json")
+
+
+def test_tune_end_to_end_small(tmp_path):
+    from tuning.cli import main
+
+    args = ["tune", "--out", str(tmp_path), "--quiet", "--profiles", "3", "--duration", "0.2", "--budget", "16",
+            "--grad-steps", "3", "--plants", "2", "--eval-profiles", "3", "--eval-plants", "2"]
+    assert main(args) == 0
+    for name in ("gains.json", "lae_gains.h", "report.json", "convergence.png", "errors_vs_paper.png",
+                 "heldout_estimates.png", "ka_tradeoff.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    gains = read_gains(tmp_path / "gains.json")
+    report = json.loads((tmp_path / "report.json").read_text())
+    stage = report["open_loop_stage"]
+    # the paper's gains are the first search candidate, so the chosen point is never worse
+    best = min(m["best_objective"] for m in stage["methods"].values())
+    assert best <= stage["paper_objective"] + 1e-12
+    assert gains["provenance"]["seed"] == 0
+    assert set(report["held_out"]) >= {"tuned", "paper", "ratios"}
+    assert main(["evaluate", "--gains", str(tmp_path / "gains.json"), "--out", str(tmp_path / "ev"), "--quiet",
+                 "--profiles", "2", "--duration", "0.2", "--plants", "2"]) == 0
+    assert (tmp_path / "ev" / "evaluation.json").is_file()
