@@ -175,3 +175,23 @@ def test_tune_end_to_end_small(tmp_path):
     assert main(["evaluate", "--gains", str(tmp_path / "gains.json"), "--out", str(tmp_path / "ev"), "--quiet",
                  "--profiles", "2", "--duration", "0.2", "--plants", "2"]) == 0
     assert (tmp_path / "ev" / "evaluation.json").is_file()
+
+
+def test_bad_tune_arguments_are_refused(tmp_path):
+    from tuning.tune import tune
+
+    with pytest.raises(ValueError, match="target must be one of"):
+        tune(tmp_path, target="speed")
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        tune(tmp_path, estimator="nd")
+    with pytest.raises(ValueError, match="n_profiles must be an integer >= 1"):
+        tune(tmp_path, n_profiles=0)
+
+
+def test_loop_designs_are_slower_lae_designs_with_paper_thresholds(small_set):
+    from tuning.tune import LOOP_BANDWIDTHS_HZ, _loop_shortlist
+
+    designs = _loop_shortlist(small_set, SPEC, "lae")
+    wbs = sorted({round(float(from_unconstrained(jnp.asarray(th)).wb_hz), 6) for th, _ in designs})
+    assert wbs == sorted(LOOP_BANDWIDTHS_HZ)
+    assert all(np.isfinite(v) and v > 0 for _, v in designs)

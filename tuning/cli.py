@@ -52,7 +52,7 @@ def _cmd_tune(args) -> int:
     report = tune(
         args.out, estimator=args.estimator, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration,
         budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, eval_profiles=args.eval_profiles,
-        eval_plants=args.eval_plants, progress=not args.quiet,
+        eval_plants=args.eval_plants, target=args.target, progress=not args.quiet,
     )
     _print_evaluation(report["held_out"])
     print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out} ({report['seconds']:.0f} s)")
@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("tune", help="tune the estimator and Ka on the embedded rig and profile family, export gains")
     common(p, "out/tune")
     p.add_argument("--estimator", choices=("combined", "lae"), default="combined", help="estimator to tune (default: combined)")
+    p.add_argument("--target", choices=("estimation", "loop"), default="estimation",
+                   help="what the exported gains serve: the best acceleration estimate (default), or the best "
+                        "closed loop with Ka (the two conflict; see README)")
     p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")

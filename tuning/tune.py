@@ -252,9 +252,25 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     save_figure_atomic(fig, out_dir / "ka_tradeoff.png")
 
 
+TARGETS = ("estimation", "loop")
+#: LAE designs tried for the loop target: the loop wants a slower, better damped LAE than estimation.
+LOOP_BANDWIDTHS_HZ = (20.0, 30.0, 40.0, 50.0, 60.0, 80.0)
+LOOP_DAMPINGS = (0.5, 0.707, 1.0)
+
+
+def _loop_shortlist(data, spec, estimator):
+    """(wb, zeta) designs for the loop target, with their open-loop objective for reference."""
+    out = []
+    for wb in LOOP_BANDWIDTHS_HZ:
+        for zeta in LOOP_DAMPINGS:
+            g = PAPER._replace(wb_hz=wb, zeta=zeta)
+            out.append((np.asarray(to_unconstrained(g)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
+    return out
+
+
 def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
-         eval_profiles: int = 64, eval_plants: int = 32, progress: bool = True) -> dict:
+         eval_profiles: int = 64, eval_plants: int = 32, target: str = "estimation", progress: bool = True) -> dict:
     """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
 
     Parameters
@@ -282,6 +298,10 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         Gradient steps refining Ka.
     eval_profiles, eval_plants : int
         Size of the held-out evaluation.
+    target : {"estimation", "loop"}
+        What the exported estimator gains serve.  ``"estimation"``: the best open-loop
+        acceleration estimate, then the best Ka its LAE allows in the loop.  ``"loop"``: the LAE
+        design and Ka with the best closed loop (the two optima conflict, see the README).
     progress : bool
         Show a progress bar.
 
@@ -294,6 +314,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
 
     from .export import write_header
 
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
     if estimator not in ESTIMATOR_PARAMS:
         raise ValueError(f"estimator must be one of {tuple(ESTIMATOR_PARAMS)}, got {estimator!r}")
     for name, val in (("n_profiles", n_profiles), ("budget", budget), ("grad_steps", grad_steps), ("n_plants", n_plants),
@@ -310,16 +332,22 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
     _, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar)
+    if target == "loop":
+        shortlist = _loop_shortlist(data, spec, estimator)
+        ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th)} for th, v in shortlist]
     draws = obj.draw_plants(k_plants, n_plants, spec)
     bar.total += ka_grid * (len(shortlist) - 1)
     theta, ka_stage = _ka_stage(shortlist, draws, spec, estimator, ka_grid, ka_steps, bar)
     bar.close()
     tuned = TunableGains(**describe(theta))
+    if target == "loop":  # the loop design keeps the paper's thresholds: Ka acts on the LAE alone
+        tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     if estimator == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec)
     report = {
         "estimator": estimator,
+        "target": target,
         "tuned": {k: float(v) for k, v in tuned._asdict().items()},
         "paper": {k: float(v) for k, v in PAPER._asdict().items()},
         "setup": {"seed": seed, "n_profiles": n_profiles, "duration_s": duration_s, "budget": budget,
@@ -333,7 +361,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     }
     gains = make_gains(
         estimator, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
-        provenance={"seed": seed, "profile_family": report["setup"]["profile_family"],
+        provenance={"seed": seed, "target": target, "profile_family": report["setup"]["profile_family"],
                     "objective": {"open_loop": ol_stage["objective"], "closed_loop": ka_stage["objective"]},
                     "metrics": {"held_out_ratios": held["ratios"],
                                 "held_out_pooled_rms": held["tuned"]["open_loop"]["pooled"],
