@@ -159,8 +159,8 @@ print("the noise part overtakes the lag part from",
       f"{bandwidths[cross[0]]:.1f} Hz" if cross.size else "no bandwidth of the grid")
 
 # %% [markdown]
-# The same in time: one profile of the batch around its slowest instant, with the lowest, the
-# best and the highest bandwidth of the grid.
+# The same in time: one profile of the batch in its low-velocity region, where its acceleration
+# changes fastest, with the lowest, the best and the highest bandwidth of the grid (zeta 0.707).
 
 # %%
 traces = {}
@@ -168,15 +168,18 @@ for w in (bandwidths[0], best_wb, bandwidths[-1]):
     traces[w] = np.asarray(obj.estimate(PAPER._replace(wb_hz=float(w)), data, spec, "lae")[0][:, 0])
 vt, at = np.asarray(data.v_true[:, 0]), np.asarray(data.a_true[:, 0])
 k0 = int(round(metrics.SKIP_S / spec.Ts))
-kc = k0 + int(np.argmin(np.abs(vt[k0:])))
+jerk = np.abs(np.gradient(at))
+slow = np.asarray(data.low_vel[:, 0])
+kc = int(np.argmax(np.where(slow, jerk, -1.0))) if slow.any() else k0 + int(np.argmin(np.abs(vt[k0:])))
 sl = slice(max(kc - 150, k0), min(kc + 150, N_PERIODS))
 tk = np.arange(N_PERIODS) * spec.Ts
 fig, ax = plt.subplots(figsize=(9, 3.5))
-for w, a in traces.items():
-    ax.plot(tk[sl], a[sl], lw=0.8, label=f"LAE {w:.0f} Hz")
+for (w, a), lw, alpha in zip(traces.items(), (1.4, 1.4, 0.6), (1.0, 1.0, 0.6)):
+    ax.plot(tk[sl], a[sl], lw=lw, alpha=alpha, label=f"LAE {w:.0f} Hz")
 ax.plot(tk[sl], at[sl], "k--", label="true")
-ax.set(xlabel="time (s)", ylabel="acceleration (m/s$^2$)", title=f"profile 0 around t = {tk[kc]:.3f} s")
-ax.legend(fontsize=8)
+ax.set(xlabel="time (s)", ylabel="acceleration (m/s$^2$)",
+       title=f"profile 0 around t = {tk[kc]:.3f} s (v = {1e3 * vt[kc]:.1f} mm/s)")
+_ = ax.legend(fontsize=8)
 
 # %% [markdown]
 # ## 2. The switching thresholds (Vmin, C) of the combined estimator
@@ -218,7 +221,7 @@ for ax, (wb, (err, share, e_p, s_p, e_lae)) in zip(axes, maps.items()):
         ax.clabel(cs, fmt=lambda x: f"{x:.0%} LAE", fontsize=7)
     ax.plot(PAPER.vmin, PAPER.C, "r*", ms=12, label="paper (1.2 mm/s, 0.05)")
     ib = np.unravel_index(np.argmin(err), err.shape)
-    ax.plot(vmins[ib[1]], Cs[ib[0]], "wo", mfc="none", ms=10, label="best on the grid")
+    ax.plot(vmins[ib[1]], Cs[ib[0]], "o", color="m", mfc="none", mew=2, ms=10, label="best on the grid")
     ax.set(xscale="log", yscale="log", xlabel="Vmin (m/s)", title=f"combined, LAE {wb:.0f} Hz")
     edge = " (on the edge of the grid)" if {0, N_GRID - 1} & set(ib) else ""
     print(f"LAE {wb:5.1f} Hz: best (Vmin, C) on the grid = ({vmins[ib[1]]:.2g} m/s, {Cs[ib[0]]:.2g}){edge} -> "
@@ -297,6 +300,10 @@ fig.savefig("/tmp/tradeoffs_ka.png", dpi=90)
 for ka, sp, sm, rp, sa, p, g in zip(kas, stop_p95, stop_mean, rip_p95, sat_p95, pm, gm):
     print(f"Ka {ka:5.1f}: stop p95 {sp:5.1f} ms, mean {sm:5.1f} ms, ripple p95 {rp:.3f} V, "
           f"saturation p95 {sa:.2%}, PM {p:5.1f} deg, GM {g:5.1f} dB")
+checks = {"ripple": rip_p95 > obj.LIMITS["ripple_rms_v"], "saturation": sat_p95 > obj.LIMITS["saturation_fraction"],
+          "phase margin": pm < obj.LIMITS["phase_margin_deg"], "gain margin": gm < obj.LIMITS["gain_margin_db"]}
+for name, broken in checks.items():
+    print(f"{name:12s} limit first broken at Ka = " + (f"{kas[broken].min():.1f}" if broken.any() else "none of the grid"))
 print(f"Ka meets every limit of LIMITS up to {kas[ok].max() if ok.any() else float('nan'):.1f} V s^2/m "
       f"on this grid" + ("" if ok.all() or not ok.any() else f"; the first Ka that breaks one is {kas[~ok].min():.1f}"))
 best_ka = float("nan")
@@ -314,16 +321,18 @@ if ok.any():
 # longer a good sign: the mover is then shaken through zero by a loop close to instability
 # (large ripple, saturation).
 #
-# Velocity near the second reversal for the first draw, at Ka = 0 and the largest Ka of the grid:
+# Velocity near the second reversal for the first draw, at Ka = 0, at the best Ka within the
+# limits and at the largest Ka of the grid:
 
 # %%
 sl = slice(int(3.6 / spec.Ts), int(3.9 / spec.Ts))
 fig, ax = plt.subplots(figsize=(9, 3.3))
-for i in (0, N_GRID - 1):
-    ax.plot(np.asarray(ref.t[sl]), 1e3 * np.asarray(res_ka.v[i, sl, 0]), lw=0.9, label=f"Ka = {kas[i]:.0f}")
+shown = [0] + [int(np.argmin(np.abs(kas - best_ka)))] * bool(np.isfinite(best_ka)) + [N_GRID - 1]
+for i in dict.fromkeys(shown):
+    ax.plot(np.asarray(ref.t[sl]), 1e3 * np.asarray(res_ka.v[i, sl, 0]), lw=0.9, label=f"Ka = {kas[i]:.1f}")
 ax.plot(np.asarray(ref.t[sl]), 1e3 * np.asarray(ref.v[sl]), "k--", lw=0.8, label="reference")
 ax.set(xlabel="time (s)", ylabel="velocity (mm/s)")
-ax.legend(fontsize=8)
+_ = ax.legend(fontsize=8)
 
 # %% [markdown]
 # ### Robustness to the Coulomb friction

@@ -8,7 +8,11 @@ from nbclient import NotebookClient
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.parametrize("name, overrides", [("paper.py", {"DURATION_S = 1.0": "DURATION_S = 0.3"})])
+@pytest.mark.parametrize("name, overrides", [
+    ("paper.py", {"DURATION_S = 1.0": "DURATION_S = 0.3"}),
+    ("tradeoffs.py", {"N_PROFILES = 16": "N_PROFILES = 2", "N_PERIODS = 2500": "N_PERIODS = 500",
+                      "N_PLANTS = 8": "N_PLANTS = 2", "N_GRID = 9": "N_GRID = 3"}),
+])
 def test_notebook_executes(name, overrides, tmp_path):
     text = (NOTEBOOKS / name).read_text()
     for old, new in overrides.items():

@@ -230,7 +230,8 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
 
     # the Ka grid
     chosen = report["ka_stage"]["grid_best"]["candidate"]
-    rows = [r for r in report["ka_stage"]["grid"] if r["candidate"] == chosen and r["simulated"]]
+    every = [r for r in report["ka_stage"]["grid"] if r["candidate"] == chosen]
+    rows = [r for r in every if r["simulated"]]
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
     ka = [r["Ka"] for r in rows]
     a1.plot(ka, [r["stop_region_p95_ms"] for r in rows], "o-")
@@ -238,12 +239,14 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     a2.plot(ka, [r["ripple_p95_v"] for r in rows], "o-", label="ripple p95 (V)")
     a2.axhline(obj.LIMITS["ripple_rms_v"], color="r", ls=":", label="ripple limit")
     a2b = a2.twinx()
-    a2b.plot(ka, [r["phase_margin_deg"] for r in rows], "s--", color="g", label="phase margin (deg)")
+    a2b.plot([r["Ka"] for r in every], [r["phase_margin_deg"] for r in every], "s--", color="g",
+             label="phase margin (deg); beyond its limit Ka is not simulated")
     a2b.axhline(obj.LIMITS["phase_margin_deg"], color="g", ls=":")
     a2b.set_ylabel("phase margin (deg)")
     a2.set_xlabel("Ka (V s$^2$/m)")
     a2.set_ylabel("ripple (V)")
     a2.legend(fontsize=8, loc="upper left")
+    a2b.legend(fontsize=8, loc="upper right")
     for ax in (a1, a2):
         ax.axvline(report["tuned"]["Ka"], color="k", lw=0.8)
         ax.grid(alpha=0.3)
