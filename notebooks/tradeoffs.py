@@ -105,7 +105,6 @@ for r, ax in enumerate(axes):
 axes[0].set_ylabel("RMS error (m/s$^2$)")
 axes[0].legend(fontsize=8)
 fig.tight_layout()
-fig.savefig("/tmp/tradeoffs_bandwidth.png", dpi=90)
 
 for r, name in enumerate(region_names):
     j, i = np.unravel_index(np.nanargmin(rms[:, :, r]), rms.shape[:2])
@@ -230,7 +229,6 @@ for ax, (wb, (err, share, e_p, s_p, e_lae)) in zip(axes, maps.items()):
 axes[0].set_ylabel("C")
 axes[0].legend(fontsize=8, loc="upper left", framealpha=0.9)
 fig.colorbar(im, ax=axes, label="RMS error (m/s$^2$)")
-fig.savefig("/tmp/tradeoffs_switching.png", dpi=90, bbox_inches="tight")
 
 # %% [markdown]
 # White contours are the share of samples handed to the LAE (25, 50, 75 %).  Raising either
@@ -295,7 +293,6 @@ ax[2].axhline(obj.LIMITS["gain_margin_db"], color="C1", ls=":")
 ax[2].set(xlabel="Ka (V s$^2$/m)", title="linearised nominal loop")
 ax[2].legend(fontsize=8)
 fig.tight_layout()
-fig.savefig("/tmp/tradeoffs_ka.png", dpi=90)
 
 for ka, sp, sm, rp, sa, p, g in zip(kas, stop_p95, stop_mean, rip_p95, sat_p95, pm, gm):
     print(f"Ka {ka:5.1f}: stop p95 {sp:5.1f} ms, mean {sm:5.1f} ms, ripple p95 {rp:.3f} V, "
@@ -365,7 +362,6 @@ ax.axvline(rig.friction.coulomb, color="k", lw=0.6, ls="--")
 ax.set(xlabel="Coulomb friction Fc (N)", ylabel="stop region (ms)", title="band: min-max over encoder phases")
 ax.legend(fontsize=8)
 fig.tight_layout()
-fig.savefig("/tmp/tradeoffs_friction.png", dpi=90)
 
 m0, m25 = np.nanmean(robust[0.0], axis=1), np.nanmean(robust[PAPER.Ka], axis=1)
 for s, a, b in zip(scales, m0, m25):
