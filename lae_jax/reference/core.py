@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from .readings import EncoderReadings, MTVelocity
+from ..readings import EncoderReadings, MTVelocity
 
 __all__ = [
     "hermite",
