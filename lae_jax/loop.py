@@ -20,7 +20,7 @@ from .estimators import LAEState, lae_init, lae_step, select_lae
 from .mt import MTState, mt_init, mt_output, mt_update
 from .params import EncoderSpec, LAEGains, SwitchParams
 from .plant import PlantParams, PlantState, plant_init, plant_period
-from .validation import check_finite_array, check_nonnegative, check_positive, is_concrete
+from .validation import check_finite_array, check_nonnegative, check_positive
 
 ESTIMATORS = ("nd", "lae", "combined")
 #: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.

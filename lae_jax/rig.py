@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .friction import friction_params
-from .loop import ControllerGains, PAPER_KA, PAPER_KI, PAPER_KP
+from .loop import ControllerGains, PAPER_KI, PAPER_KP
 from .plant import PlantParams, plant_params
 
 CALIBRATION_FREQ_HZ = 0.2

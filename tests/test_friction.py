@@ -100,7 +100,6 @@ def test_smooth_friction_tends_to_hard_map_away_from_zero():
 
 
 def test_smooth_friction_gradient_matches_central_differences():
-    p = _rig()
     eps = 5e-4
 
     def f(v, fc, fs, vs, fv):

@@ -10,7 +10,7 @@ from tuning import objectives as obj
 from tuning.gainsfile import make_gains, read_gains, validate, write_gains
 from tuning.gradient import gradient_tune
 from tuning.search import batched, cross_entropy, random_search
-from tuning.space import BOUNDS, NAMES, PAPER, TunableGains, from_unconstrained, mask, to_unconstrained
+from tuning.space import BOUNDS, NAMES, PAPER, from_unconstrained, mask, to_unconstrained
 
 SPEC = encoder_spec()
 

@@ -62,8 +62,8 @@ def _cmd_tune(args) -> int:
 def _print_evaluation(held: dict) -> None:
     tuned, paper = held["tuned"], held["paper"]
     print("held-out evaluation (hard quantiser, hard switching):")
-    print(f"  gains   tuned: " + ", ".join(f"{k} = {v:.4g}" for k, v in tuned["gains"].items()))
-    print(f"          paper: " + ", ".join(f"{k} = {v:.4g}" for k, v in paper["gains"].items()))
+    print("  gains   tuned: " + ", ".join(f"{k} = {v:.4g}" for k, v in tuned["gains"].items()))
+    print("          paper: " + ", ".join(f"{k} = {v:.4g}" for k, v in paper["gains"].items()))
     print(f"  {'metric (m/s^2)':24s} {'paper mean/median/p95':>28s} {'tuned mean/median/p95':>28s}")
     for key in ("rms_all", "rms_low_velocity", "rms_low_acceleration", "max_error"):
         fmt = lambda d: f"{d['mean']:.4f}/{d['median']:.4f}/{d['p95']:.4f}"  # noqa: E731
