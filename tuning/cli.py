@@ -5,6 +5,7 @@ Subcommands (each with ``--help``, ``--out DIR`` and ``--seed``):
 * ``tune``: tune the estimator and Ka, evaluate on held-out work, export ``gains.json`` and
   ``lae_gains.h`` (the main job);
 * ``evaluate``: Monte-Carlo evaluation of a gains file beside the paper's gains;
+* ``compare``: every registered estimator tuned the same way and compared on held-out work;
 * ``paper``: reproduce the paper's figures and write ``DIR/results.json``;
 * ``bench``: print the throughput of the batched pipeline against the NumPy reference, as JSON.
 """
@@ -96,6 +97,17 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _cmd_compare(args) -> int:
+    from .compare import compare, markdown_table
+
+    rows = compare(args.out, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration, budget=args.budget,
+                   grad_steps=args.grad_steps, eval_profiles=args.eval_profiles, n_plants=args.plants,
+                   names=args.estimators.split(",") if args.estimators else None, progress=not args.quiet)
+    print(markdown_table(rows))
+    print(f"wrote compare.json, compare.md and plots to {args.out}")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from .bench import run_bench
 
@@ -154,6 +166,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--plants", type=int, default=32, help="plant draws (default: 32)")
     p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("compare", help="tune every estimator the same way and compare them on held-out work")
+    common(p, "out/compare")
+    p.add_argument("--estimators", default="", help="comma-separated names (default: every registered estimator)")
+    p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
+    p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
+    p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search, per estimator (default: 512)")
+    p.add_argument("--grad-steps", type=int, default=60, help="gradient steps for differentiable estimators (default: 60)")
+    p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--plants", type=int, default=8, help="plant draws for the stop region (default: 8)")
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")
     common(p, "out/paper")

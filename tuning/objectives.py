@@ -64,6 +64,12 @@ class EstimationSet(NamedTuple):
         Truth at the sampling instants.
     keep, low_acc, low_vel : bool array [K, B]
         Samples after 50 ms, and the two regions of DESIGN.md section 4.
+    readings : EncoderReadings
+        The hard encoder readings ([K, B] fields), for estimators that use edges.
+    path_x, path_v : array [K*substeps + 1, B]
+        The true motion on the sub-step grid (for estimators that need every edge).
+    offsets : array [B]
+        Encoder phases in metres.
     """
 
     counts: object
@@ -75,6 +81,10 @@ class EstimationSet(NamedTuple):
     keep: object
     low_acc: object
     low_vel: object
+    readings: object = None
+    path_x: object = None
+    path_v: object = None
+    offsets: object = None
 
 
 def estimation_set(key, n_profiles: int, n_periods: int, spec: EncoderSpec, vmax: float = 0.1,
@@ -113,18 +123,41 @@ def _estimation_set(key, n_profiles, n_periods, spec, vmax, stale_bound):
     t = substep_times(n_periods, spec)
     fam = profiles.random_family(k_prof, n_profiles, t, vmax)
     offsets = jax.random.uniform(k_phase, (n_profiles,), maxval=spec.resolution)
+    return estimation_set_from_motion(fam, offsets, spec, stale_bound)
+
+
+def estimation_set_from_motion(motion, offsets, spec: EncoderSpec, stale_bound: bool = True) -> EstimationSet:
+    """Read a batch of motions with the hard encoder.
+
+    Parameters
+    ----------
+    motion : lae_jax.profiles.Trajectory
+        True motions on the sub-step grid, ``x``, ``v``, ``a`` of shape [K*substeps + 1, B].
+    offsets : array [B]
+        Encoder phases in metres.
+    spec : EncoderSpec
+        Encoder and sampling.
+    stale_bound : bool
+        M/T stale bound.
+
+    Returns
+    -------
+    EstimationSet
+    """
 
     def one(x, v, offset):
         r = read_encoder(x, v, spec, offset=offset)
         mt = mt_velocity(r, spec, stale_bound=stale_bound)
-        return r.counts, mt.v, mt.dv, nd(mt, spec)
+        return r, mt.v, mt.dv, nd(mt, spec)
 
-    counts, v, dv, a_nd = jax.vmap(one, in_axes=(1, 1, 0), out_axes=1)(fam.x, fam.v, offsets)
+    readings, v, dv, a_nd = jax.vmap(one, in_axes=(1, 1, 0), out_axes=1)(motion.x, motion.v, offsets)
     S = spec.substeps
-    a_true = fam.a[: n_periods * S : S]
-    v_true = fam.v[: n_periods * S : S]
+    n_periods = (motion.x.shape[0] - 1) // S
+    a_true = motion.a[: n_periods * S : S]
+    v_true = motion.v[: n_periods * S : S]
     keep, low_acc, low_vel = metrics.region_masks(v_true, a_true, spec.Ts)
-    return EstimationSet(counts, v, dv, a_nd, a_true, v_true, keep, low_acc, low_vel)
+    return EstimationSet(readings.counts, v, dv, a_nd, a_true, v_true, keep, low_acc, low_vel, readings,
+                         motion.x, motion.v, offsets)
 
 
 def estimate(gains: TunableGains, data: EstimationSet, spec: EncoderSpec, estimator: str = "combined",

@@ -1,0 +1,220 @@
+"""First-order adaptive windowing (FOAW), applied twice: the adaptive-difference peer of the LAE.
+
+Janabi-Sharifi, Hayward and Chen, "Discrete-time adaptive windowing for velocity estimation",
+IEEE Trans. Control Syst. Technol. 8(6):1003-1009, 2000, end-fit variant.  On the measured
+positions ``y_k = (n(t_k) + 1/2)*R`` with uncertainty band ``d``:
+
+* velocity: the window grows, ``n = 1, 2, ...``, while the straight line through ``y_k`` and
+  ``y_{k-n}`` stays within ``+-d`` of every sample in between (the paper's ``n = max{1, 2, ...}``:
+  growth stops at the first window that fails); then ``v_k = (y_k - y_{k-n})/(n Ts)``;
+* acceleration: the same windowing on the velocity sequence, ``a_k = (v_k - v_{k-m})/(m Ts)``,
+  where each velocity sample carries its own band ``d_v = 2 d/(n_j Ts)``: the error bound of a
+  two-point slope whose end points are each within ``+-d`` (so a velocity taken over a long window
+  is trusted more).
+
+Windows are at most ``n_max`` (static) and never reach before ``t_0``: the velocity window at
+``t_k`` is at most ``k``, the acceleration window at most ``k - 1`` (the made-up ``v_0 = 0`` is not
+used); ``v_0 = a_0 = a_1 = 0``.  A sample on the band edge counts as inside; the relative slack
+:data:`SLACK` makes that rule immune to rounding (float32 included: with whole counts the
+position test is exact in counts).
+
+The windows are piecewise constant in ``d`` and the estimates depend on ``d`` only through
+them, so the gradient with respect to ``d`` is zero wherever it exists (everywhere except the
+isolated values at which a window changes); it is finite, never NaN.
+
+Kernel: a ``lax.scan`` whose carry holds the last ``n_max + 1`` positions (counts relative to
+``n(t_0)``, exact in float32), velocities and velocity bands (counts per period), and the sample
+index; every candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..params import EncoderSpec
+from ..readings import EncoderReadings
+from ..validation import check_positive
+from . import PeerResult
+
+#: Relative slack of the band test: ``|deviation| <= d*(1 + SLACK)`` passes.
+SLACK = 1e-6
+
+
+class FOAWParams(NamedTuple):
+    """Uncertainty band of FOAW (a pytree; see the module docstring for its gradient).
+
+    Parameters
+    ----------
+    d : array
+        Position band in metres, > 0 (half a count, ``R/2``, is the quantisation band).
+    """
+
+    d: object
+
+
+class FOAWResult(NamedTuple):
+    """FOAW estimates with the windows chosen at each sampling instant.
+
+    Attributes
+    ----------
+    a : array [K]
+        Acceleration in m/s^2.
+    v : array [K]
+        Velocity in m/s.
+    n_v : int array [K]
+        Velocity window in periods (0 at ``t_0``).
+    n_a : int array [K]
+        Acceleration window in periods (0 at ``t_0`` and ``t_1``).
+    """
+
+    a: object
+    v: object
+    n_v: object
+    n_a: object
+
+
+def check_foaw_params(params: FOAWParams) -> None:
+    """Raise ValueError unless ``d`` is finite and > 0 (tracers are not checked).
+
+    Parameters
+    ----------
+    params : FOAWParams
+        Parameters to check.
+    """
+    check_positive("d", params.d, "m")
+
+
+def foaw_params(d) -> FOAWParams:
+    """Build validated :class:`FOAWParams`.
+
+    Parameters
+    ----------
+    d : array_like
+        Position band in metres, > 0; ``spec.resolution/2`` is the usual choice.
+
+    Returns
+    -------
+    FOAWParams
+    """
+    params = FOAWParams(d)
+    check_foaw_params(params)
+    return params
+
+
+def adaptive_window(hist, band, avail):
+    """End-fit FOAW window over a history, newest sample first.
+
+    Parameters
+    ----------
+    hist : array [n_max + 1]
+        ``hist[j]`` is the sample ``j`` steps back (``hist[0]`` the newest).
+    band : array [n_max + 1] or scalar
+        Band of each sample (same units as ``hist``).
+    avail : int array
+        Longest window the history holds (older entries are ignored).
+
+    Returns
+    -------
+    int array
+        Window ``n`` in ``[0, n_max]``: ``n`` grows while the line through ``hist[0]`` and
+        ``hist[n]`` stays within the band of every sample in between; 0 when ``avail`` is 0.
+    """
+    n_max = hist.shape[0] - 1
+    D = hist - hist[0]
+    n = jnp.arange(1, n_max + 1)[:, None]  # candidate windows (rows)
+    i = jnp.arange(n_max + 1)[None, :]  # samples back (columns)
+    # deviation of sample i from the line, times n: exact for whole counts
+    dev = jnp.abs(n * D[None, :] - i * D[1:, None])
+    inside = (dev <= n * jnp.broadcast_to(band, D.shape)[None, :] * (1 + SLACK)) | (i >= n)
+    ok = jnp.all(inside, axis=1) & (n[:, 0] <= avail)
+    return jnp.sum(jnp.cumprod(ok.astype(jnp.int32)))
+
+
+def _push(hist, value):
+    return jnp.concatenate([value[None], hist[:-1]])
+
+
+@partial(jax.jit, static_argnames=("spec", "n_max"))
+def _foaw(readings, params, spec, n_max):
+    counts = jnp.asarray(readings.counts)
+    dtype = counts.dtype
+    dc = jnp.asarray(params.d, dtype) * (1.0 / spec.resolution)  # band in counts
+    buf = jnp.zeros((n_max + 1,), dtype)
+
+    def step(carry, y):
+        hy, hv, hb, k = carry
+        hy = _push(hy, y)
+        nv = adaptive_window(hy, dc, jnp.minimum(k, n_max))
+        nv_ = jnp.maximum(nv, 1)
+        v = jnp.where(nv > 0, (y - hy[nv]) / nv_, 0.0)  # counts per period
+        hv, hb = _push(hv, v), _push(hb, 2 * dc / nv_)
+        na = adaptive_window(hv, hb, jnp.clip(k - 1, 0, n_max))
+        a = jnp.where(na > 0, (v - hv[na]) / jnp.maximum(na, 1), 0.0)  # counts per period^2
+        return (hy, hv, hb, k + 1), (a, v, nv, na)
+
+    init = (buf, buf, buf, jnp.zeros((), jnp.int32))
+    _, (a, v, nv, na) = jax.lax.scan(step, init, counts - counts[0])
+    R, Ts = spec.resolution, spec.Ts
+    return FOAWResult(a * (R / Ts**2), v * (R / Ts), nv, na)
+
+
+def _check_n_max(n_max, K):
+    if not isinstance(n_max, (int, np.integer)) or isinstance(n_max, bool) or n_max < 1:
+        raise ValueError(f"n_max must be an integer >= 1, got {n_max!r}")
+    if n_max > K - 1:
+        raise ValueError(
+            f"n_max must be at most K - 1 = {K - 1} (the longest window a record of K = {K} "
+            f"samples holds), got n_max = {n_max}"
+        )
+
+
+def foaw_windows(readings: EncoderReadings, params: FOAWParams, spec: EncoderSpec, n_max: int = 16) -> FOAWResult:
+    """FOAW velocity and acceleration with the windows chosen at each sampling instant.
+
+    Parameters
+    ----------
+    readings : EncoderReadings
+        Encoder readings; only ``counts`` is used.
+    params : FOAWParams
+        Position band ``d`` in metres; see :func:`foaw_params`.
+    spec : EncoderSpec
+        Resolution and sampling period.
+    n_max : int, optional
+        Longest window in periods (static), ``1 <= n_max <= K - 1``.
+
+    Returns
+    -------
+    FOAWResult
+        ``a`` (m/s^2), ``v`` (m/s) and the windows ``n_v``, ``n_a`` (periods), in the dtype of
+        ``readings.counts``.
+    """
+    check_foaw_params(params)
+    _check_n_max(n_max, int(np.shape(readings.counts)[0]))
+    return _foaw(readings, params, spec, int(n_max))
+
+
+def foaw(readings: EncoderReadings, params: FOAWParams, spec: EncoderSpec, n_max: int = 16) -> PeerResult:
+    """FOAW velocity, then FOAW on the velocity for the acceleration (see the module docstring).
+
+    Parameters
+    ----------
+    readings : EncoderReadings
+        Encoder readings; only ``counts`` is used.
+    params : FOAWParams
+        Position band ``d`` in metres; see :func:`foaw_params`.
+    spec : EncoderSpec
+        Resolution and sampling period.
+    n_max : int, optional
+        Longest window in periods (static), ``1 <= n_max <= K - 1``.
+
+    Returns
+    -------
+    PeerResult
+        Acceleration (m/s^2) and velocity (m/s) at each sampling instant.
+    """
+    out = foaw_windows(readings, params, spec, n_max)
+    return PeerResult(a=out.a, v=out.v)
