@@ -50,11 +50,21 @@ def _cmd_paper(args) -> int:
 def _cmd_tune(args) -> int:
     from .tune import tune
 
+    from . import registry
+
+    registry.get(args.estimator)
     report = tune(
         args.out, estimator=args.estimator, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration,
         budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, eval_profiles=args.eval_profiles,
         eval_plants=args.eval_plants, target=args.target, progress=not args.quiet,
     )
+    if "ratios" not in report["held_out"]:  # a peer estimator
+        for label, r in report["held_out"].items():
+            p = r["pooled"]
+            print(f"  {label:10s} {r['params']}: rms all {p['rms_all']:.4f}, low velocity {p['rms_low_velocity']:.4f}, "
+                  f"low acceleration {p['rms_low_acceleration']:.4f} m/s^2 (held out, pooled)")
+        print(f"wrote gains.json and report.json to {args.out} ({report['seconds']:.0f} s)")
+        return 0
     _print_evaluation(report["held_out"])
     print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out} ({report['seconds']:.0f} s)")
     return 0
@@ -86,6 +96,9 @@ def _cmd_evaluate(args) -> int:
     from .space import TunableGains
 
     gains = read_gains(args.gains)
+    if gains["estimator"] not in ("lae", "combined"):
+        raise ValueError(f"evaluate takes LAE or combined gains (it runs the loop with Ka); {gains['estimator']!r} "
+                         f"gains are evaluated by lae-tune compare")
     tuned = TunableGains(gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
     held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / gains["Ts"])),
                     args.plants, gains["mapping"], progress=not args.quiet)
@@ -146,7 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("tune", help="tune the estimator and Ka on the embedded rig and profile family, export gains")
     common(p, "out/tune")
-    p.add_argument("--estimator", choices=("combined", "lae"), default="combined", help="estimator to tune (default: combined)")
+    p.add_argument("--estimator", default="combined",
+                   help="estimator to tune: combined (default), lae, or a peer (nd, kalman, kalman_edges, pll, "
+                        "levant, foaw, timestamp, lae_edge); peers export their params only")
     p.add_argument("--target", choices=("estimation", "loop"), default="estimation",
                    help="what the exported gains serve: the best acceleration estimate (default), or the best "
                         "closed loop with Ka (the two conflict; see README)")

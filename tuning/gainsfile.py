@@ -15,6 +15,8 @@ from lae_jax.params import LAEGains
 
 SCHEMA_VERSION = 1
 ESTIMATORS = ("lae", "combined")
+#: Keys of a peer estimator's gains file (an extension of schema 1: the peer's tunables in ``params``).
+PEER_REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "params", "provenance")
 REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "wb_hz", "zeta", "mapping",
             "KD1", "KD2", "vmin", "C", "Ka", "Kp", "Ki", "u_max", "provenance")
 _AGREE = 1e-9
@@ -72,6 +74,8 @@ def validate(gains: dict) -> dict:
     """
     if not isinstance(gains, dict):
         raise ValueError(f"gains file must hold a JSON object, got {type(gains).__name__}")
+    if gains.get("estimator") not in ESTIMATORS and "estimator" in gains:
+        return _validate_peer(gains)
     missing = [k for k in REQUIRED if k not in gains]
     if missing:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
@@ -102,6 +106,29 @@ def validate(gains: dict) -> dict:
                 f"through mapping {gains['mapping']!r} (gives {want!r}); KD1 and KD2 are authoritative: "
                 f"fix wb_hz and zeta"
             )
+    return gains
+
+
+def _validate_peer(gains: dict) -> dict:
+    from .registry import REGISTRY
+
+    name = gains["estimator"]
+    if name not in REGISTRY or name in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {sorted(REGISTRY)}, got {name!r}")
+    missing = [k for k in PEER_REQUIRED if k not in gains]
+    if missing:
+        raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
+    if gains["schema_version"] != SCHEMA_VERSION:
+        raise ValueError(f"gains file has schema_version {gains['schema_version']!r}; this version reads {SCHEMA_VERSION}")
+    entry = REGISTRY[name]
+    params = gains["params"]
+    for key in entry.params:
+        if key not in params:
+            raise ValueError(f"params of {name} is missing {key!r}")
+        lo, hi, _ = entry.bounds[key]
+        val = params[key]
+        if not isinstance(val, (int, float)) or not lo <= val <= hi:
+            raise ValueError(f"{name} parameter {key} must lie in [{lo:g}, {hi:g}], got {val!r}")
     return gains
 
 

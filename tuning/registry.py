@@ -153,3 +153,51 @@ def from_values(entry: Entry, values: dict):
         frac = min(max(frac, 1e-9), 1 - 1e-9)
         theta.append(math.log(frac / (1 - frac)))
     return jnp.asarray(theta, dtype=float)
+
+
+# -- peers ----------------------------------------------------------------------------------
+
+
+def _columns(kernel):
+    """Apply a one-trajectory kernel ``(readings, spec) -> PeerResult`` to every column."""
+
+    def run(data, spec):
+        return jax.vmap(lambda r: kernel(r, spec).a, in_axes=1, out_axes=1)(data.readings)
+
+    return run
+
+
+def _peer(name, params, bounds, start, make, smooth, description):
+    def estimate(values, data, spec, temperature=None):
+        del temperature  # peers have no switching rule
+        return _columns(lambda r, s: make(values, r, s))(data, spec)
+
+    return register(Entry(name, params, bounds, start, estimate, smooth, description))
+
+
+def _register_peers():
+    from lae_jax.gains import lae_gains
+    from lae_jax.peers import foaw, kalman, lae_edge, levant, pll
+
+    _peer("kalman", ("q",), {"q": (1e-2, 1e9, True)}, {"q": 1e4},
+          lambda v, r, s: kalman.kalman(r, kalman.KalmanParams(v[0], 0.0), s), True,
+          "Kalman filter, constant-acceleration model, quantisation noise R^2/12")
+    _peer("kalman_edges", ("q",), {"q": (1e-2, 1e9, True)}, {"q": 1e4},
+          lambda v, r, s: kalman.kalman_edges(r, kalman.KalmanParams(v[0], 0.0), s), True,
+          "the same Kalman filter measuring latched edge times (Belanger et al. 1998)")
+    _peer("pll", ("bw_hz",), {"bw_hz": (2.0, 700.0, True)}, {"bw_hz": 50.0},
+          lambda v, r, s: pll.pll(r, pll.PLLParams(v[0]), s), True,
+          "third-order tracking loop (type-2 encoder PLL plus one integrator)")
+    _peer("levant", ("L",), {"L": (1.0, 1e5, True)}, {"L": 1e3},
+          lambda v, r, s: levant.levant(r, levant.LevantParams(v[0]), s), True,
+          "Levant's robust exact differentiator, second order")
+    _peer("foaw", ("d",), {"d": (2.5e-8, 2.5e-6, True)}, {"d": 2.5e-7},
+          lambda v, r, s: foaw.foaw(r, foaw.FOAWParams(v[0]), s), False,
+          "first-order adaptive windowing, then a difference (Janabi-Sharifi et al. 2000)")
+    _peer("lae_edge", ("wb_hz", "zeta"), {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False)},
+          {"wb_hz": PAPER.wb_hz, "zeta": PAPER.zeta},
+          lambda v, r, s: lae_edge.lae_edge(r, lae_gains(v[0], v[1], s.Ts), s), True,
+          "LAE on the edge-interpolated position (new: time stamps + LAE)")
+
+
+_register_peers()

@@ -271,6 +271,58 @@ def _loop_shortlist(data, spec, estimator):
     return out
 
 
+def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, grad_steps=60, eval_profiles=64,
+              progress=True) -> dict:
+    """Tune a peer estimator with the same data and budget as the LAE, evaluate and export it.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output folder (``gains.json`` with the peer's ``params``, ``report.json``).
+    name : str
+        Registered peer (see :mod:`tuning.registry`).
+    seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress
+        As in :func:`tune`.
+
+    Returns
+    -------
+    dict
+        The report.
+    """
+    from . import registry
+    from .compare import tune_entry
+    from .evaluate import held_out_key, summarise
+
+    for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles)):
+        if not isinstance(val, int) or val < 1:
+            raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
+    entry = registry.get(name)
+    spec = encoder_spec()
+    n_periods = int(round(duration_s / spec.Ts))
+    started = time.perf_counter()
+    k_data, _ = jax.random.split(jax.random.PRNGKey(seed))
+    data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
+    tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
+    held = obj.estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods, spec)
+    out = {}
+    for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
+        a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
+        err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
+        out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
+                                                         map(float, obj.pooled_errors(a, held)))),
+                      **{k: summarise(getattr(err, k)) for k in err._fields}}
+    report = {"estimator": name, "tuning": tuned, "held_out": out, "seconds": time.perf_counter() - started}
+    gains = {"schema_version": 1, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
+             "clock_period": spec.clock_period, "params": tuned["values"],
+             "provenance": {"seed": seed, "profile_family": "lae_jax.profiles.random_family (vmax 0.1 m/s)",
+                            "objective": "rms_all + rms_low_velocity + rms_low_acceleration (pooled), hard",
+                            "metrics": out["tuned"]["pooled"]}}
+    out_dir = Path(out_dir)
+    write_gains(out_dir / "gains.json", gains)
+    write_json_atomic(out_dir / "report.json", report)
+    return report
+
+
 def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
          eval_profiles: int = 64, eval_plants: int = 32, target: str = "estimation", progress: bool = True) -> dict:
@@ -319,8 +371,11 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
 
     if target not in TARGETS:
         raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    from . import registry
+
+    registry.get(estimator)  # a clear error for unknown names
     if estimator not in ESTIMATOR_PARAMS:
-        raise ValueError(f"estimator must be one of {tuple(ESTIMATOR_PARAMS)}, got {estimator!r}")
+        return tune_peer(out_dir, estimator, seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress)
     for name, val in (("n_profiles", n_profiles), ("budget", budget), ("grad_steps", grad_steps), ("n_plants", n_plants),
                       ("ka_grid", ka_grid), ("ka_steps", ka_steps), ("eval_profiles", eval_profiles),
                       ("eval_plants", eval_plants)):

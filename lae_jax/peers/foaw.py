@@ -8,9 +8,11 @@ positions ``y_k = (n(t_k) + 1/2)*R`` with uncertainty band ``d``:
   ``y_{k-n}`` stays within ``+-d`` of every sample in between (the paper's ``n = max{1, 2, ...}``:
   growth stops at the first window that fails); then ``v_k = (y_k - y_{k-n})/(n Ts)``;
 * acceleration: the same windowing on the velocity sequence, ``a_k = (v_k - v_{k-m})/(m Ts)``,
-  where each velocity sample carries its own band ``d_v = 2 d/(n_j Ts)``: the error bound of a
-  two-point slope whose end points are each within ``+-d`` (so a velocity taken over a long window
-  is trusted more).
+  with the velocity band ``d_v = 2 d/Ts``: the error bound of a one-period slope whose end
+  points are each within ``+-d``, the least accurate velocity the first stage can produce.  (A
+  band of ``2 d/(n_j Ts)`` per velocity sample, or a plain difference of ``v`` over its own
+  window ``n_k``, gave 1.3 to 3 times the RMS acceleration error at ``d = R/2`` on the default
+  random profiles.)
 
 Windows are at most ``n_max`` (static) and never reach before ``t_0``: the velocity window at
 ``t_k`` is at most ``k``, the acceleration window at most ``k - 1`` (the made-up ``v_0 = 0`` is not
@@ -23,8 +25,7 @@ them, so the gradient with respect to ``d`` is zero wherever it exists (everywhe
 isolated values at which a window changes); it is finite, never NaN.
 
 Kernel: a ``lax.scan`` whose carry holds the last ``n_max + 1`` positions (counts relative to
-``n(t_0)``, exact in float32), velocities and velocity bands (counts per period), and the sample
-index; every candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.
+``n(t_0)``, exact in float32) and velocities (counts per period), and the sample index; every candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.
 """
 from __future__ import annotations
 
@@ -112,8 +113,8 @@ def adaptive_window(hist, band, avail):
     ----------
     hist : array [n_max + 1]
         ``hist[j]`` is the sample ``j`` steps back (``hist[0]`` the newest).
-    band : array [n_max + 1] or scalar
-        Band of each sample (same units as ``hist``).
+    band : array
+        Band, same units as ``hist``: a scalar, or one per sample (shape ``[n_max + 1]``).
     avail : int array
         Longest window the history holds (older entries are ignored).
 
@@ -146,17 +147,16 @@ def _foaw(readings, params, spec, n_max):
     buf = jnp.zeros((n_max + 1,), dtype)
 
     def step(carry, y):
-        hy, hv, hb, k = carry
+        hy, hv, k = carry
         hy = _push(hy, y)
         nv = adaptive_window(hy, dc, jnp.minimum(k, n_max))
-        nv_ = jnp.maximum(nv, 1)
-        v = jnp.where(nv > 0, (y - hy[nv]) / nv_, 0.0)  # counts per period
-        hv, hb = _push(hv, v), _push(hb, 2 * dc / nv_)
-        na = adaptive_window(hv, hb, jnp.clip(k - 1, 0, n_max))
+        v = jnp.where(nv > 0, (y - hy[nv]) / jnp.maximum(nv, 1), 0.0)  # counts per period
+        hv = _push(hv, v)
+        na = adaptive_window(hv, 2 * dc, jnp.clip(k - 1, 0, n_max))  # d_v = 2d/Ts
         a = jnp.where(na > 0, (v - hv[na]) / jnp.maximum(na, 1), 0.0)  # counts per period^2
-        return (hy, hv, hb, k + 1), (a, v, nv, na)
+        return (hy, hv, k + 1), (a, v, nv, na)
 
-    init = (buf, buf, buf, jnp.zeros((), jnp.int32))
+    init = (buf, buf, jnp.zeros((), jnp.int32))
     _, (a, v, nv, na) = jax.lax.scan(step, init, counts - counts[0])
     R, Ts = spec.resolution, spec.Ts
     return FOAWResult(a * (R / Ts**2), v * (R / Ts), nv, na)

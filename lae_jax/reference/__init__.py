@@ -1,9 +1,11 @@
 """Plain-NumPy per-sample references: the slow, obvious oracles the JAX kernels are tested against.
 
 :mod:`lae_jax.reference.core` holds the encoder, M/T, ND, LAE, combined estimator and the closed
-loop; further modules hold the peer estimators.  Everything public is re-exported here, so
-``lae_jax.reference.closed_loop`` and friends keep working.
+loop, re-exported here (``lae_jax.reference.closed_loop`` ...).  The peer estimators' references
+are the submodules ``kalman``, ``pll``, ``levant``, ``foaw``, ``timestamp`` and ``lae_edge``, each
+with a function of the module's name (``lae_jax.reference.pll.pll``).
 """
+from . import kalman, lae_edge, pll  # noqa: F401
 from .core import *  # noqa: F401,F403
 from .core import __all__ as _core_all
 

@@ -4,8 +4,8 @@ Written from Janabi-Sharifi, Hayward and Chen (IEEE TCST 2000), not from
 :mod:`lae_jax.peers.foaw`: the obvious nested loops over windows and samples.  Positions ``y_k =
 (n(t_k) + 1/2)*R``.  At each ``k`` the window ``n`` grows from 1 while the line through ``y_k`` and
 ``y_{k-n}`` passes within ``d`` of every ``y_{k-i}``, ``0 < i < n`` (at most ``n_max``, never before
-``t_0``); ``v_k = (y_k - y_{k-n})/(n Ts)``.  The same on the velocities ``v_1, v_2, ...``, each
-with its band ``2 d/(n_j Ts)``, gives ``a_k = (v_k - v_{k-m})/(m Ts)``.  A sample passes when its
+``t_0``); ``v_k = (y_k - y_{k-n})/(n Ts)``.  The same on the velocities ``v_1, v_2, ...`` with the band
+``d_v = 2 d/Ts`` (the error bound of a one-period slope) gives ``a_k = (v_k - v_{k-m})/(m Ts)``.  A sample passes when its
 deviation is at most its band times ``1 + 1e-6`` (ties count as inside whatever the rounding).
 """
 from __future__ import annotations
@@ -57,12 +57,11 @@ def foaw(readings, d, spec, n_max=16):
     Ts = spec.Ts
     y = (np.asarray(readings.counts, dtype=np.float64) + 0.5) * spec.resolution
     K = y.shape[0]
-    v, band_v, a = np.zeros(K), np.zeros(K), np.zeros(K)
-    band_y = np.full(K, float(d))
+    v, a = np.zeros(K), np.zeros(K)
+    band_y, band_v = np.full(K, float(d)), np.full(K, 2.0 * d / Ts)
     for k in range(1, K):
         n = _window(y, band_y, k, min(k, n_max))
         v[k] = (y[k] - y[k - n]) / (n * Ts)
-        band_v[k] = 2.0 * d / (n * Ts)
         m = _window(v, band_v, k, min(k - 1, n_max))
         if m > 0:
             a[k] = (v[k] - v[k - m]) / (m * Ts)
