@@ -19,10 +19,12 @@ from .encoder import period_readings
 from .estimators import LAEState, lae_init, lae_step, select_lae
 from .mt import MTState, mt_init, mt_output, mt_update
 from .params import EncoderSpec, LAEGains, SwitchParams
+from .peers.lae_edge import interpolated_position
+from .peers.pll import pll_init, pll_step
 from .plant import PlantParams, PlantState, plant_init, plant_period
 from .validation import check_finite_array, check_nonnegative, check_positive
 
-ESTIMATORS = ("nd", "lae", "combined")
+ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll")
 #: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.
 PAPER_KP, PAPER_KI, PAPER_KA = 60.0, 2000.0, 25.0
 
@@ -54,13 +56,16 @@ class EstimatorGains(NamedTuple):
     Parameters
     ----------
     lae : LAEGains
-        LAE gains.
+        LAE gains (also those of the edge-interpolated LAE).
     switch : SwitchParams
         Thresholds of the combined estimator.
+    peer : PLLParams, optional
+        Parameters of a peer estimator feeding Ka (the PLL's bandwidth).
     """
 
     lae: LAEGains
     switch: SwitchParams = SwitchParams()
+    peer: object = None
 
 
 class LoopConfig(NamedTuple):
@@ -68,8 +73,10 @@ class LoopConfig(NamedTuple):
 
     Parameters
     ----------
-    estimator : {"nd", "lae", "combined"}
-        Which acceleration feeds the Ka term.
+    estimator : {"nd", "lae", "combined", "lae_edge", "pll"}
+        Which acceleration feeds the Ka term (``"lae_edge"``: the LAE on the edge-interpolated
+        position, :mod:`lae_jax.peers.lae_edge`; ``"pll"``: the third-order tracking loop,
+        :mod:`lae_jax.peers.pll`, with ``EstimatorGains.peer`` its parameters).
     stale_bound : bool
         M/T stale bound (on in the loop, so a stopped mover reads towards zero).
     computation_delay : bool
@@ -107,6 +114,10 @@ class LoopState(NamedTuple):
         Last command (for the computation delay).
     on_lae : bool array
         Last switching decision (for hysteresis).
+    boundary : array
+        Count boundary of the latest opening edge (for the edge-interpolated LAE).
+    peer : tuple
+        State of a peer estimator (the PLL's), empty otherwise.
     """
 
     plant: PlantState
@@ -115,6 +126,8 @@ class LoopState(NamedTuple):
     integral: object
     u_prev: object
     on_lae: object
+    boundary: object
+    peer: object
 
 
 class LoopResult(NamedTuple):
@@ -132,6 +145,8 @@ class LoopResult(NamedTuple):
         M/T publication instants.
     window_ticks, pulses : array [K]
         Length (ticks) and count difference of the latest published M/T window.
+    has_edge, edge_tick, edge_count : array [K]
+        The first latched edge of the period ``[t_k, t_k+1)`` (the encoder's readings row).
     a_nd, a_lae, a_e : array [K]
         ND, LAE and the acceleration used by the controller (m/s^2).
     use_lae : bool array [K]
@@ -152,6 +167,9 @@ class LoopResult(NamedTuple):
     published: object
     window_ticks: object
     pulses: object
+    has_edge: object
+    edge_tick: object
+    edge_count: object
     a_nd: object
     a_lae: object
     a_e: object
@@ -182,11 +200,19 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     # -- measurement at t_k
     count = qz.apply(config.quantizer, (state.plant.x + offset) / R)
     seen = mt_output(state.mt, spec, config.stale_bound)
-    lae_state, (acc, _, _) = lae_step(state.lae, count, est.lae, Ts)
+    lae_input = count
+    if config.estimator == "lae_edge":
+        lae_input = interpolated_position(count, seen, state.boundary, state.mt.age >= 0, spec)
+    lae_state, (acc, _, _) = lae_step(state.lae, lae_input, est.lae, Ts)
     a_lae = acc * R
     a_nd = seen.dv / Ts
     on_lae = select_lae(state.on_lae, seen.v, seen.dv, est.switch, config.hysteresis)
-    a_e = {"nd": a_nd, "lae": a_lae, "combined": jnp.where(on_lae, a_lae, a_nd)}[config.estimator]
+    peer_state = state.peer
+    if config.estimator == "pll":
+        peer_state, (acc_pll, _) = pll_step(state.peer, count, est.peer, Ts)
+        a_e = acc_pll * (R / Ts**2)
+    else:
+        a_e = {"nd": a_nd, "lae": a_lae, "lae_edge": a_lae, "combined": jnp.where(on_lae, a_lae, a_nd)}[config.estimator]
     # -- controller
     err = v_ref - seen.v
     u_raw = ctrl.Kp * err + ctrl.Ki * state.integral + ctrl.Ka * (a_ref - a_e)
@@ -199,13 +225,16 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     scale = spec.substep_period / R
     reading = period_readings((path.x + offset) / R, path.v * scale, spec, config.quantizer)
     mt_next = mt_update(state.mt, seen, reading, spec)
+    crossed = jnp.where(reading.edge_count > count, reading.edge_count, reading.edge_count + 1.0)
+    boundary = jnp.where(reading.has_edge, jax.lax.stop_gradient(crossed), state.boundary)
     out = LoopResult(
         x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
         window_ticks=seen.window_ticks, pulses=seen.pulses,
+        has_edge=reading.has_edge, edge_tick=reading.edge_tick, edge_count=reading.edge_count,
         a_nd=a_nd, a_lae=a_lae, a_e=a_e, use_lae=on_lae, u=u, u_applied=u_applied, saturated=saturated,
         integral=state.integral,
     )
-    return LoopState(plant_next, mt_next, lae_state, integral, u, on_lae), out
+    return LoopState(plant_next, mt_next, lae_state, integral, u, on_lae, boundary, peer_state), out
 
 
 def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None) -> LoopState:
@@ -231,7 +260,10 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     plant = plant_init(x0, dtype)
     count0 = qz.apply(config.quantizer, (plant.x + offset) / spec.resolution)
     zero = jnp.zeros_like(plant.x)
-    return LoopState(plant, mt_init(plant.x.dtype), lae_init(count0), zero, zero, jnp.ones((), bool))
+    # the edge-interpolated LAE starts in the middle of the first count, as its kernel does
+    lae0 = lae_init(count0 + 0.5) if config.estimator == "lae_edge" else lae_init(count0)
+    peer = pll_init(count0) if config.estimator == "pll" else ()
+    return LoopState(plant, mt_init(plant.x.dtype), lae0, zero, zero, jnp.ones((), bool), count0, peer)
 
 
 def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, controller: ControllerGains,
@@ -310,6 +342,8 @@ def closed_loop(
     """
     if config.estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {config.estimator!r}")
+    if config.estimator == "pll" and estimator.peer is None:
+        raise ValueError("estimator 'pll' in the loop needs EstimatorGains(peer=PLLParams(bw_hz))")
     if jnp.ndim(v_ref) != 1 or jnp.shape(v_ref) != jnp.shape(a_ref):
         raise ValueError(f"v_ref and a_ref must be 1-D of equal length, got {jnp.shape(v_ref)} and {jnp.shape(a_ref)}")
     check_finite_array("v_ref", v_ref)

@@ -241,3 +241,24 @@ def test_lugre_plant_sticks_at_reversal_in_the_loop(spec):
     stops = metrics.stop_regions(v, 0.04 * np.cos(w * np.asarray(t)), spec.Ts, spec.resolution, skip_s=0.0)
     # presliding lets the mover creep, but it still dwells well past the reference's own floor
     assert stops and stops[0].duration_s > 2 * stops[0].floor_s
+
+
+@pytest.mark.parametrize("name", ["lae_edge", "pll"])
+def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
+    """The loop's a_e equals the peer kernel run afterwards on the loop's own readings."""
+    from lae_jax.peers.lae_edge import lae_edge
+    from lae_jax.peers.pll import PLLParams, pll
+    from lae_jax.readings import EncoderReadings
+
+    t = 1.1 + jnp.arange(400) * spec.Ts
+    w = 2 * np.pi * 0.2
+    est = EstimatorGains(lae_gains(80.0, 0.9, spec.Ts), SwitchParams(), PLLParams(60.0))
+    r = closed_loop(0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t), paper_rig(), paper_controller(10.0), est, spec,
+                    config=LoopConfig(estimator=name))
+    assert np.isfinite(np.asarray(r.a_e)).all()
+    readings = EncoderReadings(r.counts, r.has_edge, r.edge_tick, r.edge_count)
+    if name == "pll":
+        want = pll(readings, PLLParams(60.0), spec).a
+    else:
+        want = lae_edge(readings, est.lae, spec).a
+    np.testing.assert_allclose(np.asarray(r.a_e), np.asarray(want), rtol=1e-9, atol=1e-9)

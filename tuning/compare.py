@@ -30,6 +30,8 @@ from .search import batched, cross_entropy, random_search
 from .space import PAPER
 
 LOOP_KA = 25.0
+#: Estimators the closed loop can run (:data:`lae_jax.loop.ESTIMATORS`).
+LOOP_ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll")
 SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
 SWEEP_SPEED = 0.02  # m/s amplitude of the sweep motions
 NOISE_SPEEDS = (0.002, 0.01, 0.05)  # m/s, constant-speed motions
@@ -166,11 +168,16 @@ def _loop(name, values, spec, draws) -> dict:
     A loop that saturates more than the tuning limit has no meaningful stop region (it never
     settles): its ``stop_region_ms`` is None and ``loop_stable`` False.
     """
-    if name not in ("nd", "lae", "combined"):
+    if name not in LOOP_ESTIMATORS:
         return {"stop_region_ms": None, "loop_ripple_v": None, "loop_saturation": None, "loop_stable": None}
+    peer = None
+    if name == "pll":
+        from lae_jax.peers.pll import PLLParams
+
+        peer, values = PLLParams(values["bw_hz"]), {}
     g = PAPER._replace(Ka=LOOP_KA, **values)
     ref = obj.calibration(spec)
-    res = obj.loop_batch(g, draws, ref.v, ref.a, spec, obj.LoopConfig(estimator=name))
+    res = obj.loop_batch(g, draws, ref.v, ref.a, spec, obj.LoopConfig(estimator=name), peer=peer)
     scores = obj.loop_scores(res, ref.v, spec)
     sat = float(np.percentile(scores["saturation_fraction"], 95))
     stable = sat <= obj.LIMITS["saturation_fraction"]

@@ -296,7 +296,8 @@ def draw_plants(key, n: int, spec: EncoderSpec, nominal: PlantParams | None = No
 
 
 @partial(jax.jit, static_argnames=("spec", "config", "mapping"))
-def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched"):
+def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched",
+               peer=None):
     """Closed loop over every plant draw for the given gains (vmapped, time-major ``[K, D]``).
 
     Parameters
@@ -313,13 +314,15 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
         Loop choices (estimator, surrogates).
     mapping : str
         LAE gain mapping.
+    peer : NamedTuple, optional
+        Parameters of a peer estimator in the loop (``config.estimator = "pll"``).
 
     Returns
     -------
     LoopResult
         Fields of shape [K, D].
     """
-    est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C))
+    est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C), peer)
     ctrl = paper_controller()._replace(Ka=gains.Ka)
     run = lambda plant, offset: closed_loop(v_ref, a_ref, plant, ctrl, est, spec, config=config, offset=offset)  # noqa: E731
     return jax.vmap(run, out_axes=1)(draws.plants, draws.offsets)

@@ -139,25 +139,63 @@ def pll_params(bw_hz, Ts) -> PLLParams:
     return params
 
 
+def pll_init(count0, dtype=None):
+    """Loop state before the first instant: ``x_hat`` in the middle of the first count.
+
+    Parameters
+    ----------
+    count0 : array
+        First count ``n(t_0)``.
+    dtype : dtype, optional
+        Floating dtype (default: that of ``count0``).
+
+    Returns
+    -------
+    tuple
+        ``(lead, V, A, last)``: ``x_hat - n(t_{k-1})`` in counts, velocity and acceleration in
+        counts per period (squared), and the last count.
+    """
+    count0 = jnp.asarray(count0, dtype)
+    zero = jnp.zeros((), count0.dtype)
+    return (zero + 0.5, zero, zero, count0)
+
+
+def pll_step(state, count, params: PLLParams, Ts: float):
+    """One update of the tracking loop at a sampling instant.
+
+    Parameters
+    ----------
+    state : tuple
+        From :func:`pll_init` or the previous step.
+    count : array
+        Count ``n(t_k)``.
+    params : PLLParams
+        Bandwidth.
+    Ts : float
+        Sampling period.
+
+    Returns
+    -------
+    tuple
+        ``(state, (acc, vel))`` in counts per period squared and counts per period.
+    """
+    lead, V, A, last = state  # lead = x_hat(t_k) - n(t_{k-1}), in counts
+    k1, k2, k3 = pll_gains(jnp.asarray(params.bw_hz, lead.dtype))
+    g1, g2, g3 = k1 * Ts, k2 * Ts**2, k3 * Ts**3  # gains in per-period units
+    d = count - last  # exact in float32 for whole counts
+    e = d + 0.5 - lead
+    acc = A + g2 * e
+    vel = V + g1 * e
+    # x_hat(t_{k+1}) - n(t_k) = (lead - d) + vel, and lead - d = 0.5 - e
+    return (0.5 - e + vel, V + acc, A + g3 * e, count), (acc, vel)
+
+
 @partial(jax.jit, static_argnames=("spec",))
 def _pll(readings, params, spec):
     counts = jnp.asarray(readings.counts)
-    dtype = counts.dtype
     Ts = spec.Ts
-    k1, k2, k3 = pll_gains(jnp.asarray(params.bw_hz, dtype))
-    g1, g2, g3 = k1 * Ts, k2 * Ts**2, k3 * Ts**3  # gains in per-period units
-
-    def step(carry, n):
-        lead, V, A, last = carry  # lead = x_hat(t_k) - n(t_{k-1}), in counts
-        d = n - last  # exact in float32 for whole counts
-        e = d + 0.5 - lead
-        acc = A + g2 * e
-        vel = V + g1 * e
-        # x_hat(t_{k+1}) - n(t_k) = (lead - d) + vel, and lead - d = 0.5 - e
-        return (0.5 - e + vel, V + acc, A + g3 * e, n), (acc, vel)
-
-    zero = jnp.zeros((), dtype)
-    _, (acc, vel) = jax.lax.scan(step, (jnp.asarray(0.5, dtype), zero, zero, counts[0]), counts)
+    step = lambda state, n: pll_step(state, n, params, Ts)  # noqa: E731
+    _, (acc, vel) = jax.lax.scan(step, pll_init(counts[0]), counts)
     R = spec.resolution
     return PeerResult(a=acc * (R / Ts**2), v=vel * (R / Ts))
 

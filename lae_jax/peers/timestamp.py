@@ -17,14 +17,21 @@ uses the edges of periods ``< k`` only (causal).  Its position is the count boun
 
 Outputs are 0 until the window is full, i.e. until ``(n_edges - 1)*skip + 1`` edges have been
 latched, and wherever the window holds fewer than ``order + 1`` distinct time stamps (several
-edges latched in one tick; the fit is then not determined).
+edges latched in one tick; the fit is then not determined) or its design matrix is numerically
+rank deficient.
+
+The polynomial is extrapolated from the latest edge to ``t_k``: when no edge comes for long (a
+stopped mover) the window stays where it was and the extrapolation runs on, so ``v`` (and ``a``
+for order 3) drift with the time since the latest edge.  This is the method as published, kept
+as such; compare it with the other peers where the mover rests.
 
 Input: :func:`edge_stream` lists every latched edge per sampling period (the
 :class:`~lae_jax.readings.EncoderReadings` of :func:`lae_jax.encoder.read_encoder` keep only the
 first one).  Kernel: :func:`timestamp`, a ``lax.scan`` whose carry is the window of the latest
 edges, with times in ticks relative to the current instant and positions in counts relative to
 the latest edge, so float32 keeps every digit of both; the small least-squares problem is solved
-by normal equations on time centred and scaled by the window's half span.
+by a QR factorisation (modified Gram-Schmidt) on time centred on the window's mean and scaled by
+its half span.
 """
 from __future__ import annotations
 
@@ -272,6 +279,39 @@ def timestamp_init(params: TimestampParams, dtype=None) -> TimestampState:
                           jnp.zeros((), jnp.int32))
 
 
+def _least_squares(cols, y):
+    """Least-squares coefficients of ``y`` on the columns ``cols`` (a short list of [n] arrays).
+
+    Modified Gram-Schmidt QR, each column orthogonalised twice ("twice is enough"), then back
+    substitution: the conditioning is that of the design matrix, not its square as with normal
+    equations, which keeps float32 finite on windows whose edges bunch up (an edge after a dwell).
+    Returns the coefficients and whether the matrix had full numerical rank.
+    """
+    dtype = y.dtype
+    eps = jnp.finfo(dtype).eps
+    qs, r = [], {}
+    full = jnp.ones((), bool)
+    for m, col in enumerate(cols):
+        w = col
+        for _ in range(2):
+            for i, q in enumerate(qs):
+                c = jnp.dot(q, w)
+                r[i, m] = r.get((i, m), 0.0) + c
+                w = w - c * q
+        norm = jnp.sqrt(jnp.dot(w, w))
+        good = norm > 16 * eps * jnp.sqrt(jnp.dot(col, col))
+        full = full & good
+        norm = jnp.where(good, norm, jnp.ones((), dtype))
+        r[m, m] = norm
+        qs.append(w / norm)
+    z = [jnp.dot(q, y) for q in qs]
+    beta = [None] * len(cols)
+    for m in reversed(range(len(cols))):
+        acc = z[m] - sum(r[m, j] * beta[j] for j in range(m + 1, len(cols)))
+        beta[m] = acc / r[m, m]
+    return beta, full
+
+
 def timestamp_output(state: TimestampState, params: TimestampParams):
     """Least-squares fit through the window, extrapolated to the current instant.
 
@@ -296,14 +336,12 @@ def timestamp_output(state: TimestampState, params: TimestampParams):
     distinct = 1 + jnp.sum(age[1:] != age[:-1])
     ok = (state.seen >= B) & (distinct >= order + 1)
     lo, hi = tau[0], tau[-1]
-    mid = 0.5 * (lo + hi)
+    mid = jnp.mean(tau)
     half = 0.5 * (hi - lo)
     half = jnp.where(ok & (half > 0), half, jnp.ones((), dtype))
-    u = (tau - mid) / half
-    V = jnp.stack([u**m for m in range(order + 1)], axis=1)  # [n, order + 1]
-    G = jnp.where(ok, V.T @ V, jnp.eye(order + 1, dtype=dtype))
-    rhs = jnp.where(ok, V.T @ y, jnp.zeros(order + 1, dtype))
-    beta = jnp.linalg.solve(G, rhs)
+    u = (tau - mid) / half  # in [-2, 2]
+    beta, full_rank = _least_squares([u**m for m in range(order + 1)], y)
+    ok = ok & full_rank
     u0 = -mid / half  # the instant, tau = 0
     # p'(u0) and p''(u0) of p(u) = sum_m beta_m u^m (a static sum over the few coefficients)
     d1 = sum(m * beta[m] * u0 ** (m - 1) for m in range(1, order + 1))
