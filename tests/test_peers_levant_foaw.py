@@ -17,15 +17,16 @@ jax.config.update("jax_enable_x64", True)
 
 SPEC = encoder_spec()
 R, TS = SPEC.resolution, SPEC.Ts
+K = 400  # one record length for every random profile: read_encoder compiles once
 
 
-def _random(seed, K, spec=SPEC):
-    m = profiles.random_profile(jax.random.PRNGKey(seed), substep_times(K, spec))
+def _random(seed, n_periods=K, spec=SPEC):
+    m = profiles.random_profile(jax.random.PRNGKey(seed), substep_times(n_periods, spec))
     return m, read_encoder(m.x, m.v, spec)
 
 
-def _sine(K, spec=SPEC, freq_hz=5.0, amplitude=0.04):
-    m = profiles.sine(substep_times(K, spec), amplitude=amplitude, freq_hz=freq_hz)
+def _sine(n_periods, spec=SPEC, freq_hz=5.0, amplitude=0.04):
+    m = profiles.sine(substep_times(n_periods, spec), amplitude=amplitude, freq_hz=freq_hz)
     return m, read_encoder(m.x, m.v, spec)
 
 
@@ -45,7 +46,7 @@ def _float32(rd):
 # it; there two correct float64 implementations drift apart by up to 1e-3 of the peak.
 @pytest.mark.parametrize("seed, L, n_sub", [(0, 3000.0, 1), (1, 1e4, 1), (2, 30.0, 1), (3, 30.0, 3)])
 def test_levant_matches_reference(seed, L, n_sub):
-    _, rd = _random(seed, 500)
+    _, rd = _random(seed)
     got = pl.levant(rd, pl.levant_params(L), SPEC, n_sub=n_sub)
     a, v = ref_levant.levant(rd, L, SPEC, n_sub=n_sub)
     assert isinstance(got, PeerResult)
@@ -54,7 +55,7 @@ def test_levant_matches_reference(seed, L, n_sub):
 
 
 def test_levant_float32():
-    m, rd = _random(0, 800)
+    m, rd = _random(0)
     a_true = _at_samples(m.a)
     for L, bound in ((3000.0, 2e-5), (300.0, None)):
         r64 = pl.levant(rd, pl.levant_params(L), SPEC)
@@ -72,7 +73,7 @@ def test_levant_float32():
 
 
 def test_levant_jit_does_not_recompile_and_vmaps():
-    _, rd = _random(4, 200)
+    _, rd = _random(4)
     traces = []
 
     def run(readings, L):
@@ -89,7 +90,7 @@ def test_levant_jit_does_not_recompile_and_vmaps():
 
 @pytest.mark.parametrize("seed, L", [(0, 3000.0), (1, 30.0)])
 def test_levant_gradient_matches_finite_differences(seed, L):
-    m, rd = _random(seed, 400)
+    m, rd = _random(seed)
     a_true = jnp.asarray(_at_samples(m.a))
 
     def loss(L):
@@ -107,7 +108,7 @@ def test_levant_gradient_matches_finite_differences(seed, L):
 def test_levant_stays_bounded_on_the_paper_sine(L):
     """Implicit Euler at Ts = 400 us: no divergence and no numerical chattering at any L."""
     V = 0.04
-    m, rd = _sine(1000)
+    m, rd = _sine(500)
     out = pl.levant(rd, pl.levant_params(L), SPEC)
     a, v = np.asarray(out.a), np.asarray(out.v)
     assert np.isfinite(a).all() and np.isfinite(v).all()
@@ -123,7 +124,7 @@ def test_levant_stays_bounded_on_the_paper_sine(L):
 def test_levant_converges_without_quantisation(L):
     """With 1e-12 m counts and L above the jerk bound, only the sliding lag of Ts remains."""
     fine = encoder_spec(resolution=1e-12)
-    m, rd = _sine(1000, fine)
+    m, rd = _sine(500, fine)
     out = pl.levant(rd, pl.levant_params(L), fine)
     a_true, v_true = _at_samples(m.a, fine), _at_samples(m.v, fine)
     jerk = 0.04 * (2 * np.pi * 5.0) ** 2  # 39.5 m/s^3, peak of the 5 Hz sine
@@ -134,7 +135,7 @@ def test_levant_converges_without_quantisation(L):
 
 
 def test_levant_rejects_bad_input():
-    _, rd = _random(5, 50)
+    _, rd = _random(5)
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="L must be"):
             pl.levant_params(bad)
@@ -161,7 +162,7 @@ def test_levant_cubic_root_is_exact_with_implicit_gradient():
 
 @pytest.mark.parametrize("seed, d, n_max", [(0, R / 2, 16), (1, R, 16), (2, 0.8 * R, 3), (3, R, 1)])
 def test_foaw_matches_reference(seed, d, n_max):
-    _, rd = _random(seed, 600)
+    _, rd = _random(seed)
     got = pf.foaw(rd, pf.foaw_params(d), SPEC, n_max=n_max)
     a, v = ref_foaw.foaw(rd, d, SPEC, n_max=n_max)
     assert isinstance(got, PeerResult)
@@ -170,7 +171,7 @@ def test_foaw_matches_reference(seed, d, n_max):
 
 
 def test_foaw_float32_same_windows():
-    _, rd = _random(0, 800)
+    _, rd = _random(0)
     for d in (R / 2, R):
         r64 = pf.foaw_windows(rd, pf.foaw_params(d), SPEC)
         r32 = pf.foaw_windows(_float32(rd), pf.FOAWParams(jnp.float32(d)), SPEC)
@@ -179,14 +180,14 @@ def test_foaw_float32_same_windows():
         # whole-count differences make the position test exact: the same windows
         np.testing.assert_array_equal(np.asarray(r32.n_v), np.asarray(r64.n_v))
         np.testing.assert_array_equal(np.asarray(r32.n_a), np.asarray(r64.n_a))
-        # measured 5e-8 (v) and 2e-7 (a) of the peak
+        # measured about 5e-8 of the peak for both (K = 400)
         a64, v64 = np.asarray(r64.a), np.asarray(r64.v)
         assert np.abs(np.asarray(r32.a, np.float64) - a64).max() < 1e-5 * np.abs(a64).max()
         assert np.abs(np.asarray(r32.v, np.float64) - v64).max() < 1e-6 * np.abs(v64).max()
 
 
 def test_foaw_jit_does_not_recompile_and_vmaps():
-    _, rd = _random(4, 200)
+    _, rd = _random(4)
     traces = []
 
     def run(readings, d):
@@ -203,7 +204,7 @@ def test_foaw_jit_does_not_recompile_and_vmaps():
 
 def test_foaw_gradient_is_zero_where_the_windows_hold():
     """d acts only through the windows (piecewise constant): gradient 0, finite, = central FD."""
-    m, rd = _random(0, 400)
+    m, rd = _random(0)
     a_true = jnp.asarray(_at_samples(m.a))
 
     def loss(d):
@@ -220,7 +221,7 @@ def test_foaw_gradient_is_zero_where_the_windows_hold():
 
 
 def test_foaw_long_windows_at_low_speed_short_where_velocity_changes_fast():
-    K, n_max = 400, 16
+    n_max = 16
     t = substep_times(K, SPEC)
     # 0.4 count per period: the end points carry the only error, at most R/(n*Ts)
     slow = read_encoder(0.2e-6 + 5e-4 * t, jnp.full_like(t, 5e-4), SPEC)
@@ -238,7 +239,8 @@ def test_foaw_long_windows_at_low_speed_short_where_velocity_changes_fast():
 
 
 def test_foaw_rejects_bad_input():
-    _, rd = _random(5, 20)
+    _, rd = _random(5)
+    rd = jax.tree_util.tree_map(lambda z: z[:20], rd)  # a record of 20 samples
     for bad in (0.0, -R, float("nan")):
         with pytest.raises(ValueError, match="d must be"):
             pf.foaw_params(bad)

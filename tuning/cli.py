@@ -110,12 +110,20 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _floats(flag, text):
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+
+
 def _cmd_compare(args) -> int:
     from .compare import compare, markdown_table
 
     rows = compare(args.out, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration, budget=args.budget,
                    grad_steps=args.grad_steps, eval_profiles=args.eval_profiles, n_plants=args.plants,
-                   names=args.estimators.split(",") if args.estimators else None, progress=not args.quiet)
+                   names=args.estimators.split(",") if args.estimators else None, ka_grid=_floats("--ka-grid", args.ka_grid),
+                   progress=not args.quiet)
     print(markdown_table(rows))
     print(f"wrote compare.json, compare.md and plots to {args.out}")
     return 0
@@ -191,6 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grad-steps", type=int, default=60, help="gradient steps for differentiable estimators (default: 60)")
     p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
     p.add_argument("--plants", type=int, default=8, help="plant draws for the stop region (default: 8)")
+    p.add_argument("--ka-grid", default="0,5,10,15,20,25,30,40", help="Ka values tried in the loop (default: 0,5,...,40)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")

@@ -5,8 +5,9 @@ cross-entropy method with ``budget`` evaluations each, then gradient steps where
 differentiable), then evaluated with the hard quantiser on the same held-out profiles: RMS error
 overall and by region, largest error, effective delay (the best constant shift), cost per
 sample, frequency response of ``a_e/a`` from sine sweeps, the noise on constant-speed motion
-(quantisation only), and, for estimators the loop can run, the stop region when the estimator
-feeds the Ka term of the paper-like rig (Ka = 25).
+(quantisation only), and, for estimators the loop can run, the shortest stop region the
+estimator achieves feeding the Ka term of the paper-like rig, over a grid of Ka within the
+ripple and saturation limits.
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from .gradient import gradient_tune
 from .search import batched, cross_entropy, random_search
 from .space import PAPER
 
-LOOP_KA = 25.0
+LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
 #: Estimators the closed loop can run (:data:`lae_jax.loop.ESTIMATORS`).
 LOOP_ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll")
 SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
@@ -162,32 +163,39 @@ def _ns_per_sample(entry, values, data, spec, repeats=3):
     return 1e9 * (time.perf_counter() - start) / repeats / data.a_true.size
 
 
-def _loop(name, values, spec, draws) -> dict:
-    """Stop region, ripple and saturation (p95 over draws) with the estimator feeding Ka = 25.
+def _loop(name, values, spec, draws, ka_grid=None) -> dict:
+    """Shortest p95 stop region when the estimator feeds Ka, over a grid of Ka within the limits.
 
-    A loop that saturates more than the tuning limit has no meaningful stop region (it never
-    settles): its ``stop_region_ms`` is None and ``loop_stable`` False.
+    Each Ka of :data:`LOOP_KA_GRID` is run over the plant draws; a Ka counts when the loop keeps
+    the ripple and saturation limits of :data:`tuning.objectives.LIMITS` (an estimator whose
+    noise or lag destabilises the loop fails them).  Ka = 0 (PI alone) always qualifies.
     """
     if name not in LOOP_ESTIMATORS:
-        return {"stop_region_ms": None, "loop_ripple_v": None, "loop_saturation": None, "loop_stable": None}
+        return {"stop_region_ms": None, "loop_Ka": None, "loop_ripple_v": None, "loop_saturation": None}
     peer = None
     if name == "pll":
         from lae_jax.peers.pll import PLLParams
 
         peer, values = PLLParams(values["bw_hz"]), {}
-    g = PAPER._replace(Ka=LOOP_KA, **values)
     ref = obj.calibration(spec)
-    res = obj.loop_batch(g, draws, ref.v, ref.a, spec, obj.LoopConfig(estimator=name), peer=peer)
-    scores = obj.loop_scores(res, ref.v, spec)
-    sat = float(np.percentile(scores["saturation_fraction"], 95))
-    stable = sat <= obj.LIMITS["saturation_fraction"]
-    return {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)) if stable else None,
-            "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)), "loop_saturation": sat,
-            "loop_stable": stable}
+    best = None
+    for ka in ka_grid or LOOP_KA_GRID:
+        g = PAPER._replace(Ka=ka, **values)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, obj.LoopConfig(estimator=name), peer=peer)
+        scores = obj.loop_scores(res, ref.v, spec)
+        row = {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)), "loop_Ka": float(ka),
+               "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)),
+               "loop_saturation": float(np.percentile(scores["saturation_fraction"], 95))}
+        ok = (row["loop_ripple_v"] <= obj.LIMITS["ripple_rms_v"]
+              and row["loop_saturation"] <= obj.LIMITS["saturation_fraction"])
+        if ok and (best is None or row["stop_region_ms"] < best["stop_region_ms"]):
+            best = row
+    return best
 
 
 def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0, budget: int = 512,
-            grad_steps: int = 60, eval_profiles: int = 64, n_plants: int = 8, names=None, progress: bool = True) -> list:
+            grad_steps: int = 60, eval_profiles: int = 64, n_plants: int = 8, names=None, ka_grid=None,
+            progress: bool = True) -> list:
     """Tune every estimator the same way and compare them on the same held-out work.
 
     Parameters
@@ -206,6 +214,8 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
         Plant draws for the stop region.
     names : sequence of str, optional
         Estimators to compare (default: all registered).
+    ka_grid : sequence of float, optional
+        Ka values tried in the loop (default :data:`LOOP_KA_GRID`).
     progress : bool
         Show a progress bar.
 
@@ -249,7 +259,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             "max_error": float(jnp.max(err.max_error)),
             "delay_s": _delay(a, held, spec),
             "ns_per_sample": _ns_per_sample(entry, tuned["values"], held, spec),
-            **_loop(entry.name, tuned["values"], spec, draws),
+            **_loop(entry.name, tuned["values"], spec, draws, ka_grid),
             "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps, spec, None)[ramps.keep] ** 2))),
             "params": tuned["values"],
             "training_objective": tuned["objective"],
@@ -280,15 +290,10 @@ def markdown_table(rows) -> str:
     str
     """
     head = ("| estimator | RMS all | RMS low vel. | RMS low acc. | max error | delay (ms) | ns/sample | "
-            "noise at constant speed | stop region p95 (ms, Ka = 25) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+            "noise at constant speed | stop region p95 (ms, best Ka within limits) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     lines = []
     for r in rows:
-        if r["loop_stable"] is None:
-            stop = "not run in the loop"
-        elif not r["loop_stable"]:
-            stop = f"saturates ({100 * r['loop_saturation']:.0f} % of the time)"
-        else:
-            stop = f"{r['stop_region_ms']:.1f}"
+        stop = "-" if r["stop_region_ms"] is None else f"{r['stop_region_ms']:.1f} (Ka = {r['loop_Ka']:g})"
         lines.append(
             f"| {r['estimator']} | {r['rms_all']:.4f} | {r['rms_low_velocity']:.4f} | {r['rms_low_acceleration']:.4f} | "
             f"{r['max_error']:.3f} | {1e3 * r['delay_s']:.1f} | {r['ns_per_sample']:.0f} | "

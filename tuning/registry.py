@@ -188,10 +188,13 @@ def _register_peers():
     _peer("pll", ("bw_hz",), {"bw_hz": (2.0, 700.0, True)}, {"bw_hz": 50.0},
           lambda v, r, s: pll.pll(r, pll.PLLParams(v[0]), s), True,
           "third-order tracking loop (type-2 encoder PLL plus one integrator)")
+    # Levant's gradient in L is exact but only local (it grows geometrically while the filter is
+    # out of its sliding set), so it is tuned by the batched searches alone
     _peer("levant", ("L",), {"L": (1.0, 1e5, True)}, {"L": 1e3},
-          lambda v, r, s: levant.levant(r, levant.LevantParams(v[0]), s), True,
+          lambda v, r, s: levant.levant(r, levant.LevantParams(v[0]), s), False,
           "Levant's robust exact differentiator, second order")
-    _peer("foaw", ("d",), {"d": (2.5e-8, 2.5e-6, True)}, {"d": 2.5e-7},
+    # the band must be about R: the line through two samples may miss a third by R on a straight motion
+    _peer("foaw", ("d",), {"d": (1.25e-7, 2e-6, True)}, {"d": 5e-7},
           lambda v, r, s: foaw.foaw(r, foaw.FOAWParams(v[0]), s), False,
           "first-order adaptive windowing, then a difference (Janabi-Sharifi et al. 2000)")
     _peer("lae_edge", ("wb_hz", "zeta"), {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False)},

@@ -11,7 +11,7 @@ positions ``y_k = (n(t_k) + 1/2)*R`` with uncertainty band ``d``:
   with the velocity band ``d_v = 2 d/Ts``: the error bound of a one-period slope whose end
   points are each within ``+-d``, the least accurate velocity the first stage can produce.  (A
   band of ``2 d/(n_j Ts)`` per velocity sample, or a plain difference of ``v`` over its own
-  window ``n_k``, gave 1.3 to 3 times the RMS acceleration error at ``d = R/2`` on the default
+  window ``n_k``, gave 1.3 to 3.6 times the RMS acceleration error at ``d = R/2`` on the default
   random profiles.)
 
 Windows are at most ``n_max`` (static) and never reach before ``t_0``: the velocity window at
@@ -24,8 +24,16 @@ The windows are piecewise constant in ``d`` and the estimates depend on ``d`` on
 them, so the gradient with respect to ``d`` is zero wherever it exists (everywhere except the
 isolated values at which a window changes); it is finite, never NaN.
 
+Choice of ``d``: with the mid-cell quantiser each ``y`` is within ``R/2`` of the truth, so the
+line through two samples can miss a third by up to ``R`` on an exactly straight motion.  ``d = R``
+accepts every straight stretch (on a 0.4 count-per-period ramp every window is ``n_max``, with a
+velocity error below ``R/(n_max Ts)``); ``d = R/2``, the quantiser's own bound, rejects about
+half of them and gives short windows and count-sized velocity spikes even at low speed.  The
+windows shrink where the velocity changes fast (1 or 2 periods at 10 m/s^2), whatever the speed.
+
 Kernel: a ``lax.scan`` whose carry holds the last ``n_max + 1`` positions (counts relative to
-``n(t_0)``, exact in float32) and velocities (counts per period), and the sample index; every candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.
+``n(t_0)``, exact in float32) and velocities (counts per period), and the sample index; every
+candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.
 """
 from __future__ import annotations
 
@@ -51,7 +59,8 @@ class FOAWParams(NamedTuple):
     Parameters
     ----------
     d : array
-        Position band in metres, > 0 (half a count, ``R/2``, is the quantisation band).
+        Position band in metres, > 0 (``R`` covers what quantisation alone does to the end-fit
+        test, ``R/2`` is the quantiser's bound; see the module docstring).
     """
 
     d: object
@@ -95,7 +104,9 @@ def foaw_params(d) -> FOAWParams:
     Parameters
     ----------
     d : array_like
-        Position band in metres, > 0; ``spec.resolution/2`` is the usual choice.
+        Position band in metres, > 0: ``spec.resolution`` accepts every straight stretch of
+        quantised positions, ``spec.resolution/2`` (the quantiser's bound) about half of them
+        (see the module docstring).
 
     Returns
     -------

@@ -33,16 +33,32 @@ so ``s = clip(w/(1.1 Lam), -1, 1)`` and ``rho`` is the root of a cubic increasin
 gradient is the implicit-function one).  Every fractional power disappears (``h k1 |e+|^(1/3) =
 1.5*sqrt(3) Lam rho / h``, ...), so no derivative is infinite at ``e+ = 0``.
 
-Why implicit: explicit Euler at Ts = 400 us chatters with an amplitude ``~ L Ts`` in ``z2`` and
-has to be run far below Ts for large ``L``; the implicit step is the unique solution of a
-monotone inclusion, stable for every ``L > 0`` and ``h > 0`` and free of numerical chattering (it
-sits exactly in the sliding set whenever it can; Acary & Brogliato, "Implicit Euler numerical
-scheme and chattering-free implementation of sliding mode systems", Syst. Control Lett. 2010;
-Carvajal-Rubio et al., "Implicit and explicit discrete-time realizations of homogeneous
-differentiators", Int. J. Robust Nonlinear Control 2021).  In the sliding set it reduces to
-backward differences: ``z1 = (x_k - x_{k-1})/h``, ``z2 = (z1_k - z1_{k-1})/h``, whose lag is
-``h/2`` and ``h`` (``a`` lags the truth by ``~ jerk*h``).  Tested: bounded at Ts = 400 us for
-``L`` from 1 to 1e6 m/s^3 on the paper's 5 Hz sine (``tests/test_peers_levant_foaw.py``).
+Why implicit: explicit Euler at Ts = 400 us does not diverge on the paper's sine but chatters
+numerically, ``z2`` jumping by ``~ 1.1 L Ts`` every step even on exact data (1e-12 m counts, 5 Hz
+sine: RMS acceleration error 0.35 m/s^2 at L = 1e3 m/s^3, 3.5 at 1e4); the implicit step is the
+unique solution of a monotone inclusion, stable for every ``L > 0`` and ``h > 0``, and sits exactly
+in the sliding set whenever it can (same data: error at most 0.016 m/s^2 at L = 1e2 and 1e3;
+Acary & Brogliato, "Implicit Euler numerical scheme and chattering-free implementation of
+sliding mode systems", Syst. Control Lett. 2010; Carvajal-Rubio et al., "Implicit and explicit
+discrete-time realizations of homogeneous differentiators", Int. J. Robust Nonlinear Control
+2021).  In the sliding set it reduces to backward differences, ``z1 = (x_k - x_{k-1})/h`` and
+``z2 = (z1_k - z1_{k-1})/h``, which lag by ``h/2`` and ``h`` (``a`` is off by ``~ jerk*h``).
+Tested: bounded at Ts = 400 us for ``L`` from 1 to 1e6 m/s^3 on the paper's 5 Hz sine
+(``tests/test_peers_levant_foaw.py``).
+
+What quantisation does: the sliding set is ``|w| <= 1.1 L h^3`` (6e-9 m at L = 100 m/s^3 and
+Ts = 400 us), far inside one count (5e-7 m), so on the paper's encoder the differentiator spends
+most steps outside it, with ``z2`` moving by ``1.1 L h`` per step: the method's own response to
+the quantisation noise, not a numerical artefact.  Over long stretches outside the sliding set
+the sensitivity of the output to ``L`` (and to rounding) grows geometrically, each sliding step
+feeding the accumulated velocity sensitivity back into ``z2``, until a run of sliding steps
+resets it.  On the default random profiles at L ~ 100-300 m/s^3, ``d a/d L`` reaches 1e4 to 1e8
+within 500 samples: the gradient is exact but only locally meaningful there, and float32 and
+float64 runs drift apart (with the same accuracy against the truth).  At L >= 1e3 or L ~ 30 it
+stays tame.  ``n_sub > 1`` integrates the differentiator on the piecewise-linear interpolation of
+the measurement; with large ``L`` it follows that interpolation's kinks (at L = 1e5 the
+acceleration at the sampling instants is then ~0), so keep ``n_sub = 1`` unless
+``L (Ts/n_sub)^3`` stays well below ``R``.
 
 The kernel runs in scaled units so float32 keeps its digits: the tracking error ``e`` in counts
 (the state ``z0`` itself is never formed: counts enter as exact whole-count differences),

@@ -184,16 +184,14 @@ def edge_stream(x, v, spec: EncoderSpec, *, offset=0.0, max_per_period: int = 64
         raise ValueError(f"max_per_period must be an integer >= 1, got {max_per_period!r}")
     check_finite_array("x", x)
     check_finite_array("v", v)
-    stream, sub_max = _edge_stream(x, v, offset, spec, int(max_per_period))
-    if is_concrete(stream.n_edges):
-        worst = max(int(jnp.max(stream.n_edges)), int(sub_max))
-        if worst > max_per_period:
-            k = int(jnp.argmax(stream.n_edges))
-            raise ValueError(
-                f"max_per_period must be at least the most edges in one sampling period: "
-                f"period {k} holds {worst} edges but max_per_period = {max_per_period}; "
-                f"raise max_per_period"
-            )
+    stream, most = _edge_stream(x, v, offset, spec, int(max_per_period))
+    if is_concrete(most) and int(jnp.max(most)) > max_per_period:
+        k = int(jnp.argmax(most))
+        raise ValueError(
+            f"max_per_period must be at least the most edges in one sampling period: "
+            f"period {k} holds {int(most[k])} edges but max_per_period = {max_per_period}; "
+            f"raise max_per_period"
+        )
     return stream
 
 
@@ -232,7 +230,10 @@ def _edge_stream(x, v, offset, spec, P):
     bnd = zeros.at[row, col].set(boundary.astype(dtype), mode="drop")
     slot_valid = jnp.arange(P)[None, :] < per[:, None]
     stream = EdgeStream(tick=tick, boundary=bnd, valid=slot_valid, n_edges=per)
-    return stream, jnp.max(edges.n_edges)
+    # Edges per period for the size check: those latched in it, or (when a sub-step overflowed
+    # its slots) those found in its sub-steps, whichever is more.
+    found = edges.n_edges.reshape(K, S).sum(axis=1)
+    return stream, jnp.maximum(per, found)
 
 
 # --- kernel -----------------------------------------------------------------------------------

@@ -50,7 +50,7 @@ def timestamp(x, v, spec, n_edges=8, order=2, skip=1, offset=0.0):
     """
     x = np.asarray(x, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
-    R, c, Ts = spec.resolution, spec.clock_period, spec.Ts
+    R, c = spec.resolution, spec.clock_period
     N, S = spec.ticks_per_period, spec.substeps
     K = (x.size - 1) // S
     times, after = find_edges(x, v, spec, offset=offset)
