@@ -72,6 +72,17 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
     dict
         ``values`` (tunables by name), ``objective``, ``start_objective`` and the evaluations.
     """
+    if entry.choices:  # discrete settings: try each, within the budget
+        scored = []
+        for choice in entry.choices[:budget]:
+            a = entry.estimate(choice, data, spec, None)
+            rms_all, rms_lv, rms_la = obj.pooled_errors(a, data)
+            scored.append((float(rms_all + rms_lv + rms_la), choice))
+            if progress is not None:
+                progress.update(1)
+        start = next((v for v, c in scored if c == entry.start), None)
+        value, choice = min(scored, key=lambda vc: vc[0])
+        return {"values": dict(choice), "objective": value, "start_objective": start, "evaluations": len(scored)}
     if not entry.params:
         value = float(_objective(entry, data, spec)(jnp.zeros(0)))
         return {"values": {}, "objective": value, "start_objective": value, "evaluations": 1}
@@ -154,12 +165,16 @@ def _delay(a, data, spec, max_shift=40):
 
 
 def _ns_per_sample(entry, values, data, spec, repeats=3):
-    fn = jax.jit(lambda vals: entry.estimate(vals, data, spec, None))
-    vals = jnp.asarray([values[n] for n in entry.params])
-    jax.block_until_ready(fn(vals))
+    if entry.choices:  # static settings: the estimate is already compiled per setting
+        fn = lambda: entry.estimate(values, data, spec, None)  # noqa: E731
+    else:
+        vals = jnp.asarray([values[n] for n in entry.params])
+        jitted = jax.jit(lambda v: entry.estimate(v, data, spec, None))
+        fn = lambda: jitted(vals)  # noqa: E731
+    jax.block_until_ready(fn())
     start = time.perf_counter()
     for _ in range(repeats):
-        jax.block_until_ready(fn(vals))
+        jax.block_until_ready(fn())
     return 1e9 * (time.perf_counter() - start) / repeats / data.a_true.size
 
 
@@ -247,7 +262,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
         else:
             label, tuned = entry.name, tune_entry(entry, train, spec, seed, budget, grad_steps)
-        vals = jnp.asarray([tuned["values"][n] for n in entry.params])
+        vals = tuned["values"] if entry.choices else jnp.asarray([tuned["values"][n] for n in entry.params])
         a = entry.estimate(vals, held, spec, None)
         rms_all, rms_lv, rms_la = (float(x) for x in obj.pooled_errors(a, held))
         err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)

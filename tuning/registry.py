@@ -36,6 +36,9 @@ class Entry(NamedTuple):
         Whether ``estimate`` is differentiable in the tunables (through a temperature).
     description : str
         One line for tables.
+    choices : tuple of dict
+        For estimators whose settings are discrete (static sizes): the settings tried; then
+        ``params`` is empty and ``estimate`` takes one of these dictionaries as ``values``.
     """
 
     name: str
@@ -45,6 +48,7 @@ class Entry(NamedTuple):
     estimate: Callable
     smooth: bool
     description: str
+    choices: tuple = ()
 
 
 def _lae_like(estimator):
@@ -203,4 +207,41 @@ def _register_peers():
           "LAE on the edge-interpolated position (new: time stamps + LAE)")
 
 
+_STREAMS: dict = {}
+#: Edges per period the time-stamping stream holds: 0.1 m/s is 80 edges per Ts on the paper's encoder.
+STREAM_SLOTS = 128
+
+
+def _stream(data, spec):
+    """The time-stamping edge stream of a batch, computed once per batch (it does not depend on gains)."""
+    from lae_jax.peers.timestamp import _edge_stream
+
+    key = (id(data), spec)
+    if key not in _STREAMS:
+        one = lambda x, v, off: _edge_stream(x, v, off, spec, STREAM_SLOTS)  # noqa: E731
+        _STREAMS.clear()  # hold one batch at a time
+        stream, most = jax.vmap(one, in_axes=(1, 1, 0), out_axes=1)(data.path_x, data.path_v, data.offsets)
+        if int(jnp.max(most)) > STREAM_SLOTS:
+            raise ValueError(f"a period holds {int(jnp.max(most))} edges, more than the {STREAM_SLOTS} slots of the "
+                             f"time-stamping stream; lower the profiles' peak speed")
+        _STREAMS[key] = (data, stream)
+    return _STREAMS[key][1]
+
+
+def _register_timestamp():
+    from lae_jax.peers.timestamp import TimestampParams, _timestamp
+
+    def estimate(values, data, spec, temperature=None):
+        del temperature
+        params = TimestampParams(int(values["n_edges"]), int(values["order"]), int(values["skip"]))
+        stream = _stream(data, spec)
+        return jax.vmap(lambda s: _timestamp(s, spec, params).a, in_axes=1, out_axes=1)(stream)
+
+    choices = tuple({"n_edges": n, "order": o, "skip": k} for n in (4, 8, 16, 32) for o in (2, 3) for k in (1, 4, 16)
+                    if n > o)
+    register(Entry("timestamp", (), {}, {"n_edges": 8, "order": 2, "skip": 1}, estimate, False,
+                   "least-squares polynomial through the last latched edges (Merry et al. 2010)", choices))
+
+
 _register_peers()
+_register_timestamp()

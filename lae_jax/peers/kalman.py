@@ -120,42 +120,255 @@ def _update(u, P, z, r, gate):
     return u, (P + P.T) / 2  # rounding would otherwise let P drift off symmetric
 
 
-def _setup(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec):
-    """Dtype, scaled noise and the prior shared by both filters."""
-    counts = jnp.asarray(readings.counts)
-    dtype = counts.dtype
+class KalmanState(NamedTuple):
+    """State of either Kalman filter between two sampling instants (a pytree of arrays).
+
+    Attributes
+    ----------
+    u : array [3]
+        Mean ``[x, v, a]``: position in counts relative to ``last``, velocity in counts per
+        period, acceleration in counts per period^2.
+    P : array [3, 3]
+        Covariance in the same units.
+    last : array
+        Count at the latest instant, ``n(t_{k-1})``.
+    started : bool array
+        False before the first instant: the first step only anchors the prior at ``n(t_0)`` and
+        outputs its zeros.
+    """
+
+    u: object
+    P: object
+    last: object
+    started: object
+
+
+def _float_count(count0, dtype):
+    count0 = jnp.asarray(count0, dtype)
+    if not jnp.issubdtype(count0.dtype, jnp.floating):
+        count0 = count0.astype(jnp.result_type(float))
+    return count0
+
+
+def _noise(params: KalmanParams, spec: EncoderSpec, dtype):
+    """Scaled jerk density ``q*Ts^5/R^2`` and count variance ``1/12 + r_extra/R^2``."""
     R, Ts = spec.resolution, spec.Ts
     qs = jnp.asarray(params.q, dtype) * (Ts**5 / R**2)  # constant folded in Python: no underflow
     r = 1.0 / 12.0 + jnp.asarray(params.r_extra, dtype) * (1.0 / R**2)
+    return qs, r
+
+
+def kalman_init(count0, params: KalmanParams, spec: EncoderSpec, dtype=None) -> KalmanState:
+    """Prior before the first instant, shared by :func:`kalman` and :func:`kalman_edges`.
+
+    Position ``n(0) + 1/2`` counts with the quantisation variance, velocity and acceleration
+    zero with standard deviations :data:`V0_STD` and :data:`A0_STD`.
+
+    Parameters
+    ----------
+    count0 : array
+        First count ``n(t_0)``.
+    params : KalmanParams
+        Noise model (the prior's position variance is the measurement variance).
+    spec : EncoderSpec
+        Resolution and sampling period.
+    dtype : dtype, optional
+        Floating dtype (default: that of ``count0``, or JAX's default float for an integer).
+
+    Returns
+    -------
+    KalmanState
+        With ``started`` False: the first :func:`kalman_step` outputs zeros.
+    """
+    count0 = _float_count(count0, dtype)
+    dtype = count0.dtype
+    R, Ts = spec.resolution, spec.Ts
+    _, r = _noise(params, spec, dtype)
     u0 = jnp.array([0.5, 0.0, 0.0], dtype)
     P0 = jnp.diag(jnp.stack([r, jnp.asarray((V0_STD * Ts / R) ** 2, dtype),
                              jnp.asarray((A0_STD * Ts**2 / R) ** 2, dtype)]))
-    return counts, dtype, qs, r, (u0, P0, counts[0])
+    return KalmanState(u0, P0, count0, jnp.zeros((), bool))
 
 
-def _result(acc, vel, spec: EncoderSpec) -> PeerResult:
-    """Prepend the prior's zero output at t_0 and convert to m/s^2 and m/s."""
-    zero = jnp.zeros((1,), acc.dtype)
+def kalman_edges_init(count0, params: KalmanParams, spec: EncoderSpec, dtype=None) -> KalmanState:
+    """Prior of the edge-time filter before the first instant (the same as :func:`kalman_init`).
+
+    Parameters
+    ----------
+    count0 : array
+        First count ``n(t_0)``.
+    params : KalmanParams
+        Noise model.
+    spec : EncoderSpec
+        Resolution and sampling period.
+    dtype : dtype, optional
+        Floating dtype (default: that of ``count0``).
+
+    Returns
+    -------
+    KalmanState
+    """
+    return kalman_init(count0, params, spec, dtype)
+
+
+def _advance(state: KalmanState, u, P, count, spec: EncoderSpec):
+    """Keep the prior (anchored at ``count``) and output zeros at t_0; the posterior after."""
+    started = state.started
+    zero = jnp.zeros((), u.dtype)
+    new = KalmanState(jnp.where(started, u, state.u), jnp.where(started, P, state.P), count,
+                      jnp.ones((), bool))
     R, Ts = spec.resolution, spec.Ts
-    return PeerResult(a=jnp.concatenate([zero, acc]) * (R / Ts**2),
-                      v=jnp.concatenate([zero, vel]) * (R / Ts))
+    acc = jnp.where(started, u[2], zero) * (R / Ts**2)
+    vel = jnp.where(started, u[1], zero) * (R / Ts)
+    return new, (acc, vel)
+
+
+def kalman_step(state: KalmanState, count, edge, params: KalmanParams, spec: EncoderSpec):
+    """One instant of the count-based filter: predict over a period, update with ``n(t_k)``.
+
+    At the first instant (``state.started`` False) it only anchors the prior at the count and
+    outputs ``a = v = 0``, as :func:`kalman` does at ``t_0``.
+
+    Parameters
+    ----------
+    state : KalmanState
+        From :func:`kalman_init` or the previous step.
+    count : array
+        Count ``n(t_k)``.
+    edge : EncoderReadings
+        Row ``(counts, has_edge, edge_tick, edge_count)`` of the previous period; ignored (the
+        filter only uses counts).
+    params : KalmanParams
+        Noise model.
+    spec : EncoderSpec
+        Resolution and sampling period (static).
+
+    Returns
+    -------
+    tuple
+        ``(state, (a, v))``: the next state and the posterior acceleration (m/s^2) and
+        velocity (m/s) at ``t_k``.
+    """
+    del edge
+    u, P, last, _ = state
+    dtype = u.dtype
+    count = jnp.asarray(count, dtype)
+    qs, r = _noise(params, spec, dtype)
+    one = jnp.ones((), dtype)
+    u, P = _predict(u, P, one, qs)
+    d = count - last  # exact in float32 for whole counts
+    u, P = _update(u, P, d + 0.5, r, one)
+    u = u.at[0].add(-d)  # position relative to the new count
+    return _advance(state, u, P, count, spec)
+
+
+def kalman_edges_step(state: KalmanState, count, edge, params: KalmanParams, spec: EncoderSpec):
+    """One instant of the edge-time filter (the steps of :func:`kalman_edges`).
+
+    With the first edge of the previous period ``[t_{k-1}, t_k)``: predict to its centred latch
+    time, update with the count boundary it crossed, predict to ``t_k``, then pull the position
+    back into ``[n(t_k), n(t_k) + 1]`` counts if it left it.  At the first instant
+    (``state.started`` False) it only anchors the prior at the count and outputs zeros.
+
+    Parameters
+    ----------
+    state : KalmanState
+        From :func:`kalman_edges_init` or the previous step.
+    count : array
+        Count ``n(t_k)``.
+    edge : EncoderReadings
+        Row ``(counts, has_edge, edge_tick, edge_count)`` of the previous period
+        ``[t_{k-1}, t_k)`` (a row with ``has_edge`` False at ``k = 0``); its ``counts`` is not
+        used (the state holds ``n(t_{k-1})``).
+    params : KalmanParams
+        Noise model.
+    spec : EncoderSpec
+        Resolution, sampling period and clock period (static).
+
+    Returns
+    -------
+    tuple
+        ``(state, (a, v))``: the next state and the acceleration (m/s^2) and velocity (m/s)
+        at ``t_k``.
+    """
+    u, P, last, _ = state  # state at t_{k-1}, count n(t_{k-1})
+    dtype = u.dtype
+    _, has, edge_tick, edge_count = edge  # first edge of period k-1
+    n = jnp.asarray(count, dtype)
+    edge_tick, edge_count = jnp.asarray(edge_tick, dtype), jnp.asarray(edge_count, dtype)
+    qs, r = _noise(params, spec, dtype)
+    rx = jnp.asarray(params.r_extra, dtype) * (1.0 / spec.resolution**2)
+    tick = spec.clock_period / spec.Ts  # one clock tick in periods
+    gate = jnp.asarray(has).astype(dtype)
+    # the edge happened within the tick before its latch: centre the latch error
+    f = gate * (edge_tick - 0.5) * tick
+    u, P = _predict(u, P, f, qs)
+    # first edge of the period: up when the count rose; the boundary it crossed, relative
+    # to n(t_{k-1}), is edge_count - last going up (1) and edge_count + 1 - last going down (0)
+    boundary = jnp.where(edge_count > last, edge_count, edge_count + 1) - last
+    r_edge = (u[1] * tick) ** 2 / 12 + EDGE_FLOOR + rx  # latch error at the estimated speed
+    u, P = _update(u, P, boundary, r_edge, gate)
+    u, P = _predict(u, P, 1 - f, qs)
+    # count interval [n, n+1) at t_k: a weak pull back onto the violated boundary only
+    d = n - last
+    below, above = u[0] < d, u[0] > d + 1
+    u, P = _update(u, P, jnp.where(below, d, d + 1), r, (below | above).astype(dtype))
+    u = u.at[0].add(-d)
+    return _advance(state, u, P, n, spec)
+
+
+def empty_row(count) -> EncoderReadings:
+    """Readings row of a period without an edge (what a step gets as ``edge`` at ``k = 0``).
+
+    Parameters
+    ----------
+    count : array
+        Count of the row (``counts`` and ``edge_count``).
+
+    Returns
+    -------
+    EncoderReadings
+        ``(count, False, 0, count)`` as scalars (or arrays shaped like ``count``).
+    """
+    count = jnp.asarray(count)
+    return EncoderReadings(count, jnp.zeros(count.shape, bool), jnp.zeros_like(count), count)
+
+
+def previous_rows(readings: EncoderReadings) -> EncoderReadings:
+    """Readings shifted by one period: row ``k`` is the row of ``[t_{k-1}, t_k)``.
+
+    Row 0 is :func:`empty_row` of ``counts[0]`` (no period before ``t_0``), so
+    ``(readings.counts[k], previous_rows(readings)[k])`` is what a step gets at ``t_k``.
+
+    Parameters
+    ----------
+    readings : EncoderReadings
+        Time-major readings, ``[K]`` per field.
+
+    Returns
+    -------
+    EncoderReadings
+        Same shapes and dtypes as ``readings``.
+    """
+    fields = [jnp.asarray(f) for f in readings]
+    first = empty_row(fields[0][0])
+    return EncoderReadings(*(jnp.concatenate([jnp.asarray(f0, f.dtype)[None], f[:-1]])
+                             for f, f0 in zip(fields, first)))
+
+
+def _scan(step, init, readings, params, spec):
+    counts = jnp.asarray(readings.counts)
+
+    def body(state, xs):
+        return step(state, xs[0], xs[1], params, spec)
+
+    _, (acc, vel) = jax.lax.scan(body, init(counts[0], params, spec), (counts, previous_rows(readings)))
+    return PeerResult(a=acc, v=vel)
 
 
 @partial(jax.jit, static_argnames=("spec",))
 def _kalman(readings, params, spec):
-    counts, dtype, qs, r, init = _setup(readings, params, spec)
-    one = jnp.ones((), dtype)
-
-    def step(carry, n):
-        u, P, last = carry
-        u, P = _predict(u, P, one, qs)
-        d = n - last  # exact in float32 for whole counts
-        u, P = _update(u, P, d + 0.5, r, one)
-        u = u.at[0].add(-d)  # position relative to the new count
-        return (u, P, n), (u[2], u[1])
-
-    _, (acc, vel) = jax.lax.scan(step, init, counts[1:])
-    return _result(acc, vel, spec)
+    return _scan(kalman_step, kalman_init, readings, params, spec)
 
 
 def kalman(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec) -> PeerResult:
@@ -187,34 +400,7 @@ def kalman(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec) -
 
 @partial(jax.jit, static_argnames=("spec",))
 def _kalman_edges(readings, params, spec):
-    counts, dtype, qs, r, init = _setup(readings, params, spec)
-    rx = jnp.asarray(params.r_extra, dtype) * (1.0 / spec.resolution**2)
-    tick = spec.clock_period / spec.Ts  # one clock tick in periods
-
-    def step(carry, inputs):
-        u, P, last = carry  # state at t_{k-1}, count n(t_{k-1})
-        n, has, edge_tick, edge_count = inputs  # count at t_k, first edge of period k-1
-        gate = has.astype(dtype)
-        # the edge happened within the tick before its latch: centre the latch error
-        f = gate * (edge_tick - 0.5) * tick
-        u, P = _predict(u, P, f, qs)
-        # first edge of the period: up when the count rose; the boundary it crossed, relative
-        # to n(t_{k-1}), is edge_count - last going up (1) and edge_count + 1 - last going down (0)
-        boundary = jnp.where(edge_count > last, edge_count, edge_count + 1) - last
-        r_edge = (u[1] * tick) ** 2 / 12 + EDGE_FLOOR + rx  # latch error at the estimated speed
-        u, P = _update(u, P, boundary, r_edge, gate)
-        u, P = _predict(u, P, 1 - f, qs)
-        # count interval [n, n+1) at t_k: a weak pull back onto the violated boundary only
-        d = n - last
-        below, above = u[0] < d, u[0] > d + 1
-        u, P = _update(u, P, jnp.where(below, d, d + 1), r, (below | above).astype(dtype))
-        u = u.at[0].add(-d)
-        return (u, P, n), (u[2], u[1])
-
-    xs = (counts[1:], jnp.asarray(readings.has_edge)[:-1],
-          jnp.asarray(readings.edge_tick, dtype)[:-1], jnp.asarray(readings.edge_count, dtype)[:-1])
-    _, (acc, vel) = jax.lax.scan(step, init, xs)
-    return _result(acc, vel, spec)
+    return _scan(kalman_edges_step, kalman_edges_init, readings, params, spec)
 
 
 def kalman_edges(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec) -> PeerResult:
