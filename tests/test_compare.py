@@ -23,8 +23,12 @@ def tiny():
 @pytest.mark.parametrize("name", sorted(registry.REGISTRY))
 def test_every_registered_estimator_runs_at_its_start_and_bounds(name, tiny):
     entry = registry.get(name)
-    for pick in (lambda lo, hi, s: s, lambda lo, hi, s: lo, lambda lo, hi, s: hi):
-        vals = jnp.asarray([pick(*entry.bounds[p][:2], entry.start[p]) for p in entry.params])
+    if entry.choices:  # discrete settings: the first, the start and the last
+        candidates = [entry.choices[0], entry.start, entry.choices[-1]]
+    else:
+        candidates = [jnp.asarray([pick(*entry.bounds[p][:2], entry.start[p]) for p in entry.params])
+                      for pick in (lambda lo, hi, s: s, lambda lo, hi, s: lo, lambda lo, hi, s: hi)]
+    for vals in candidates:
         a = entry.estimate(vals, tiny, SPEC, None)
         assert a.shape == tiny.a_true.shape and np.all(np.isfinite(np.asarray(a))), name
     theta = registry.from_values(entry, entry.start)

@@ -48,6 +48,7 @@ from ..params import EncoderSpec
 from ..readings import EncoderReadings
 from ..validation import check_positive
 from . import PeerResult
+from .kalman import previous_rows
 
 #: Relative slack of the band test: ``|deviation| <= d*(1 + SLACK)`` passes.
 SLACK = 1e-6
@@ -150,32 +151,124 @@ def _push(hist, value):
     return jnp.concatenate([value[None], hist[:-1]])
 
 
+class FOAWState(NamedTuple):
+    """State of FOAW between two sampling instants (a pytree of arrays).
+
+    Attributes
+    ----------
+    positions : array [n_max + 1]
+        Latest positions in counts relative to ``base``, newest first.
+    velocities : array [n_max + 1]
+        Latest velocities in counts per period, newest first.
+    k : int32 array
+        Index of the next sampling instant.
+    base : array
+        First count ``n(t_0)``.
+    n_v, n_a : int array
+        Velocity and acceleration windows chosen at the latest instant (0 before any).
+    """
+
+    positions: object
+    velocities: object
+    k: object
+    base: object
+    n_v: object
+    n_a: object
+
+
+def _check_n_max_type(n_max):
+    if not isinstance(n_max, (int, np.integer)) or isinstance(n_max, bool) or n_max < 1:
+        raise ValueError(f"n_max must be an integer >= 1, got {n_max!r}")
+
+
+def foaw_init(count0, params: FOAWParams, spec: EncoderSpec, *, n_max: int = 16, dtype=None) -> FOAWState:
+    """State before the first instant: empty histories of length ``n_max + 1``.
+
+    Parameters
+    ----------
+    count0 : array
+        First count ``n(t_0)`` (positions are kept relative to it).
+    params : FOAWParams
+        Band (unused: the initial state does not depend on it).
+    spec : EncoderSpec
+        Resolution and sampling period (unused).
+    n_max : int, optional
+        Longest window in periods (static), >= 1; :func:`foaw_step` must get the same value.
+    dtype : dtype, optional
+        Floating dtype (default: that of ``count0``, or JAX's default float for an integer).
+
+    Returns
+    -------
+    FOAWState
+    """
+    del params, spec
+    _check_n_max_type(n_max)
+    count0 = jnp.asarray(count0, dtype)
+    if not jnp.issubdtype(count0.dtype, jnp.floating):
+        count0 = count0.astype(jnp.result_type(float))
+    buf = jnp.zeros((int(n_max) + 1,), count0.dtype)
+    window = jnp.zeros((), jnp.result_type(int))  # the dtype adaptive_window returns
+    return FOAWState(buf, buf, jnp.zeros((), jnp.int32), count0, window, window)
+
+
+def foaw_step(state: FOAWState, count, edge, params: FOAWParams, spec: EncoderSpec, *, n_max: int = 16):
+    """One sampling instant of FOAW: push ``n(t_k)``, choose both windows, difference.
+
+    Parameters
+    ----------
+    state : FOAWState
+        From :func:`foaw_init` (with the same ``n_max``) or the previous step.
+    count : array
+        Count ``n(t_k)``.
+    edge : EncoderReadings
+        Row of the previous period; ignored (FOAW only uses counts).
+    params : FOAWParams
+        Position band ``d`` in metres.
+    spec : EncoderSpec
+        Resolution and sampling period (static).
+    n_max : int, optional
+        Longest window in periods (static), the ``n_max`` of :func:`foaw_init`.
+
+    Returns
+    -------
+    tuple
+        ``(state, (a, v))``: the next state (holding the windows chosen at ``t_k`` in ``n_v``
+        and ``n_a``) and the acceleration (m/s^2) and velocity (m/s) at ``t_k``.
+    """
+    del edge
+    _check_n_max_type(n_max)
+    hy, hv, k, base, _, _ = state
+    if jnp.shape(hy)[-1] != n_max + 1:
+        raise ValueError(f"the state holds n_max = {jnp.shape(hy)[-1] - 1}, got n_max = {n_max}")
+    dtype = hy.dtype
+    dc = jnp.asarray(params.d, dtype) * (1.0 / spec.resolution)  # band in counts
+    y = jnp.asarray(count, dtype) - base  # whole counts: exact in float32
+    hy = _push(hy, y)
+    nv = adaptive_window(hy, dc, jnp.minimum(k, n_max))
+    v = jnp.where(nv > 0, (y - hy[nv]) / jnp.maximum(nv, 1), 0.0)  # counts per period
+    hv = _push(hv, v)
+    na = adaptive_window(hv, 2 * dc, jnp.clip(k - 1, 0, n_max))  # d_v = 2d/Ts
+    a = jnp.where(na > 0, (v - hv[na]) / jnp.maximum(na, 1), 0.0)  # counts per period^2
+    R, Ts = spec.resolution, spec.Ts
+    new = FOAWState(hy, hv, k + 1, base, nv.astype(state.n_v.dtype), na.astype(state.n_a.dtype))
+    return new, (a * (R / Ts**2), v * (R / Ts))
+
+
 @partial(jax.jit, static_argnames=("spec", "n_max"))
 def _foaw(readings, params, spec, n_max):
     counts = jnp.asarray(readings.counts)
-    dtype = counts.dtype
-    dc = jnp.asarray(params.d, dtype) * (1.0 / spec.resolution)  # band in counts
-    buf = jnp.zeros((n_max + 1,), dtype)
 
-    def step(carry, y):
-        hy, hv, k = carry
-        hy = _push(hy, y)
-        nv = adaptive_window(hy, dc, jnp.minimum(k, n_max))
-        v = jnp.where(nv > 0, (y - hy[nv]) / jnp.maximum(nv, 1), 0.0)  # counts per period
-        hv = _push(hv, v)
-        na = adaptive_window(hv, 2 * dc, jnp.clip(k - 1, 0, n_max))  # d_v = 2d/Ts
-        a = jnp.where(na > 0, (v - hv[na]) / jnp.maximum(na, 1), 0.0)  # counts per period^2
-        return (hy, hv, k + 1), (a, v, nv, na)
+    def body(state, xs):
+        state, (a, v) = foaw_step(state, xs[0], xs[1], params, spec, n_max=n_max)
+        return state, (a, v, state.n_v, state.n_a)
 
-    init = (buf, buf, jnp.zeros((), jnp.int32))
-    _, (a, v, nv, na) = jax.lax.scan(step, init, counts - counts[0])
-    R, Ts = spec.resolution, spec.Ts
-    return FOAWResult(a * (R / Ts**2), v * (R / Ts), nv, na)
+    init = foaw_init(counts[0], params, spec, n_max=n_max)
+    _, (a, v, nv, na) = jax.lax.scan(body, init, (counts, previous_rows(readings)))
+    return FOAWResult(a, v, nv, na)
 
 
 def _check_n_max(n_max, K):
-    if not isinstance(n_max, (int, np.integer)) or isinstance(n_max, bool) or n_max < 1:
-        raise ValueError(f"n_max must be an integer >= 1, got {n_max!r}")
+    _check_n_max_type(n_max)
     if n_max > K - 1:
         raise ValueError(
             f"n_max must be at most K - 1 = {K - 1} (the longest window a record of K = {K} "

@@ -79,6 +79,7 @@ from ..params import EncoderSpec
 from ..readings import EncoderReadings
 from ..validation import check_positive
 from . import PeerResult
+from .kalman import previous_rows
 
 #: Levant's standard gains of the second-order differentiator (recursive form, Levant 2003).
 LAMBDAS = (3.0, 1.5, 1.1)
@@ -170,28 +171,113 @@ def levant_substep(e, z1, z2, dx, lam):
     return s * lam * rho**3, z1, z2
 
 
+class LevantState(NamedTuple):
+    """State of the differentiator between two sampling instants (a pytree of arrays).
+
+    Attributes
+    ----------
+    e : array
+        Tracking error ``z0 - x`` in counts.
+    z1 : array
+        Velocity in counts per sub-step.
+    z2 : array
+        Acceleration in counts per sub-step^2.
+    last : array
+        Count at the latest instant, ``n(t_{k-1})``.
+    """
+
+    e: object
+    z1: object
+    z2: object
+    last: object
+
+
+def _check_n_sub(n_sub):
+    if not isinstance(n_sub, int) or isinstance(n_sub, bool) or n_sub < 1:
+        raise ValueError(f"n_sub must be an integer >= 1, got {n_sub!r}")
+
+
+def levant_init(count0, params: LevantParams, spec: EncoderSpec, dtype=None) -> LevantState:
+    """State before the first instant: ``z0 = x(t_0)``, ``z1 = z2 = 0``.
+
+    The step at ``t_0`` then sees no motion (``w = 0``), leaves the state as it is and outputs
+    ``a = v = 0``.
+
+    Parameters
+    ----------
+    count0 : array
+        First count ``n(t_0)``.
+    params : LevantParams
+        Jerk bound (unused: the initial state does not depend on it).
+    spec : EncoderSpec
+        Resolution and sampling period (unused).
+    dtype : dtype, optional
+        Floating dtype (default: that of ``count0``, or JAX's default float for an integer).
+
+    Returns
+    -------
+    LevantState
+    """
+    del params, spec
+    count0 = jnp.asarray(count0, dtype)
+    if not jnp.issubdtype(count0.dtype, jnp.floating):
+        count0 = count0.astype(jnp.result_type(float))
+    zero = jnp.zeros((), count0.dtype)
+    return LevantState(zero, zero, zero, count0)
+
+
+def levant_step(state: LevantState, count, edge, params: LevantParams, spec: EncoderSpec, *, n_sub: int = 1):
+    """One sampling period of the differentiator: ``n_sub`` implicit-Euler steps up to ``t_k``.
+
+    The measured position moves linearly from ``n(t_{k-1})`` to ``n(t_k)`` over the period.
+
+    Parameters
+    ----------
+    state : LevantState
+        From :func:`levant_init` or the previous step.
+    count : array
+        Count ``n(t_k)``.
+    edge : EncoderReadings
+        Row of the previous period; ignored (the differentiator only uses counts).
+    params : LevantParams
+        Jerk bound ``L`` in m/s^3.
+    spec : EncoderSpec
+        Resolution and sampling period (static).
+    n_sub : int, optional
+        Implicit-Euler steps per sampling period (static), >= 1.
+
+    Returns
+    -------
+    tuple
+        ``(state, (a, v))``: the next state and ``z2`` (m/s^2) and ``z1`` (m/s) at ``t_k``.
+    """
+    del edge
+    _check_n_sub(n_sub)
+    e, z1, z2, last = state
+    dtype = e.dtype
+    n = jnp.asarray(count, dtype)
+    h = spec.Ts / n_sub
+    lam = jnp.asarray(params.L, dtype) * (h**3 / spec.resolution)  # constant folded in Python
+    dx = (n - last) / n_sub  # whole-count difference: exact in float32
+
+    def sub(_, sub_state):
+        return levant_substep(*sub_state, dx, lam)
+
+    e, z1, z2 = jax.lax.fori_loop(0, n_sub, sub, (e, z1, z2))
+    R = spec.resolution
+    return LevantState(e, z1, z2, n), (z2 * (R / h**2), z1 * (R / h))
+
+
 @partial(jax.jit, static_argnames=("spec", "n_sub"))
 def _levant(readings, params, spec, n_sub):
     counts = jnp.asarray(readings.counts)
-    dtype = counts.dtype
-    h = spec.Ts / n_sub
-    lam = jnp.asarray(params.L, dtype) * (h**3 / spec.resolution)  # constant folded in Python
 
-    def step(carry, n):
-        e, z1, z2, last = carry
-        dx = (n - last) / n_sub  # whole-count difference: exact in float32
+    def body(state, xs):
+        return levant_step(state, xs[0], xs[1], params, spec, n_sub=n_sub)
 
-        def sub(_, state):
-            return levant_substep(*state, dx, lam)
-
-        e, z1, z2 = jax.lax.fori_loop(0, n_sub, sub, (e, z1, z2))
-        return (e, z1, z2, n), (z2, z1)
-
-    zero = jnp.zeros((), dtype)
-    # the step at t_0 sees no motion (w = 0) and leaves the initial state as it is
-    _, (acc, vel) = jax.lax.scan(step, (zero, zero, zero, counts[0]), counts)
-    R = spec.resolution
-    return PeerResult(a=acc * (R / h**2), v=vel * (R / h))
+    init = levant_init(counts[0], params, spec)
+    _, (acc, vel) = jax.lax.scan(body, init, (counts, previous_rows(readings)))
+    return PeerResult(a=acc, v=vel)
 
 
 def levant(readings: EncoderReadings, params: LevantParams, spec: EncoderSpec, n_sub: int = 1) -> PeerResult:
@@ -219,6 +305,5 @@ def levant(readings: EncoderReadings, params: LevantParams, spec: EncoderSpec, n
         dtype of ``readings.counts``; ``a = v = 0`` at ``t_0``.
     """
     check_levant_params(params)
-    if not isinstance(n_sub, int) or isinstance(n_sub, bool) or n_sub < 1:
-        raise ValueError(f"n_sub must be an integer >= 1, got {n_sub!r}")
+    _check_n_sub(n_sub)
     return _levant(readings, params, spec, n_sub)
