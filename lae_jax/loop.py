@@ -21,10 +21,13 @@ from .mt import MTState, mt_init, mt_output, mt_update
 from .params import EncoderSpec, LAEGains, SwitchParams
 from .peers.lae_edge import interpolated_position
 from .peers.pll import pll_init, pll_step
+from .peers.timestamp import TimestampParams, _edge_stream, timestamp_init, timestamp_output, timestamp_update
 from .plant import PlantParams, PlantState, plant_init, plant_period
 from .validation import check_finite_array, check_nonnegative, check_positive
 
-ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll")
+ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll", "timestamp")
+#: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
+TIMESTAMP_SLOTS = 128
 #: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.
 PAPER_KP, PAPER_KI, PAPER_KA = 60.0, 2000.0, 25.0
 
@@ -87,6 +90,8 @@ class LoopConfig(NamedTuple):
         Count and latch rounding (a surrogate for gradients).
     checkpoint : bool
         Rematerialise the scan body in the backward pass (bounded memory for long gradients).
+    timestamp : tuple of int
+        ``(n_edges, order, skip)`` of the time-stamping estimator (static sizes).
     """
 
     estimator: str = "lae"
@@ -95,6 +100,7 @@ class LoopConfig(NamedTuple):
     hysteresis: float = 0.0
     quantizer: qz.Quantizer = qz.Quantizer()
     checkpoint: bool = False
+    timestamp: tuple = (8, 2, 1)
 
 
 class LoopState(NamedTuple):
@@ -211,6 +217,9 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     if config.estimator == "pll":
         peer_state, (acc_pll, _) = pll_step(state.peer, count, est.peer, Ts)
         a_e = acc_pll * (R / Ts**2)
+    elif config.estimator == "timestamp":
+        _, acc_ts = timestamp_output(state.peer, TimestampParams(*config.timestamp))
+        a_e = acc_ts * (R / spec.clock_period**2)
     else:
         a_e = {"nd": a_nd, "lae": a_lae, "lae_edge": a_lae, "combined": jnp.where(on_lae, a_lae, a_nd)}[config.estimator]
     # -- controller
@@ -225,6 +234,10 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     scale = spec.substep_period / R
     reading = period_readings((path.x + offset) / R, path.v * scale, spec, config.quantizer)
     mt_next = mt_update(state.mt, seen, reading, spec)
+    if config.estimator == "timestamp":  # every edge of the period, not only the first
+        stream, _ = _edge_stream(path.x, path.v, offset, spec, TIMESTAMP_SLOTS)
+        row = (stream.tick[0], stream.boundary[0], stream.valid[0])
+        peer_state = timestamp_update(peer_state, row, TimestampParams(*config.timestamp), spec)
     crossed = jnp.where(reading.edge_count > count, reading.edge_count, reading.edge_count + 1.0)
     boundary = jnp.where(reading.has_edge, jax.lax.stop_gradient(crossed), state.boundary)
     out = LoopResult(
@@ -262,7 +275,11 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     zero = jnp.zeros_like(plant.x)
     # the edge-interpolated LAE starts in the middle of the first count, as its kernel does
     lae0 = lae_init(count0 + 0.5) if config.estimator == "lae_edge" else lae_init(count0)
-    peer = pll_init(count0) if config.estimator == "pll" else ()
+    peer = ()
+    if config.estimator == "pll":
+        peer = pll_init(count0)
+    elif config.estimator == "timestamp":
+        peer = timestamp_init(TimestampParams(*config.timestamp), plant.x.dtype)
     return LoopState(plant, mt_init(plant.x.dtype), lae0, zero, zero, jnp.ones((), bool), count0, peer)
 
 

@@ -243,7 +243,20 @@ def test_lugre_plant_sticks_at_reversal_in_the_loop(spec):
     assert stops and stops[0].duration_s > 2 * stops[0].floor_s
 
 
-@pytest.mark.parametrize("name", ["lae_edge", "pll"])
+def _loop_path(r, spec):
+    """The sub-step path of a loop run on the paper rig, replayed from the applied voltages."""
+    from lae_jax.plant import plant_init, plant_period
+
+    def step(state, u):
+        state, path = plant_period(state, u, paper_rig(), spec)
+        return state, (path.x[:-1], path.v[:-1])
+
+    end, (x, v) = jax.lax.scan(step, plant_init(0.0), r.u_applied)
+    np.testing.assert_allclose(np.asarray(x[:, 0]), np.asarray(r.x), rtol=1e-12, atol=1e-18)  # the replay is the run
+    return jnp.append(x.reshape(-1), end.x), jnp.append(v.reshape(-1), end.v)
+
+
+@pytest.mark.parametrize("name", ["lae_edge", "pll", "timestamp"])
 def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
     """The loop's a_e equals the peer kernel run afterwards on the loop's own readings."""
     from lae_jax.peers.lae_edge import lae_edge
@@ -259,6 +272,11 @@ def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
     readings = EncoderReadings(r.counts, r.has_edge, r.edge_tick, r.edge_count)
     if name == "pll":
         want = pll(readings, PLLParams(60.0), spec).a
-    else:
+    elif name == "lae_edge":
         want = lae_edge(readings, est.lae, spec).a
+    else:  # the stream of every edge comes from the path, which the loop reproduces from x, v
+        from lae_jax.peers.timestamp import edge_stream, timestamp
+
+        path = _loop_path(r, spec)
+        want = timestamp(edge_stream(path[0], path[1], spec, max_per_period=128), spec).a
     np.testing.assert_allclose(np.asarray(r.a_e), np.asarray(want), rtol=1e-9, atol=1e-9)
