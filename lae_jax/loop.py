@@ -19,13 +19,17 @@ from .encoder import period_readings
 from .estimators import LAEState, lae_init, lae_step, select_lae
 from .mt import MTState, mt_init, mt_output, mt_update
 from .params import EncoderSpec, LAEGains, SwitchParams
+from .readings import EncoderReadings
 from .peers.lae_edge import interpolated_position
 from .peers.pll import pll_init, pll_step
 from .peers.timestamp import TimestampParams, _edge_stream, timestamp_init, timestamp_output, timestamp_update
 from .plant import PlantParams, PlantState, plant_init, plant_period
 from .validation import check_finite_array, check_nonnegative, check_positive
 
-ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll", "timestamp")
+#: Peers with the step API ``<name>_init(count0, params, spec)``,
+#: ``<name>_step(state, count, previous_period_edge, params, spec) -> (state, (a, v))``.
+STEP_PEERS = ("kalman", "kalman_edges", "levant", "foaw")
+ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll", "timestamp") + STEP_PEERS
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
 TIMESTAMP_SLOTS = 128
 #: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.
@@ -123,7 +127,9 @@ class LoopState(NamedTuple):
     boundary : array
         Count boundary of the latest opening edge (for the edge-interpolated LAE).
     peer : tuple
-        State of a peer estimator (the PLL's), empty otherwise.
+        State of a peer estimator, empty otherwise.
+    last_edge : EncoderReadings
+        The previous period's readings row (what the step-API peers take in at ``t_k``).
     """
 
     plant: PlantState
@@ -134,6 +140,7 @@ class LoopState(NamedTuple):
     on_lae: object
     boundary: object
     peer: object
+    last_edge: object
 
 
 class LoopResult(NamedTuple):
@@ -220,6 +227,8 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     elif config.estimator == "timestamp":
         _, acc_ts = timestamp_output(state.peer, TimestampParams(*config.timestamp))
         a_e = acc_ts * (R / spec.clock_period**2)
+    elif config.estimator in STEP_PEERS:
+        peer_state, (a_e, _) = _peer_step(config.estimator)(state.peer, count, state.last_edge, est.peer, spec)
     else:
         a_e = {"nd": a_nd, "lae": a_lae, "lae_edge": a_lae, "combined": jnp.where(on_lae, a_lae, a_nd)}[config.estimator]
     # -- controller
@@ -247,10 +256,26 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
         a_nd=a_nd, a_lae=a_lae, a_e=a_e, use_lae=on_lae, u=u, u_applied=u_applied, saturated=saturated,
         integral=state.integral,
     )
-    return LoopState(plant_next, mt_next, lae_state, integral, u, on_lae, boundary, peer_state), out
+    last_edge = EncoderReadings(count, reading.has_edge, reading.edge_tick, reading.edge_count)
+    return LoopState(plant_next, mt_next, lae_state, integral, u, on_lae, boundary, peer_state, last_edge), out
 
 
-def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None) -> LoopState:
+def _peer_init(name):
+    from .peers import foaw, kalman, levant
+
+    return {"kalman": kalman.kalman_init, "kalman_edges": kalman.kalman_edges_init,
+            "levant": levant.levant_init, "foaw": foaw.foaw_init}[name]
+
+
+def _peer_step(name):
+    from .peers import foaw, kalman, levant
+
+    return {"kalman": kalman.kalman_step, "kalman_edges": kalman.kalman_edges_step,
+            "levant": levant.levant_step, "foaw": foaw.foaw_step}[name]
+
+
+def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None,
+              peer_params=None) -> LoopState:
     """Loop at rest at ``x0`` with empty estimator histories.
 
     Parameters
@@ -265,6 +290,8 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
         Encoder phase in m.
     dtype : dtype, optional
         Floating dtype.
+    peer_params : NamedTuple, optional
+        Parameters of a step-API peer (``config.estimator`` in :data:`STEP_PEERS`).
 
     Returns
     -------
@@ -280,7 +307,12 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
         peer = pll_init(count0)
     elif config.estimator == "timestamp":
         peer = timestamp_init(TimestampParams(*config.timestamp), plant.x.dtype)
-    return LoopState(plant, mt_init(plant.x.dtype), lae0, zero, zero, jnp.ones((), bool), count0, peer)
+    elif config.estimator in STEP_PEERS:
+        if peer_params is None:
+            raise ValueError(f"estimator {config.estimator!r} in the loop needs EstimatorGains(peer=...) parameters")
+        peer = _peer_init(config.estimator)(count0, peer_params, spec)
+    no_edge = EncoderReadings(count0, jnp.zeros((), bool), zero, count0)
+    return LoopState(plant, mt_init(plant.x.dtype), lae0, zero, zero, jnp.ones((), bool), count0, peer, no_edge)
 
 
 def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, controller: ControllerGains,
@@ -312,7 +344,7 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, con
 
 @partial(jax.jit, static_argnames=("spec", "config"))
 def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset):
-    init = loop_init(x0, spec, config, offset, v_ref.dtype)
+    init = loop_init(x0, spec, config, offset, v_ref.dtype, estimator.peer)
     return rollout(init, v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, offset)[1]
 
 
@@ -359,8 +391,8 @@ def closed_loop(
     """
     if config.estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {config.estimator!r}")
-    if config.estimator == "pll" and estimator.peer is None:
-        raise ValueError("estimator 'pll' in the loop needs EstimatorGains(peer=PLLParams(bw_hz))")
+    if config.estimator in ("pll",) + STEP_PEERS and estimator.peer is None:
+        raise ValueError(f"estimator {config.estimator!r} in the loop needs EstimatorGains(peer=...) parameters")
     if jnp.ndim(v_ref) != 1 or jnp.shape(v_ref) != jnp.shape(a_ref):
         raise ValueError(f"v_ref and a_ref must be 1-D of equal length, got {jnp.shape(v_ref)} and {jnp.shape(a_ref)}")
     check_finite_array("v_ref", v_ref)

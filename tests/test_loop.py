@@ -256,7 +256,7 @@ def _loop_path(r, spec):
     return jnp.append(x.reshape(-1), end.x), jnp.append(v.reshape(-1), end.v)
 
 
-@pytest.mark.parametrize("name", ["lae_edge", "pll", "timestamp"])
+@pytest.mark.parametrize("name", ["lae_edge", "pll", "timestamp", "kalman", "kalman_edges", "levant", "foaw"])
 def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
     """The loop's a_e equals the peer kernel run afterwards on the loop's own readings."""
     from lae_jax.peers.lae_edge import lae_edge
@@ -265,7 +265,11 @@ def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
 
     t = 1.1 + jnp.arange(400) * spec.Ts
     w = 2 * np.pi * 0.2
-    est = EstimatorGains(lae_gains(80.0, 0.9, spec.Ts), SwitchParams(), PLLParams(60.0))
+    from lae_jax.peers import foaw, kalman, levant
+
+    peers = {"pll": PLLParams(60.0), "kalman": kalman.KalmanParams(1e3, 0.0), "kalman_edges": kalman.KalmanParams(1e3, 0.0),
+             "levant": levant.LevantParams(3e3), "foaw": foaw.FOAWParams(5e-7)}
+    est = EstimatorGains(lae_gains(80.0, 0.9, spec.Ts), SwitchParams(), peers.get(name, PLLParams(60.0)))
     r = closed_loop(0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t), paper_rig(), paper_controller(10.0), est, spec,
                     config=LoopConfig(estimator=name))
     assert np.isfinite(np.asarray(r.a_e)).all()
@@ -274,6 +278,10 @@ def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
         want = pll(readings, PLLParams(60.0), spec).a
     elif name == "lae_edge":
         want = lae_edge(readings, est.lae, spec).a
+    elif name in ("kalman", "kalman_edges", "levant", "foaw"):
+        kernel = {"kalman": kalman.kalman, "kalman_edges": kalman.kalman_edges, "levant": levant.levant,
+                  "foaw": foaw.foaw}[name]
+        want = kernel(readings, est.peer, spec).a
     else:  # the stream of every edge comes from the path, which the loop reproduces from x, v
         from lae_jax.peers.timestamp import edge_stream, timestamp
 

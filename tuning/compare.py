@@ -5,9 +5,8 @@ cross-entropy method with ``budget`` evaluations each, then gradient steps where
 differentiable), then evaluated with the hard quantiser on the same held-out profiles: RMS error
 overall and by region, largest error, effective delay (the best constant shift), cost per
 sample, frequency response of ``a_e/a`` from sine sweeps, the noise on constant-speed motion
-(quantisation only), and, for estimators the loop can run, the shortest stop region the
-estimator achieves feeding the Ka term of the paper-like rig, over a grid of Ka within the
-ripple and saturation limits.
+(quantisation only), and the shortest stop region the estimator achieves feeding the Ka term
+of the paper-like rig, over a grid of Ka within the ripple and saturation limits.
 """
 from __future__ import annotations
 
@@ -31,8 +30,23 @@ from .search import batched, cross_entropy, random_search
 from .space import PAPER
 
 LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
-#: Estimators the closed loop can run (:data:`lae_jax.loop.ESTIMATORS`).
-LOOP_ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll")
+def _loop_setup(name, values):
+    """Estimator gains, peer parameters and loop configuration for one estimator in the loop."""
+    from lae_jax.peers import foaw, kalman, levant, pll
+
+    peers = {
+        "pll": lambda v: pll.PLLParams(v["bw_hz"]),
+        "kalman": lambda v: kalman.KalmanParams(v["q"], 0.0),
+        "kalman_edges": lambda v: kalman.KalmanParams(v["q"], 0.0),
+        "levant": lambda v: levant.LevantParams(v["L"]),
+        "foaw": lambda v: foaw.FOAWParams(v["d"]),
+    }
+    if name in peers:
+        return {}, peers[name](values), obj.LoopConfig(estimator=name)
+    if name == "timestamp":
+        settings = (int(values["n_edges"]), int(values["order"]), int(values["skip"]))
+        return {}, None, obj.LoopConfig(estimator=name, timestamp=settings)
+    return dict(values), None, obj.LoopConfig(estimator=name)
 SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
 SWEEP_SPEED = 0.02  # m/s amplitude of the sweep motions
 NOISE_SPEEDS = (0.002, 0.01, 0.05)  # m/s, constant-speed motions
@@ -185,18 +199,12 @@ def _loop(name, values, spec, draws, ka_grid=None) -> dict:
     the ripple and saturation limits of :data:`tuning.objectives.LIMITS` (an estimator whose
     noise or lag destabilises the loop fails them).  Ka = 0 (PI alone) always qualifies.
     """
-    if name not in LOOP_ESTIMATORS:
-        return {"stop_region_ms": None, "loop_Ka": None, "loop_ripple_v": None, "loop_saturation": None}
-    peer = None
-    if name == "pll":
-        from lae_jax.peers.pll import PLLParams
-
-        peer, values = PLLParams(values["bw_hz"]), {}
+    lae_values, peer, config = _loop_setup(name, values)
     ref = obj.calibration(spec)
     best = None
     for ka in ka_grid or LOOP_KA_GRID:
-        g = PAPER._replace(Ka=ka, **values)
-        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, obj.LoopConfig(estimator=name), peer=peer)
+        g = PAPER._replace(Ka=ka, **lae_values)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer)
         scores = obj.loop_scores(res, ref.v, spec)
         row = {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)), "loop_Ka": float(ka),
                "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)),

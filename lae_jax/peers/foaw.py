@@ -33,7 +33,9 @@ windows shrink where the velocity changes fast (1 or 2 periods at 10 m/s^2), wha
 
 Kernel: a ``lax.scan`` whose carry holds the last ``n_max + 1`` positions (counts relative to
 ``n(t_0)``, exact in float32) and velocities (counts per period), and the sample index; every
-candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.
+candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.  It is a scan of
+:func:`foaw_step` (state from :func:`foaw_init`), ``foaw_step(state, count, edge, params, spec,
+n_max=16) -> (state, (a, v))`` (``edge`` ignored), which a closed loop runs one instant at a time.
 """
 from __future__ import annotations
 

@@ -25,6 +25,13 @@ Prior at ``t_0``: position ``n(0) + 1/2`` counts with the quantisation variance,
 acceleration zero with standard deviations :data:`V0_STD` and :data:`A0_STD`.  The output at
 ``t_0`` is therefore ``a = v = 0``; from ``k = 1`` on the output at ``t_k`` uses the data up to
 ``t_k`` only.
+
+One instant at a time (for a closed loop): :func:`kalman_init` / :func:`kalman_step` and
+:func:`kalman_edges_init` / :func:`kalman_edges_step`, ``step(state, count, edge, params, spec)
+-> (state, (a, v))`` with ``count = n(t_k)`` and ``edge`` the readings row of the previous period
+``[t_{k-1}, t_k)`` (:func:`empty_row` at ``k = 0``).  The state carries a ``started`` flag: the
+first step anchors the prior at ``n(t_0)`` and outputs its zeros.  The kernels are ``lax.scan``
+of these steps over ``(counts, previous_rows(readings))``.
 """
 from __future__ import annotations
 

@@ -65,6 +65,10 @@ The kernel runs in scaled units so float32 keeps its digits: the tracking error 
 ``z1`` in counts per sub-step, ``z2`` in counts per sub-step^2.  Initial state ``z0 = x(t_0)``,
 ``z1 = z2 = 0``: the output at ``t_0`` is ``a = v = 0``; the output at ``t_k`` uses data up to
 ``t_k``.
+
+One instant at a time (for a closed loop): :func:`levant_init` / :func:`levant_step`,
+``levant_step(state, count, edge, params, spec, n_sub=1) -> (state, (a, v))`` (``edge`` ignored);
+the kernel is a ``lax.scan`` of that step.
 """
 from __future__ import annotations
 
@@ -257,10 +261,12 @@ def levant_step(state: LevantState, count, edge, params: LevantParams, spec: Enc
     dtype = e.dtype
     n = jnp.asarray(count, dtype)
     h = spec.Ts / n_sub
-    lam = jnp.asarray(params.L, dtype) * (h**3 / spec.resolution)  # constant folded in Python
     dx = (n - last) / n_sub  # whole-count difference: exact in float32
 
     def sub(_, sub_state):
+        # lam = L h^3 / R, constant folded in Python; formed inside the sub-step loop, from
+        # where XLA hoists it, so the kernel rounds as it did when it got lam from outside
+        lam = jnp.asarray(params.L, dtype) * (h**3 / spec.resolution)
         return levant_substep(*sub_state, dx, lam)
 
     e, z1, z2 = jax.lax.fori_loop(0, n_sub, sub, (e, z1, z2))
