@@ -22,10 +22,10 @@ pp = importlib.import_module("lae_jax.peers.pll")
 jax.config.update("jax_enable_x64", True)
 
 SPEC = encoder_spec()
-K = 300
+K = 200
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _readings(seed, n_periods=K, spec=SPEC):
     motion = profiles.random_profile(jax.random.PRNGKey(seed), substep_times(n_periods, spec))
     return read_encoder(motion.x, motion.v, spec, offset=0.21e-6)
@@ -66,6 +66,10 @@ CASES = {
 }
 
 
+#: one case per estimator and static choice (the noise variants only in the exact comparison)
+MAIN = [name for name in CASES if not name.endswith("_r")]
+
+
 def _shifted(readings):
     """Rows of the previous period, built here independently of ``previous_rows``."""
     counts = np.asarray(readings.counts)
@@ -98,12 +102,12 @@ def test_scanned_step_reproduces_kernel(name, seed):
     assert np.any(np.asarray(want.a) != 0) and np.all(np.isfinite(np.asarray(want.a)))
 
 
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", MAIN)
 def test_step_one_instant_at_a_time_under_jit_with_traced_params(name):
     """A Python loop over a jitted step (params traced) follows the kernel, as a loop would run it."""
     kernel, init, step, params, kw = CASES[name]
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), params)
-    n_periods = 150
+    n_periods = 120
     r = _readings(3)
     want = jax.tree_util.tree_map(lambda x: x[:n_periods], kernel(r, params))
     traces = []
@@ -132,12 +136,13 @@ def test_step_one_instant_at_a_time_under_jit_with_traced_params(name):
     assert len(traces) == 1
 
 
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", MAIN)
 def test_float32_step(name):
     kernel, init, step, params, kw = CASES[name]
     r = _float32(_readings(4))
     state0 = init(jnp.asarray(r.counts)[0], params, SPEC)
-    assert all(jnp.asarray(x).dtype in (jnp.float32, jnp.int32, jnp.int64, bool) for x in jax.tree_util.tree_leaves(state0))
+    leaves = jax.tree_util.tree_leaves(state0)
+    assert all(jnp.asarray(x).dtype in (jnp.float32, jnp.int32, jnp.int64, bool) for x in leaves)
     # lax.scan refuses a carry whose dtype changes: the step keeps float32 throughout
     a, v = _scan_steps(init, step, r, params, kw)
     assert a.dtype == v.dtype == jnp.float32

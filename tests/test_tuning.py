@@ -130,7 +130,7 @@ def test_gains_file_round_trip(tmp_path):
         (dict(KD2=1e5), "KD2 must lie in the Jury region"),
         (dict(KD1=-5.0), "KD1 must be finite and > 0"),
         (dict(wb_hz=81.0), "disagrees with wb_hz"),
-        (dict(estimator="kalman"), "estimator must be one of"),
+        (dict(estimator="wiener"), "estimator must be one of"),
         (dict(Ka=-1.0), "Ka must be >= 0"),
         (dict(vmin=float("nan")), "vmin must be a finite number"),
     ],
