@@ -335,7 +335,7 @@ def _plots(out_dir, rows):
     keys = ("rms_all", "rms_low_velocity", "rms_low_acceleration")
     width = 0.8 / len(rows)
     for i, r in enumerate(rows):
-        ax.bar(np.arange(3) + i * width, [r[k] for k in keys], width, label=r["estimator"])
+        ax.bar(np.arange(3) + i * width, [r[k] for k in keys], width, label=r["estimator"], hatch="//" if i >= 10 else None)
     ax.set_xticks(np.arange(3) + 0.4 - width / 2, keys)
     ax.set_ylabel("held-out RMS error (m/s$^2$)")
     ax.set_yscale("log")
@@ -346,10 +346,11 @@ def _plots(out_dir, rows):
     save_figure_atomic(fig, out_dir / "compare_errors.png")
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for r in rows:
+    for i, r in enumerate(rows):
         fr = r["frequency_response"]
-        a1.semilogx(fr["freq_hz"], fr["magnitude_db"], "o-", ms=3, label=r["estimator"])
-        a2.semilogx(fr["freq_hz"], fr["phase_deg"], "o-", ms=3)
+        style = "o-" if i < 10 else "s--"  # ten colours in the cycle: a dashed line past them
+        a1.semilogx(fr["freq_hz"], fr["magnitude_db"], style, ms=3, label=r["estimator"])
+        a2.semilogx(fr["freq_hz"], fr["phase_deg"], style, ms=3)
     a1.set_ylabel("|a_e / a| (dB)")
     a2.set_ylabel("phase (deg)")
     a2.set_xlabel("frequency (Hz)")
