@@ -151,7 +151,7 @@ def test_soft_stop_time_tends_to_the_hard_count(calibration):
         (dict(ctrl=ControllerGains(60.0, 2000.0, float("nan"), 10.0)), "Ka must be a number"),
         (dict(ctrl=ControllerGains(60.0, 2000.0, -1.0, 10.0)), "Ka must be finite and >= 0"),
         (dict(ctrl=ControllerGains(60.0, 2000.0, 0.0, 0.0)), "u_max must be finite and > 0"),
-        (dict(config=LoopConfig(estimator="kalman")), "estimator must be one of"),
+        (dict(config=LoopConfig(estimator="wiener")), "estimator must be one of"),
         (dict(v_ref=jnp.zeros(10)), "equal length"),
         (dict(v_ref=jnp.full(20, jnp.nan)), "v_ref must be finite"),
         (dict(disturbance=jnp.zeros(7)), "disturbance must have the shape"),

@@ -183,7 +183,7 @@ def test_bad_tune_arguments_are_refused(tmp_path):
     with pytest.raises(ValueError, match="target must be one of"):
         tune(tmp_path, target="speed")
     with pytest.raises(ValueError, match="estimator must be one of"):
-        tune(tmp_path, estimator="nd")
+        tune(tmp_path, estimator="wiener")
     with pytest.raises(ValueError, match="n_profiles must be an integer >= 1"):
         tune(tmp_path, n_profiles=0)
 
