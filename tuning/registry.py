@@ -7,14 +7,13 @@ serves every estimator with the same budget.  ``smooth`` entries accept a switch
 """
 from __future__ import annotations
 
-import math
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from . import objectives as obj
-from .space import PAPER
+from .space import PAPER, squash, unsquash
 
 
 class Entry(NamedTuple):
@@ -123,12 +122,7 @@ def to_values(entry: Entry, theta):
     jax.Array
         Tunables, in ``entry.params`` order.
     """
-    out = []
-    for i, name in enumerate(entry.params):
-        lo, hi, log = entry.bounds[name]
-        s = jax.nn.sigmoid(theta[..., i])
-        val = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if log else lo + (hi - lo) * s
-        out.append(jnp.clip(val, lo, hi))
+    out = [squash(theta[..., i], *entry.bounds[name]) for i, name in enumerate(entry.params)]
     return jnp.stack(out, axis=-1) if out else jnp.zeros(jnp.shape(theta)[:-1] + (0,))
 
 
@@ -147,16 +141,7 @@ def from_values(entry: Entry, values: dict):
     jax.Array
         Unconstrained vector.
     """
-    theta = []
-    for name in entry.params:
-        lo, hi, log = entry.bounds[name]
-        val = float(values[name])
-        if not lo <= val <= hi:
-            raise ValueError(f"{name} must lie in [{lo:g}, {hi:g}] for {entry.name}, got {val!r}")
-        frac = (math.log(val / lo) / math.log(hi / lo)) if log else (val - lo) / (hi - lo)
-        frac = min(max(frac, 1e-9), 1 - 1e-9)
-        theta.append(math.log(frac / (1 - frac)))
-    return jnp.asarray(theta, dtype=float)
+    return jnp.asarray([unsquash(name, values[name], *entry.bounds[name]) for name in entry.params], dtype=float)
 
 
 # -- peers ----------------------------------------------------------------------------------

@@ -53,6 +53,55 @@ NAMES = TunableGains._fields
 ESTIMATOR_PARAMS = {"lae": ("wb_hz", "zeta"), "combined": ("wb_hz", "zeta", "vmin", "C")}
 
 
+def squash(theta, lo: float, hi: float, log: bool):
+    """Map unconstrained reals into ``[lo, hi]`` (through a sigmoid, in log space when ``log``).
+
+    Parameters
+    ----------
+    theta : array
+        Unconstrained values.
+    lo, hi : float
+        Bounds.
+    log : bool
+        Interpolate ``log(value)`` instead of the value.
+
+    Returns
+    -------
+    array
+        Values inside the bounds.
+    """
+    s = jax.nn.sigmoid(theta)
+    val = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if log else lo + (hi - lo) * s
+    return jnp.clip(val, lo, hi)  # exp(log(lo)) may round a hair outside the bound
+
+
+def unsquash(name: str, value: float, lo: float, hi: float, log: bool) -> float:
+    """Inverse of :func:`squash` for one concrete value.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name, for the error message.
+    value : float
+        A value inside ``[lo, hi]``.
+    lo, hi : float
+        Bounds.
+    log : bool
+        Log-space mapping.
+
+    Returns
+    -------
+    float
+        The unconstrained real.
+    """
+    value = float(value)
+    if not lo <= value <= hi:
+        raise ValueError(f"{name} must lie in [{lo:g}, {hi:g}] to be tuned, got {value!r}")
+    frac = (math.log(value) - math.log(lo)) / (math.log(hi) - math.log(lo)) if log else (value - lo) / (hi - lo)
+    frac = min(max(frac, 1e-9), 1 - 1e-9)
+    return math.log(frac / (1 - frac))
+
+
 def from_unconstrained(theta) -> TunableGains:
     """Map an unconstrained vector to gains inside :data:`BOUNDS`.
 
@@ -65,13 +114,7 @@ def from_unconstrained(theta) -> TunableGains:
     -------
     TunableGains
     """
-    out = []
-    for i, name in enumerate(NAMES):
-        lo, hi, log = BOUNDS[name]
-        s = jax.nn.sigmoid(theta[..., i])
-        val = jnp.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * s) if log else lo + (hi - lo) * s
-        out.append(jnp.clip(val, lo, hi))  # exp(log(lo)) may round a hair outside the bound
-    return TunableGains(*out)
+    return TunableGains(*(squash(theta[..., i], *BOUNDS[name]) for i, name in enumerate(NAMES)))
 
 
 def to_unconstrained(gains: TunableGains):
@@ -87,16 +130,7 @@ def to_unconstrained(gains: TunableGains):
     jax.Array
         ``theta`` of shape [5].
     """
-    theta = []
-    for name in NAMES:
-        lo, hi, log = BOUNDS[name]
-        val = float(getattr(gains, name))
-        if not lo <= val <= hi:
-            raise ValueError(f"{name} must lie in [{lo:g}, {hi:g}] to be tuned, got {val!r}")
-        frac = (math.log(val) - math.log(lo)) / (math.log(hi) - math.log(lo)) if log else (val - lo) / (hi - lo)
-        frac = min(max(frac, 1e-9), 1 - 1e-9)
-        theta.append(math.log(frac / (1 - frac)))
-    return jnp.asarray(theta)
+    return jnp.asarray([unsquash(name, getattr(gains, name), *BOUNDS[name]) for name in NAMES])
 
 
 def mask(names) -> np.ndarray:
