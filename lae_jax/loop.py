@@ -20,7 +20,7 @@ from .estimators import LAEState, lae_init, lae_step, select_lae
 from .mt import MTState, mt_init, mt_output, mt_update
 from .params import EncoderSpec, LAEGains, SwitchParams
 from .readings import EncoderReadings
-from .peers.lae_edge import interpolated_position
+from .peers.lae_edge import crossed_boundary, interpolated_position
 from .peers.pll import pll_init, pll_step
 from .peers.timestamp import TimestampParams, _edge_stream, timestamp_init, timestamp_output, timestamp_update
 from .plant import PlantParams, PlantState, plant_init, plant_period
@@ -247,8 +247,8 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
         stream, _ = _edge_stream(path.x, path.v, offset, spec, TIMESTAMP_SLOTS)
         row = (stream.tick[0], stream.boundary[0], stream.valid[0])
         peer_state = timestamp_update(peer_state, row, TimestampParams(*config.timestamp), spec)
-    crossed = jnp.where(reading.edge_count > count, reading.edge_count, reading.edge_count + 1.0)
-    boundary = jnp.where(reading.has_edge, jax.lax.stop_gradient(crossed), state.boundary)
+    crossed = jax.lax.stop_gradient(crossed_boundary(count, reading.edge_count))
+    boundary = jnp.where(reading.has_edge, crossed, state.boundary)
     out = LoopResult(
         x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
         window_ticks=seen.window_ticks, pulses=seen.pulses,

@@ -37,13 +37,31 @@ class EdgeLAEState(NamedTuple):
     lae : LAEState
         LAE on the interpolated position (in counts).
     boundary : array
-        Count boundary crossed by the latest opening edge (in counts; -inf-free: valid once
+        Count boundary crossed by the latest opening edge (in counts; valid once
         ``mt.age >= 0``).
     """
 
     mt: object
     lae: object
     boundary: object
+
+
+def crossed_boundary(count, edge_count):
+    """Count boundary an edge crossed: its count after when it went up, one above when down.
+
+    Parameters
+    ----------
+    count : array
+        Count at the start of the edge's period.
+    edge_count : array
+        Count right after the edge.
+
+    Returns
+    -------
+    array
+        The boundary, in counts.
+    """
+    return jnp.where(edge_count > count, edge_count, edge_count + 1.0)
 
 
 def interpolated_position(count, seen, boundary, has_edge, spec: EncoderSpec):
@@ -101,10 +119,7 @@ def lae_edge(readings: EncoderReadings, gains: LAEGains, spec: EncoderSpec, stal
         x_hat = interpolated_position(row.counts, seen, state.boundary, state.mt.age >= 0, spec)
         lae_state, (acc, _, vel) = lae_step(state.lae, x_hat - c0, gains, spec.Ts)
         mt_next = mt_update(state.mt, seen, row, spec)
-        # the boundary an edge crosses: its count after when it went up, one above when down
-        up = row.edge_count > row.counts
-        crossed = jnp.where(up, row.edge_count, row.edge_count + 1.0)
-        boundary = jnp.where(row.has_edge, crossed, state.boundary)
+        boundary = jnp.where(row.has_edge, crossed_boundary(row.counts, row.edge_count), state.boundary)
         return EdgeLAEState(mt_next, lae_state, boundary), (acc, vel)
 
     init = EdgeLAEState(mt_init(dtype), lae_init(jnp.asarray(0.5, dtype)), c0)
