@@ -99,3 +99,132 @@ def check_model(model: dict, name: str = "model") -> dict:
                 raise ValueError(f"{name}: [controller] {kind} needs {key!r}")
             ctrl[key] = _number("controller", key, ctrl[key])
     return model
+
+
+#: ``[effects.NAME]`` tables that define an effect (the others only record what a diagnosis added:
+#: ``[plant]`` and ``[friction]`` hold those values).
+EFFECT_TABLES = {
+    "cogging": ("amplitude", "period", "phase"),
+    "encoder_cyclic": ("amplitude", "period", "phase"),
+    "input_delay": ("delay",),
+    "input_disturbance": ("bias", "amplitude", "frequency", "phase"),
+}
+
+
+def _effect_table(model: dict, name: str, name_of_file: str) -> dict:
+    table = model.get("effects", {}).get(name)
+    if table is None:
+        return {}
+    if not isinstance(table, dict):
+        raise ValueError(f"{name_of_file}: [effects.{name}] must be a table")
+    keys = EFFECT_TABLES[name]
+    missing = [k for k in keys if k not in table]
+    if missing:
+        raise ValueError(f"{name_of_file}: [effects.{name}] is missing {missing}")
+    out = {k: _number(f"effects.{name}", k, table[k]) for k in keys}
+    for key in ("period", "frequency"):
+        if key in out and not out[key] > 0:
+            raise ValueError(f"{name_of_file}: [effects.{name}] {key} must be > 0, got {out[key]!r}")
+    if out.get("delay", 0.0) < 0:
+        raise ValueError(f"{name_of_file}: [effects.{name}] delay must be >= 0, got {out['delay']!r}")
+    return out
+
+
+def rig_model(model: dict, name: str = "model"):
+    """The :class:`lae_jax.effects.RigModel` a checked model file describes.
+
+    Parameters
+    ----------
+    model : dict
+        Output of :func:`read_model` or :func:`check_model`.
+    name : str
+        Used in messages.
+
+    Returns
+    -------
+    lae_jax.effects.RigModel
+    """
+    from . import effects as ef
+
+    unknown = sorted(set(model.get("effects", {})) - set(ef.VOCABULARY))
+    if unknown:
+        raise ValueError(f"{name}: unknown effect table(s) {unknown}; the vocabulary is {ef.VOCABULARY}")
+    plant, friction = model["plant"], model.get("friction", {})
+    parts = {k: _effect_table(model, k, name) for k in EFFECT_TABLES}
+    return ef.RigModel(
+        mass=plant["mass"], force_constant=plant["force_constant"], viscous=plant["viscous"],
+        coulomb=plant["coulomb"], offset=plant["offset"],
+        stribeck=ef.Stribeck(friction.get("static", 0.0), friction.get("stribeck_velocity", 1e-3) or 1e-3),
+        cogging=ef.Periodic(**parts["cogging"]) if parts["cogging"] else ef.Periodic(),
+        encoder_cyclic=ef.Periodic(**parts["encoder_cyclic"]) if parts["encoder_cyclic"] else ef.Periodic(),
+        input_delay=parts["input_delay"].get("delay", 0.0),
+        input_disturbance=ef.Disturbance(**parts["input_disturbance"]) if parts["input_disturbance"] else ef.Disturbance(),
+    )
+
+
+def model_tables(rig, base: dict, added=()) -> dict:
+    """Model-file tables for ``rig``, keeping ``base``'s encoder, sampling and controller.
+
+    Parameters
+    ----------
+    rig : lae_jax.effects.RigModel
+        Model to write.
+    base : dict
+        The nominal model file it extends.
+    added : sequence of str
+        Effects a diagnosis added, each written as an ``[effects.NAME]`` table (the defining
+        table for cogging, encoder_cyclic, input_delay, input_disturbance; a record of the
+        fitted value for the others, whose values live in ``[plant]``/``[friction]``).
+
+    Returns
+    -------
+    dict
+        Tables ready for :func:`write_model`.
+    """
+    f = lambda v: float(v)  # noqa: E731  (numpy and JAX scalars to plain floats)
+    out = {k: dict(v) for k, v in base.items() if isinstance(v, dict) and k != "effects"}
+    out["plant"] = {**out["plant"], "mass": f(rig.mass), "force_constant": f(rig.force_constant),
+                    "viscous": f(rig.viscous), "coulomb": f(rig.coulomb), "offset": f(rig.offset)}
+    if f(rig.stribeck.static) > f(rig.coulomb) or "friction" in out:
+        out["friction"] = {"static": max(f(rig.stribeck.static), f(rig.coulomb)),
+                           "stribeck_velocity": f(rig.stribeck.velocity)}
+    effects = {}
+    for name in list(base.get("effects", {})) + [n for n in added if n not in base.get("effects", {})]:
+        if name in EFFECT_TABLES:
+            part = getattr(rig, name)
+            effects[name] = {"delay": f(part)} if name == "input_delay" else {k: f(getattr(part, k)) for k in EFFECT_TABLES[name]}
+        elif name == "stribeck":
+            effects[name] = {"static": f(rig.stribeck.static), "velocity": f(rig.stribeck.velocity)}
+        else:
+            effects[name] = {name: f(getattr(rig, name))}
+    if effects:
+        out["effects"] = effects
+    return out
+
+
+def write_model(path, tables: dict):
+    """Check ``tables`` as a model and write them as TOML atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination ``.toml``.
+    tables : dict
+        Model tables (see :func:`model_tables`).
+
+    Returns
+    -------
+    Path
+    """
+    import copy
+
+    import tomli_w
+
+    from .io import write_text_atomic
+
+    path = Path(path)
+    if path.suffix.lower() != ".toml":
+        raise ValueError(f"model file must be a .toml file, got {path.name!r}")
+    checked = check_model(copy.deepcopy(tables), path.name)
+    rig_model(checked, path.name)
+    return write_text_atomic(path, tomli_w.dumps(tables))
