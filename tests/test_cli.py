@@ -39,3 +39,12 @@ def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     loop = json.loads((tmp_path / "bench.json").read_text())["closed_loop"]
     assert loop["jax_periods_per_s"] > 0 and loop["gradient"]["cost_ratio"] > 0
     assert [round(r["horizon_s"], 4) for r in loop["gradient_vs_horizon"]["rows"]] == [0.01, 0.02]
+
+
+def test_tune_targets_both_by_default():
+    args = build_parser().parse_args(["tune"])
+    assert args.target == "both"
+    tune = next(a for a in build_parser()._actions if a.dest == "command").choices["tune"]
+    target = next(a for a in tune._actions if a.dest == "target")
+    assert set(target.choices) == {"estimation", "loop", "both"}
+

@@ -9,6 +9,7 @@ import pytest
 
 from lae_jax import profiles
 from lae_jax.encoder import substep_times
+from lae_jax.estimators import lae
 from lae_jax.gains import lae_gains
 from lae_jax.params import LAEGains, SwitchParams, encoder_spec
 from lae_jax.pipeline import EstimatorOptions, open_loop
@@ -20,7 +21,7 @@ K = 2500  # 1 s at Ts = 400 us
 CC = shutil.which("cc") or shutil.which("gcc")
 DEFINES = ("LAE_TS", "LAE_RESOLUTION", "LAE_CLOCK_PERIOD", "LAE_TICKS_PER_PERIOD", "LAE_KD1", "LAE_KD2",
            "LAE_VMIN", "LAE_C", "LAE_KA", "LAE_KP", "LAE_KI", "LAE_U_MAX", "LAE_HYSTERESIS",
-           "LAE_STALE_BOUND", "LAE_USE_COMBINED")
+           "LAE_STALE_BOUND", "LAE_USE_COMBINED", "LAE_HAS_LOOP")
 
 DRIVER = r"""
 #include <stdio.h>
@@ -37,13 +38,13 @@ int main(int argc, char **argv)
         if (fscanf(in, "%ld %ld %ld %ld", &count, &has_edge, &tick, &edge_count) != 4) return 3;
         if (k == 0) lae_init(&s, (int32_t)count);
         o = lae_step(&s, (int32_t)count, (int)has_edge, (int32_t)tick, (int32_t)edge_count);
-        printf("%.17g %.17g %.17g %.17g %.17g %d\n", (double)o.v, (double)o.dv, (double)o.a_nd,
-               (double)o.a_lae, (double)o.a, o.use_lae);
+        printf("%.17g %.17g %.17g %.17g %.17g %.17g %d\n", (double)o.v, (double)o.dv, (double)o.a_nd,
+               (double)o.a_lae, (double)o.a, (double)o.a_loop, o.use_lae);
     }
     return 0;
 }
 """
-FIELDS = ("v", "dv", "a_nd", "a_lae", "a", "use_lae")
+FIELDS = ("v", "dv", "a_nd", "a_lae", "a", "a_loop", "use_lae")
 
 
 def gains_dict(estimator="combined", vmin=0.0012, C=0.05, hysteresis=0.0, stale_bound=False, **extra):
@@ -55,6 +56,12 @@ def gains_dict(estimator="combined", vmin=0.0012, C=0.05, hysteresis=0.0, stale_
                wb_hz=50.0, zeta=0.707, mapping="pole_matched", hysteresis=hysteresis, stale_bound=stale_bound)
     out.update(extra)
     return out
+
+
+def loop_block(wb_hz, zeta):
+    """The ``loop`` block of gains.json for a pole-matched loop LAE."""
+    g = lae_gains(wb_hz, zeta, encoder_spec().Ts)
+    return {"wb_hz": wb_hz, "zeta": zeta, "KD1": float(g.KD1), "KD2": float(g.KD2)}
 
 
 def _motion(name, spec):
@@ -76,7 +83,10 @@ def _reference(gains, motion, spec):
                       np.asarray(r.edge_count)], axis=1)
     assert np.array_equal(table, np.round(table)), "hard readings must be whole numbers"
     a = res.combined.a if gains["estimator"] == "combined" else res.lae.a
-    ref = dict(v=res.mt.v, dv=res.mt.dv, a_nd=res.a_nd, a_lae=res.lae.a, a=a, use_lae=res.combined.use_lae)
+    loop = gains.get("loop")  # Ka's LAE: its own gains on the same counts, else the main LAE
+    a_loop = lae(r.counts, LAEGains(loop["KD1"], loop["KD2"]), spec).a if loop else res.lae.a
+    ref = {"v": res.mt.v, "dv": res.mt.dv, "a_nd": res.a_nd, "a_lae": res.lae.a, "a": a, "a_loop": a_loop,
+           "use_lae": res.combined.use_lae}
     return {k: np.asarray(val, dtype=float) for k, val in ref.items()}, table.astype(np.int64)
 
 
@@ -97,8 +107,9 @@ def _run_c(folder, gains, table, float32=False):
 
 CASES = {
     "random-combined-paper": ("random", dict(estimator="combined")),
-    "eq12-combined-hysteresis": ("eq12", dict(estimator="combined", vmin=0.005, C=0.01, hysteresis=0.2,
-                                              stale_bound=True)),
+    "random-combined-loop": ("random", {"estimator": "combined", "loop": loop_block(40.0, 1.0)}),
+    "eq12-combined-hysteresis-loop": ("eq12", {"estimator": "combined", "vmin": 0.005, "C": 0.01, "hysteresis": 0.2,
+                                               "stale_bound": True, "loop": loop_block(25.0, 0.5)}),
     "random-lae-stale": ("random", dict(estimator="lae", stale_bound=True)),
     "eq12-lae-paper": ("eq12", dict(estimator="lae")),
 }
@@ -120,6 +131,10 @@ def test_c_header_matches_jax(case, tmp_path):
     Float build: within ``FLOAT32_BOUND`` of each signal's peak (measured worst, over these
     cases: see ``tuning.export.FLOAT32_BOUND``); the choice may differ at most at 1 % of the
     samples (a threshold crossed within float32 rounding) and ``a`` is compared where it agrees.
+
+    ``a_loop`` (what Ka multiplies) is held to the LAE's bounds against ``lae_jax.estimators.lae``
+    run with the ``loop`` block's gains on the same counts; without a loop block it is ``a_lae``
+    bit for bit.
     """
     spec = encoder_spec()
     profile, options = CASES[case]
@@ -130,7 +145,11 @@ def test_c_header_matches_jax(case, tmp_path):
     assert 0 < ref["use_lae"].mean() < 1  # both branches of the rule are exercised
     for name in ("v", "dv", "a_nd"):
         np.testing.assert_array_max_ulp(got[name], ref[name], maxulp=8)
-    for name in ("a_lae", "a"):
+    if "loop" not in gains:
+        assert np.array_equal(got["a_loop"], got["a_lae"])
+    else:
+        assert np.max(np.abs(got["a_loop"] - got["a_lae"])) > 1e-3 * np.max(np.abs(ref["a_lae"]))  # really another LAE
+    for name in ("a_lae", "a", "a_loop"):
         np.testing.assert_allclose(got[name], ref[name], rtol=8 * np.finfo(float).eps,
                                    atol=1e-12 * np.max(np.abs(ref[name])), err_msg=name)
 
@@ -209,3 +228,25 @@ def test_written_atomically(tmp_path):
         write_header(tmp_path / "bad.h", gains_dict(KD2=-1.0))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["lae_gains.h", "sub"]
     assert [p.name for p in (tmp_path / "sub").iterdir()] == ["g.h"]
+
+
+def test_loop_lae_macros_only_with_a_loop_block():
+    plain = dict(re.findall(r"^#define (LAE_\w+)\s+(\S+)$", header_text(gains_dict()), flags=re.MULTILINE))
+    assert plain["LAE_HAS_LOOP"] == "0" and "LAE_LOOP_KD1" not in plain and "LAE_LOOP_KD2" not in plain
+    loop = loop_block(40.0, 1.0)
+    values = dict(re.findall(r"^#define (LAE_\w+)\s+(\S+)$", header_text(gains_dict(loop=loop)), flags=re.MULTILINE))
+    assert values["LAE_HAS_LOOP"] == "1"
+    assert float(values["LAE_LOOP_KD1"]) == loop["KD1"] and float(values["LAE_LOOP_KD2"]) == loop["KD2"]
+    assert float(values["LAE_KD1"]) == gains_dict()["KD1"]  # the estimation LAE is left as it was
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda b: b.pop("KD2"), "missing key\\(s\\): loop.KD2"),
+    (lambda b: b.update(KD2=1e5), "loop.KD2 must lie in the Jury region"),
+    (lambda b: b.update(KD1=1.01 * b["KD1"]), "loop.KD1 = .* disagrees with loop.wb_hz"),
+], ids=["missing-KD2", "outside-jury", "KD1-disagrees"])
+def test_bad_loop_block_is_refused(edit, match):
+    loop = loop_block(40.0, 1.0)
+    edit(loop)
+    with pytest.raises(ValueError, match=match):
+        header_text(gains_dict(loop=loop))

@@ -140,6 +140,48 @@ def test_bad_gains_are_refused(change, match):
         validate(_gains(**change))
 
 
+def _loop_gains():
+    return make_gains("combined", SPEC, 80.0, 0.6, 0.003, 0.01, 40.0, loop_wb_hz=40.0, loop_zeta=1.0)
+
+
+def test_loop_block_round_trip_and_absent_by_default(tmp_path):
+    g = _loop_gains()
+    assert set(g["loop"]) == {"wb_hz", "zeta", "KD1", "KD2"}
+    want = obj.lae_gains(40.0, 1.0, SPEC.Ts, g["mapping"])
+    assert g["loop"]["KD1"] == float(want.KD1) and g["loop"]["KD2"] == float(want.KD2)
+    assert g["loop"]["KD1"] != g["KD1"]  # its own LAE, not the estimation one
+    assert read_gains(write_gains(tmp_path / "gains.json", g)) == g
+    assert "loop" not in _gains()  # files without it (Ka on the main LAE) stay valid
+    with pytest.raises(ValueError, match="give both or neither"):
+        make_gains("combined", SPEC, 80.0, 0.6, 0.003, 0.01, 40.0, loop_wb_hz=40.0)
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda b: b.pop("KD1"), "missing key\\(s\\): loop.KD1"),
+        (lambda b: b.pop("zeta"), "missing key\\(s\\): loop.zeta"),
+        (lambda b: b.update(KD2=1e5), "loop.KD2 must lie in the Jury region"),
+        (lambda b: b.update(KD1=-3.0), "loop.KD1 must be > 0"),
+        (lambda b: b.update(KD1=1.001 * b["KD1"]), "loop.KD1 = .* disagrees with loop.wb_hz"),
+        (lambda b: b.update(wb_hz=41.0), "loop.KD1 = .* disagrees with loop.wb_hz"),
+        (lambda b: b.update(zeta=float("inf")), "loop.zeta must be a finite number"),
+        (lambda b: b.update(wb_hz="40"), "loop.wb_hz must be a finite number"),
+    ],
+    ids=["no-KD1", "no-zeta", "outside-jury", "negative-KD1", "KD1-disagrees", "wb-disagrees", "inf-zeta", "string"],
+)
+def test_bad_loop_block_is_refused(edit, match):
+    g = _loop_gains()
+    edit(g["loop"])
+    with pytest.raises(ValueError, match=match):
+        validate(g)
+
+
+def test_loop_block_must_be_an_object():
+    with pytest.raises(ValueError, match="loop must be a JSON object"):
+        validate(_gains(loop=[40.0, 1.0]))
+
+
 def test_missing_key_and_bad_files_are_refused(tmp_path):
     g = _gains()
     del g["Ka"]
@@ -155,11 +197,16 @@ def test_missing_key_and_bad_files_are_refused(tmp_path):
         read_gains(tmp_path / "missing.json")
 
 
-def test_tune_end_to_end_small(tmp_path):
+def test_tune_end_to_end_small(tmp_path, monkeypatch):
+    from tuning import tune as tune_module
     from tuning.cli import main
 
+    # the default target "both": one loop design beside the estimation shortlist keeps the test short
+    monkeypatch.setattr(tune_module, "LOOP_BANDWIDTHS_HZ", (30.0,))
+    monkeypatch.setattr(tune_module, "LOOP_DAMPINGS", (1.0,))
     args = ["tune", "--out", str(tmp_path), "--quiet", "--profiles", "3", "--duration", "0.2", "--budget", "16",
-            "--grad-steps", "3", "--plants", "2", "--eval-profiles", "3", "--eval-plants", "2"]
+            "--grad-steps", "3", "--plants", "2", "--ka-grid", "4", "--ka-steps", "2", "--eval-profiles", "3",
+            "--eval-plants", "2"]
     assert main(args) == 0
     for name in ("gains.json", "lae_gains.h", "report.json", "convergence.png", "errors_vs_paper.png",
                  "heldout_estimates.png", "ka_tradeoff.png"):
@@ -172,9 +219,42 @@ def test_tune_end_to_end_small(tmp_path):
     assert best <= stage["paper_objective"] + 1e-12
     assert gains["provenance"]["seed"] == 0
     assert set(report["held_out"]) >= {"tuned", "paper", "ratios"}
-    assert main(["evaluate", "--gains", str(tmp_path / "gains.json"), "--out", str(tmp_path / "ev"), "--quiet",
-                 "--profiles", "2", "--duration", "0.2", "--plants", "2"]) == 0
-    assert (tmp_path / "ev" / "evaluation.json").is_file()
+    assert report["target"] == "both"
+    # the estimation LAE is the open-loop stage's choice; Ka's LAE is the Ka stage's
+    chosen = stage["methods"][stage["chosen"]]["gains"]
+    assert gains["wb_hz"] == pytest.approx(chosen["wb_hz"], rel=1e-12)
+    assert gains["zeta"] == pytest.approx(chosen["zeta"], rel=1e-12)
+    best = report["ka_stage"]["grid_best"]
+    loop = report["loop_lae"]
+    assert (loop["wb_hz"], loop["zeta"]) == pytest.approx((best["wb_hz"], best["zeta"]), rel=1e-12)
+    assert {r["origin"] for r in report["ka_stage"]["grid"]} == {"estimation_shortlist", "loop_designs"}
+    assert ("loop" in gains) == loop["separate"]
+    if loop["separate"]:
+        assert (gains["loop"]["wb_hz"], gains["loop"]["zeta"]) == (loop["wb_hz"], loop["zeta"])
+        assert "#define LAE_LOOP_KD1" in (tmp_path / "lae_gains.h").read_text()
+    else:
+        assert (gains["wb_hz"], gains["zeta"]) == pytest.approx((loop["wb_hz"], loop["zeta"]), rel=1e-9)
+    held = report["held_out"]["tuned"]
+    assert (held["loop_lae"]["wb_hz"], held["loop_lae"]["zeta"]) == pytest.approx((loop["wb_hz"], loop["zeta"]))
+    def evaluate_file(g, name):
+        write_gains(tmp_path / f"{name}.json", g)
+        assert main(["evaluate", "--gains", str(tmp_path / f"{name}.json"), "--out", str(tmp_path / name),
+                     "--quiet", "--profiles", "2", "--duration", "0.2", "--plants", "2"]) == 0
+        return json.loads((tmp_path / name / "evaluation.json").read_text())["tuned"]
+
+    ev = evaluate_file(gains, "ev")
+    assert ev["loop_lae"]["source"] == ("loop" if "loop" in gains else "estimation")
+
+    # evaluate reads the loop block: the closed loop runs the loop LAE, the open loop the estimation LAE
+    base = (gains["estimator"], SPEC, gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
+    one = evaluate_file(make_gains(*base), "one_lae")
+    two = evaluate_file(make_gains(*base, loop_wb_hz=40.0, loop_zeta=1.0), "two_lae")
+    slow = evaluate_file(make_gains(*base[:2], 40.0, 1.0, *base[4:]), "slow_lae")
+    assert one["loop_lae"]["source"] == "estimation" and two["loop_lae"] == {"wb_hz": 40.0, "zeta": 1.0,
+                                                                             "source": "loop"}
+    assert two["open_loop"] == one["open_loop"]
+    assert two["closed_loop"] == slow["closed_loop"]
+    assert two["closed_loop"]["margins"] != one["closed_loop"]["margins"]
 
 
 def test_bad_tune_arguments_are_refused(tmp_path):

@@ -55,7 +55,8 @@ def _cmd_tune(args) -> int:
     registry.get(args.estimator)
     report = tune(
         args.out, estimator=args.estimator, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration,
-        budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, eval_profiles=args.eval_profiles,
+        budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, ka_grid=args.ka_grid,
+        ka_steps=args.ka_steps, eval_profiles=args.eval_profiles,
         eval_plants=args.eval_plants, target=args.target, progress=not args.quiet,
     )
     if "ratios" not in report["held_out"]:  # a peer estimator
@@ -87,6 +88,12 @@ def _print_evaluation(held: dict) -> None:
     for name in ("paper", "tuned"):
         m = held[name]["closed_loop"]["margins"]
         print(f"  {name} linearised margins: {m['gain_margin_db']:.1f} dB, {m['phase_margin_deg']:.1f} deg")
+    for name in ("paper", "tuned"):
+        loop = held[name].get("loop_lae")
+        if loop is not None:
+            which = "a separate loop LAE (gains.json 'loop')" if loop["source"] == "loop" else "the estimation LAE"
+            print(f"  {name} closed loop: Ka = {held[name]['gains']['Ka']:.4g} acts on {which}, "
+                  f"wb = {loop['wb_hz']:.4g} Hz, zeta = {loop['zeta']:.4g}")
     print("  ratios tuned/paper: " + ", ".join(f"{k} = {v:.3f}" for k, v in held["ratios"].items()))
 
 
@@ -101,7 +108,7 @@ def _cmd_evaluate(args) -> int:
                          f"gains are evaluated by lae-tune compare")
     tuned = TunableGains(gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
     held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / gains["Ts"])),
-                    args.plants, gains["mapping"], progress=not args.quiet)
+                    args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"))
     from lae_jax.io import write_json_atomic
 
     write_json_atomic(f"{args.out}/evaluation.json", held)
@@ -170,14 +177,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="combined",
                    help="estimator to tune: combined (default), lae, or a peer (nd, kalman, kalman_edges, pll, "
                         "levant, foaw, timestamp, lae_edge); peers export their params only")
-    p.add_argument("--target", choices=("estimation", "loop"), default="estimation",
-                   help="what the exported gains serve: the best acceleration estimate (default), or the best "
-                        "closed loop with Ka (the two conflict; see README)")
+    p.add_argument("--target", choices=("estimation", "loop", "both"), default="both",
+                   help="what the exported gains serve: both (default): two LAEs on the same counts, one tuned "
+                        "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "
+                        "gives the best closed loop; estimation: one LAE, the best estimate, and the Ka it allows; "
+                        "loop: one LAE, the best closed loop with Ka (the two conflict; see README)")
     p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")
     p.add_argument("--grad-steps", type=int, default=60, help="gradient steps (default: 60)")
     p.add_argument("--plants", type=int, default=8, help="training plant draws for Ka (default: 8)")
+    p.add_argument("--ka-grid", type=int, default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
+    p.add_argument("--ka-steps", type=int, default=8, help="gradient steps refining Ka (default: 8)")
     p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
     p.add_argument("--eval-plants", type=int, default=32, help="held-out plant draws (default: 32)")
     p.set_defaults(func=_cmd_tune)

@@ -4,6 +4,11 @@ Held-out profiles come from a key that tuning never uses; perturbed plants are d
 :data:`tuning.objectives.PLANT_RANGES` with a random encoder phase.  Every metric is reported as
 mean, median and 95th percentile over profiles (open loop) or plant draws (closed loop), for the
 given gains beside the paper's.
+
+The firmware may run two LAEs on the same counts (``gains.json``'s optional ``loop`` block): the
+estimation LAE, whose gains the open-loop part evaluates, and a loop LAE, whose output Ka
+multiplies.  The closed-loop part (and the linearised margins) then run the loop LAE; without a
+loop LAE both parts run the estimation gains.
 """
 from __future__ import annotations
 
@@ -86,7 +91,7 @@ def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping
     Parameters
     ----------
     gains : TunableGains
-        Gains to evaluate.
+        Gains of the LAE that Ka multiplies (the loop LAE, see :func:`loop_gains`) and Ka.
     draws : PlantDraws
         Perturbed plants.
     spec : EncoderSpec
@@ -116,8 +121,31 @@ def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping
     return out
 
 
+def loop_gains(gains: TunableGains, loop_lae=None) -> TunableGains:
+    """The gains the closed loop runs: ``gains`` with the loop LAE's bandwidth and damping.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Estimation gains and Ka.
+    loop_lae : tuple of float or dict, optional
+        ``(wb_hz, zeta)`` or a ``{"wb_hz", "zeta", ...}`` mapping (the ``loop`` block of
+        ``gains.json``) of the LAE that Ka multiplies; None: the estimation LAE.
+
+    Returns
+    -------
+    TunableGains
+        ``gains`` unchanged when ``loop_lae`` is None.
+    """
+    if loop_lae is None:
+        return gains
+    wb_hz, zeta = (loop_lae["wb_hz"], loop_lae["zeta"]) if isinstance(loop_lae, dict) else loop_lae
+    return gains._replace(wb_hz=float(wb_hz), zeta=float(zeta))
+
+
 def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
-             n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None) -> dict:
+             n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None,
+             loop_lae=None) -> dict:
     """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
 
     Parameters
@@ -140,11 +168,16 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
         Show a progress bar.
     spec : EncoderSpec, optional
         Encoder (default: the paper's).
+    loop_lae : tuple of float or dict, optional
+        ``(wb_hz, zeta)`` of the loop LAE (the one Ka multiplies), or the ``loop`` block of
+        ``gains.json``; None: Ka acts on the estimation LAE of ``gains``.  The open loop always
+        evaluates ``gains``; the paper's gains have one LAE.
 
     Returns
     -------
     dict
-        ``{"tuned": {...}, "paper": {...}, "ratios": {...}, "setup": {...}}``.
+        ``{"tuned": {...}, "paper": {...}, "ratios": {...}, "setup": {...}}``; ``tuned`` and
+        ``paper`` each carry ``loop_lae``, the LAE that drove the closed loop.
     """
     from tqdm import tqdm
 
@@ -157,11 +190,14 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     out = {"setup": {"seed": seed, "held_out_key": f"PRNGKey(seed + {HELD_OUT_SALT})", "n_profiles": n_profiles,
                      "n_periods": n_periods, "n_plants": n_plants, "plant_ranges": obj.PLANT_RANGES,
                      "limits": obj.LIMITS, "quantiser": "hard", "switching": "hard", "estimator": estimator}}
-    for name, g in (("tuned", gains), ("paper", PAPER)):
+    for name, g, lae_loop in (("tuned", gains, loop_lae), ("paper", PAPER, None)):
+        g_loop = loop_gains(g, lae_loop)
         out[name] = {"gains": {k: float(v) for k, v in g._asdict().items()},
+                     "loop_lae": {"wb_hz": float(g_loop.wb_hz), "zeta": float(g_loop.zeta),
+                                  "source": "estimation" if lae_loop is None else "loop"},
                      "open_loop": open_loop_report(g, data, spec, estimator, mapping)}
         bar.update()
-        out[name]["closed_loop"] = closed_loop_report(g, draws, spec, estimator, mapping)
+        out[name]["closed_loop"] = closed_loop_report(g_loop, draws, spec, estimator, mapping)
         bar.update()
     bar.close()
     t, p = out["tuned"]["open_loop"]["pooled"], out["paper"]["open_loop"]["pooled"]

@@ -19,11 +19,13 @@ ESTIMATORS = ("lae", "combined")
 PEER_REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "params", "provenance")
 REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "wb_hz", "zeta", "mapping",
             "KD1", "KD2", "vmin", "C", "Ka", "Kp", "Ki", "u_max", "provenance")
+#: Keys of the optional ``loop`` block: the LAE whose output Ka multiplies.
+LOOP_KEYS = ("wb_hz", "zeta", "KD1", "KD2")
 _AGREE = 1e-9
 
 
 def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_max=10.0,
-               mapping="pole_matched", provenance=None) -> dict:
+               mapping="pole_matched", provenance=None, loop_wb_hz=None, loop_zeta=None) -> dict:
     """Assemble a gains dictionary with ``KD1``/``KD2`` computed from ``wb_hz``/``zeta``.
 
     Parameters
@@ -42,12 +44,17 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
         Gain mapping.
     provenance : dict, optional
         Seed, profile family, objective and metrics.
+    loop_wb_hz, loop_zeta : float, optional
+        Bandwidth and damping of the loop LAE (the one Ka multiplies); both or neither.  Given,
+        they fill the ``loop`` block; absent, Ka acts on the main LAE.
 
     Returns
     -------
     dict
         Validated content of ``gains.json``.
     """
+    if (loop_wb_hz is None) != (loop_zeta is None):
+        raise ValueError("loop_wb_hz and loop_zeta go together: give both or neither")
     g = lae_gains(float(wb_hz), float(zeta), spec.Ts, mapping)
     gains = {
         "schema_version": SCHEMA_VERSION, "estimator": estimator, "Ts": spec.Ts, "resolution": spec.resolution,
@@ -55,6 +62,10 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
         "KD1": float(g.KD1), "KD2": float(g.KD2), "vmin": float(vmin), "C": float(C), "Ka": float(Ka),
         "Kp": float(Kp), "Ki": float(Ki), "u_max": float(u_max), "provenance": provenance or {},
     }
+    if loop_wb_hz is not None:
+        gl = lae_gains(float(loop_wb_hz), float(loop_zeta), spec.Ts, mapping)
+        gains["loop"] = {"wb_hz": float(loop_wb_hz), "zeta": float(loop_zeta), "KD1": float(gl.KD1),
+                         "KD2": float(gl.KD2)}
     validate(gains)
     return gains
 
@@ -97,16 +108,61 @@ def validate(gains: dict) -> dict:
     for key in ("Ka", "Kp", "Ki"):
         if gains[key] < 0:
             raise ValueError(f"{key} must be >= 0, got {gains[key]!r}")
-    check_jury(LAEGains(gains["KD1"], gains["KD2"]), gains["Ts"])
-    g = lae_gains(gains["wb_hz"], gains["zeta"], gains["Ts"], gains["mapping"])
-    for key, want in (("KD1", float(g.KD1)), ("KD2", float(g.KD2))):
-        if abs(gains[key] - want) > _AGREE * abs(want):
-            raise ValueError(
-                f"{key} = {gains[key]!r} disagrees with wb_hz = {gains['wb_hz']!r}, zeta = {gains['zeta']!r} "
-                f"through mapping {gains['mapping']!r} (gives {want!r}); KD1 and KD2 are authoritative: "
-                f"fix wb_hz and zeta"
-            )
+    _check_lae(gains, gains["Ts"], gains["mapping"], "")
+    if "loop" in gains:
+        validate_loop(gains["loop"], gains["Ts"], gains["mapping"])
     return gains
+
+
+def validate_loop(loop: dict, Ts: float, mapping: str) -> dict:
+    """Check the ``loop`` block of a gains file; raise ValueError naming the key (``loop.KD1``...).
+
+    Parameters
+    ----------
+    loop : dict
+        ``{"wb_hz", "zeta", "KD1", "KD2"}`` of the LAE that Ka multiplies.
+    Ts : float
+        Sampling period of the file in seconds.
+    mapping : str
+        Gain mapping of the file (one of :data:`lae_jax.gains.MAPPINGS`).
+
+    Returns
+    -------
+    dict
+        The same block.
+    """
+    if not isinstance(loop, dict):
+        raise ValueError(f"loop must be a JSON object with keys {', '.join(LOOP_KEYS)}, got {type(loop).__name__}")
+    missing = [f"loop.{k}" for k in LOOP_KEYS if k not in loop]
+    if missing:
+        raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
+    for key in LOOP_KEYS:
+        val = loop[key]
+        if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
+            raise ValueError(f"loop.{key} must be a finite number, got {val!r}")
+        if val <= 0:
+            raise ValueError(f"loop.{key} must be > 0, got {val!r}")
+    _check_lae(loop, Ts, mapping, "loop.")
+    return loop
+
+
+def _check_lae(block: dict, Ts: float, mapping: str, prefix: str) -> None:
+    """Jury region, then KD1/KD2 against wb_hz/zeta through ``mapping``; keys named with ``prefix``."""
+    try:
+        check_jury(LAEGains(block["KD1"], block["KD2"]), Ts)
+    except ValueError as exc:
+        raise ValueError(f"{prefix}{exc}") from None
+    try:
+        g = lae_gains(block["wb_hz"], block["zeta"], Ts, mapping)
+    except ValueError as exc:
+        raise ValueError(f"{prefix}{exc}") from None
+    for key, want in (("KD1", float(g.KD1)), ("KD2", float(g.KD2))):
+        if abs(block[key] - want) > _AGREE * abs(want):
+            raise ValueError(
+                f"{prefix}{key} = {block[key]!r} disagrees with {prefix}wb_hz = {block['wb_hz']!r}, "
+                f"{prefix}zeta = {block['zeta']!r} through mapping {mapping!r} (gives {want!r}); KD1 and KD2 "
+                f"are authoritative: fix {prefix}wb_hz and {prefix}zeta"
+            )
 
 
 def _validate_peer(gains: dict) -> dict:

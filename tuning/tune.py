@@ -12,6 +12,13 @@
    refinement is kept only if the hard objective improves.
 3. Everything is re-evaluated with the hard quantiser and hard switching on held-out profiles and
    plants (:mod:`tuning.evaluate`), beside the paper's gains, and exported.
+
+Targets: ``"both"`` (default) exports two LAEs that run on the same counts: the estimation LAE
+of step 1 (its output is the reported acceleration) and a loop LAE whose output Ka multiplies,
+chosen in step 2 among the estimation shortlist and the slower, better damped
+:data:`LOOP_BANDWIDTHS_HZ` x :data:`LOOP_DAMPINGS` designs (the ``loop`` block of ``gains.json``,
+left out when the two coincide).  ``"estimation"`` and ``"loop"`` export one LAE that serves both
+uses, tuned for the estimate or for the loop.
 """
 from __future__ import annotations
 
@@ -201,7 +208,10 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     ckeys = ("stop_region_ms",)
     for i, name in enumerate(("paper", "tuned")):
         c = held[name]["closed_loop"]["stop_region_ms"]
-        a2.bar(np.arange(3) + 0.38 * i, [c["mean"], c["median"], c["p95"]], 0.38, label=f"{name} (Ka = {held[name]['gains']['Ka']:.1f})")
+        lae_loop = held[name]["loop_lae"]
+        a2.bar(np.arange(3) + 0.38 * i, [c["mean"], c["median"], c["p95"]], 0.38,
+               label=f"{name} (Ka = {held[name]['gains']['Ka']:.1f} on the LAE {lae_loop['wb_hz']:.0f} Hz, "
+                     f"zeta {lae_loop['zeta']:.2f})")
     a2.set_xticks(np.arange(3) + 0.19, ["mean", "median", "p95"])
     a2.set_ylabel("stop region over plant draws (ms)")
     a2.legend(fontsize=8)
@@ -250,24 +260,30 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     for ax in (a1, a2):
         ax.axvline(report["tuned"]["Ka"], color="k", lw=0.8)
         ax.grid(alpha=0.3)
-    fig.suptitle("Ka against stop region, ripple and margin (training plants)", fontsize=10)
+    loop = report["ka_stage"]["grid_best"]
+    fig.suptitle(f"Ka against stop region, ripple and margin (training plants; loop LAE {loop['wb_hz']:.0f} Hz, "
+                 f"zeta {loop['zeta']:.2f})", fontsize=10)
     fig.tight_layout()
     save_figure_atomic(fig, out_dir / "ka_tradeoff.png")
 
 
-TARGETS = ("estimation", "loop")
+TARGETS = ("estimation", "loop", "both")
 #: LAE designs tried for the loop target: the loop wants a slower, better damped LAE than estimation.
 LOOP_BANDWIDTHS_HZ = (20.0, 30.0, 40.0, 50.0, 60.0, 80.0)
 LOOP_DAMPINGS = (0.5, 0.707, 1.0)
 
 
+def _loop_designs():
+    """The (wb, zeta) loop designs, in the order of :func:`_loop_shortlist`."""
+    return [(float(wb), float(zeta)) for wb in LOOP_BANDWIDTHS_HZ for zeta in LOOP_DAMPINGS]
+
+
 def _loop_shortlist(data, spec, estimator):
     """(wb, zeta) designs for the loop target, with their open-loop objective for reference."""
     out = []
-    for wb in LOOP_BANDWIDTHS_HZ:
-        for zeta in LOOP_DAMPINGS:
-            g = PAPER._replace(wb_hz=wb, zeta=zeta)
-            out.append((np.asarray(to_unconstrained(g)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
+    for wb, zeta in _loop_designs():
+        g = PAPER._replace(wb_hz=wb, zeta=zeta)
+        out.append((np.asarray(to_unconstrained(g)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
     return out
 
 
@@ -325,7 +341,7 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
 
 def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
-         eval_profiles: int = 64, eval_plants: int = 32, target: str = "estimation", progress: bool = True) -> dict:
+         eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True) -> dict:
     """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
 
     Parameters
@@ -353,10 +369,13 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         Gradient steps refining Ka.
     eval_profiles, eval_plants : int
         Size of the held-out evaluation.
-    target : {"estimation", "loop"}
-        What the exported estimator gains serve.  ``"estimation"``: the best open-loop
-        acceleration estimate, then the best Ka its LAE allows in the loop.  ``"loop"``: the LAE
-        design and Ka with the best closed loop (the two optima conflict, see the README).
+    target : {"both", "estimation", "loop"}
+        What the exported estimator gains serve.  ``"both"`` (default): two LAEs on the same
+        counts, the best open-loop estimate for the reported acceleration and, in the ``loop``
+        block of ``gains.json``, the LAE design (from the estimation shortlist or the loop
+        designs) and Ka with the best closed loop.  ``"estimation"``: one LAE, the best open-loop
+        estimate, then the best Ka it allows in the loop.  ``"loop"``: one LAE, the design and Ka
+        with the best closed loop (the two optima conflict, see the README).
     progress : bool
         Show a progress bar.
 
@@ -389,25 +408,47 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     bar = tqdm(total=total, desc=f"tune {estimator}", disable=not progress)
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
-    _, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar)
+    best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar)
+    n_estimation = len(shortlist)
     if target == "loop":
         shortlist = _loop_shortlist(data, spec, estimator)
         ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th)} for th, v in shortlist]
+    elif target == "both":  # the loop LAE may come from either list
+        loop_designs = _loop_shortlist(data, spec, estimator)
+        ol_stage["loop_designs"] = [{"open_loop_objective": v, **describe(th)} for th, v in loop_designs]
+        shortlist = shortlist + loop_designs
     draws = obj.draw_plants(k_plants, n_plants, spec)
     bar.total += ka_grid * (len(shortlist) - 1)
     theta, ka_stage = _ka_stage(shortlist, draws, spec, estimator, ka_grid, ka_steps, bar)
     bar.close()
     tuned = TunableGains(**describe(theta))
+    loop_lae = None  # (wb_hz, zeta) of a separate loop LAE
+    if target == "both":
+        for row in ka_stage["grid"]:
+            row["origin"] = "estimation_shortlist" if row["candidate"] < n_estimation else "loop_designs"
+        grid_best = ka_stage["grid_best"]
+        ka = grid_best["Ka"] if ka_stage["chosen"] == "grid" else float(tuned.Ka)  # the grid's exact value
+        chosen, tuned = tuned, TunableGains(**describe(best))._replace(Ka=ka)
+        if grid_best["candidate"] >= n_estimation:  # exact design values, not their sigmoid round trip
+            chosen = chosen._replace(**dict(zip(("wb_hz", "zeta"), _loop_designs()[grid_best["candidate"] - n_estimation])))
+        if not same_design(chosen, tuned):
+            loop_lae = (float(chosen.wb_hz), float(chosen.zeta))
     if target == "loop":  # the loop design keeps the paper's thresholds: Ka acts on the LAE alone
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     if estimator == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
-    held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec)
+    held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
+                    loop_lae=loop_lae)
+    loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
     report = {
         "estimator": estimator,
         "target": target,
         "tuned": {k: float(v) for k, v in tuned._asdict().items()},
         "paper": {k: float(v) for k, v in PAPER._asdict().items()},
+        "loop_lae": {"wb_hz": loop_wb, "zeta": loop_zeta, "Ka": float(tuned.Ka),
+                     "separate": loop_lae is not None,
+                     "origin": (ka_stage["grid_best"].get("origin", "shortlist") if loop_lae is not None
+                                else "estimation LAE")},
         "setup": {"seed": seed, "n_profiles": n_profiles, "duration_s": duration_s, "budget": budget,
                   "grad_steps": grad_steps, "n_plants": n_plants, "ka_grid": ka_grid, "ka_steps": ka_steps,
                   "mapping": MAPPING, "profile_family": "lae_jax.profiles.random_family (vmax 0.1 m/s)",
@@ -419,6 +460,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     }
     gains = make_gains(
         estimator, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
+        loop_wb_hz=None if loop_lae is None else loop_lae[0], loop_zeta=None if loop_lae is None else loop_lae[1],
         provenance={"seed": seed, "target": target, "profile_family": report["setup"]["profile_family"],
                     "objective": {"open_loop": ol_stage["objective"], "closed_loop": ka_stage["objective"]},
                     "metrics": {"held_out_ratios": held["ratios"],
@@ -430,3 +472,20 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     write_json_atomic(out_dir / "report.json", report)
     _plots(out_dir, report, held, spec, estimator, tuned, seed)
     return report
+
+
+def same_design(a: TunableGains, b: TunableGains, rel: float = 1e-9) -> bool:
+    """Whether two gains describe the same LAE (bandwidth and damping equal to ``rel``).
+
+    Parameters
+    ----------
+    a, b : TunableGains
+        Gains to compare (the thresholds and Ka are ignored).
+    rel : float
+        Relative tolerance.
+
+    Returns
+    -------
+    bool
+    """
+    return all(abs(float(x) - float(y)) <= rel * abs(float(y)) for x, y in ((a.wb_hz, b.wb_hz), (a.zeta, b.zeta)))
