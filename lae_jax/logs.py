@@ -62,6 +62,17 @@ def emps_path() -> Path:
     return Path(str(resources.files("lae_jax") / "data" / "emps" / "DATA_EMPS.mat"))
 
 
+def emps_model_path() -> Path:
+    """Path of the nominal EMPS model shipped beside the record (mass and viscous friction only).
+
+    Returns
+    -------
+    pathlib.Path
+        ``lae_jax/data/emps/nominal_model.toml``.
+    """
+    return emps_path().with_name("nominal_model.toml")
+
+
 def _columns_npz(path):
     with np.load(path, allow_pickle=False) as data:
         return {k: np.asarray(data[k]) for k in data.files}, {}

@@ -7,6 +7,8 @@ Subcommands (each with ``--help``, ``--out DIR`` and ``--seed``):
 * ``evaluate``: Monte-Carlo evaluation of a gains file beside the paper's gains;
 * ``compare``: every registered estimator tuned the same way and compared on held-out work;
 * ``paper``: reproduce the paper's figures and write ``DIR/results.json``;
+* ``diagnose``: what a rig model gets wrong on a measured log, why, and the gain of fixing it;
+* ``diagnose-bench``: hide effects in synthetic rigs and count how often ``diagnose`` names them;
 * ``bench``: print the throughput of the batched pipeline against the NumPy reference, as JSON.
 """
 from __future__ import annotations
@@ -136,6 +138,41 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_diagnose(args) -> int:
+    from lae_jax.logs import emps_model_path, emps_path, read_log
+    from lae_jax.model_file import read_model
+
+    from .diagnose import diagnose
+
+    log_path = emps_path() if args.log == "emps" else args.log
+    model_path = args.model or (emps_model_path() if args.log == "emps" else None)
+    if model_path is None:
+        raise ValueError("--model MODEL.toml is required (only the built-in example `emps` has a default)")
+    model = read_model(model_path)
+    log = read_log(log_path, resolution=model["encoder"]["resolution"])
+    from tqdm import tqdm
+
+    with tqdm(desc="diagnose", unit="fit", disable=args.quiet) as bar:
+        cutoff = args.cutoff_hz if args.cutoff_hz is not None else (20.0 if args.log == "emps" else 40.0)
+        report = diagnose(log, model, args.out, cutoff_hz=cutoff, min_gain=args.min_gain,
+                          max_effects=args.max_effects, seed=args.seed,
+                          progress=lambda text: (bar.set_postfix_str(text), bar.update()))
+    print(report["summary"])
+    print(f"wrote diagnosis.json, residual.csv, extended_model.toml, summary.txt and plots to {args.out}")
+    return 0
+
+
+def _cmd_diagnose_bench(args) -> int:
+    from .diagnose_bench import bench, markdown
+    from .hidden import EFFECTS
+
+    effects = tuple(args.effects.split(",")) if args.effects else EFFECTS
+    out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, progress=not args.quiet)
+    print(markdown(out["summary"]))
+    print(f"wrote bench.json and bench.md to {args.out}")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from .bench import run_bench
 
@@ -220,6 +257,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="LAE gain mapping (default: continuous, what the paper most likely ran)",
     )
     p.set_defaults(func=_cmd_paper)
+
+    p = sub.add_parser("diagnose", help="what a rig model gets wrong on a measured log, why, and the gain of fixing it")
+    common(p, "out/diagnose")
+    p.add_argument("log", help="measured log (.npz, .csv with t,x,u[,x_ref|v_ref], EMPS-layout .mat), "
+                               "or `emps` for the shipped EMPS record")
+    p.add_argument("--model", default=None, help="nominal model file (.toml); default for `emps`: the shipped one")
+    p.add_argument("--cutoff-hz", type=float, default=None, help="low-pass of the velocity/acceleration estimates "
+                                                                 "(default: 40 Hz; 20 for `emps`)")
+    p.add_argument("--min-gain", type=float, default=0.02,
+                   help="smallest significant reduction of the held-out residual (default: 0.02)")
+    p.add_argument("--max-effects", type=int, default=4, help="most effects added (default: 4)")
+    p.set_defaults(func=_cmd_diagnose)
+
+    p = sub.add_parser("diagnose-bench", help="hide each effect in synthetic rigs; rates of correct names and false alarms")
+    common(p, "out/diagnose-bench")
+    p.add_argument("--seeds", type=int, default=50, help="seeds, from --seed on (default: 50)")
+    p.add_argument("--effects", default="", help="comma-separated effects to hide, `none` included (default: all)")
+    p.add_argument("--duration", type=float, default=8.0, help="seconds per synthetic log (default: 8)")
+    p.set_defaults(func=_cmd_diagnose_bench)
 
     p = sub.add_parser("bench", help="throughput of the batched pipeline against the NumPy reference (JSON)")
     common(p, "out/bench")

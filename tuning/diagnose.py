@@ -33,7 +33,7 @@ from lae_jax.model_file import model_tables, rig_model, write_model
 
 MIN_GAIN = 0.02  # a kept effect lowers the held-out RMS residual by at least 2 % (95 % bootstrap bound)
 BOOTSTRAP = 400
-BLOCK_S = 0.25  # bootstrap block length: the residual is correlated over the filter's memory
+BLOCK_S = 0.1  # bootstrap block length: a few times the filter memory (1/cutoff), so blocks are nearly independent
 MAX_EFFECTS = 4
 WINDOW_S = 0.5  # open-loop re-simulation windows
 SUBSTEPS = 4
@@ -250,7 +250,7 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
 
 
 def _entry(name, fit: idf.Fit, base: idf.Fit, stat, significant: bool) -> dict:
-    return {"name": name, "params": PARAMS[name](fit.rig), "significant": bool(significant),
+    return {"name": name, "params": PARAMS[name](fit.rig), "significant": bool(significant), "rig": fit.rig,
             "rmse_before": base.rmse_held, "rmse_after": fit.rmse_held, "gain": 1.0 - fit.rmse_held / base.rmse_held,
             "ratio_ci95": [stat[1], stat[2]]}
 
@@ -334,13 +334,21 @@ def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, m
     found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress)
     before, final = found["before"], found["final"]
     kept = [e["name"] for e in found["effects"] if e["significant"]]
+    # each step's model refitted on every usable sample (to compare with a published model)
+    everything = prep._replace(train=prep.train | prep.held, train_u=prep.train_u | prep.held_u)
+    whole = []
+    for e in found["effects"]:
+        if e["significant"]:
+            f = idf.fit(everything, e["rig"])
+            whole.append({"effects": [w["name"] for w in found["effects"][:len(whole) + 1]], **_plant(f.rig),
+                          **PARAMS[e["name"]](f.rig)})
     x_before, mode = resimulate(log, model, rig, prep)
     x_after, _ = resimulate(log, model, final.rig, prep)
     held = np.arange(log.t.shape[0]) >= int(round(idf.TRAIN_FRACTION * log.t.shape[0]))
     pos = lambda xs: float(np.sqrt(np.mean((xs - log.x)[held] ** 2)))  # noqa: E731
     report = {
         "cause": kept[0] if kept else "none",
-        "effects": found["effects"],
+        "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
         "rmse_before": before.rmse_held,
         "rmse_after": final.rmse_held,
         "gain": 1.0 - final.rmse_held / before.rmse_held,
@@ -349,6 +357,7 @@ def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, m
         "simulation": mode,
         "model_before": _plant(rig),
         "model_after": _plant(final.rig),
+        "whole_record_fits": whole,
         "settings": {"cutoff_hz": cutoff_hz, "min_gain": min_gain, "train_fraction": idf.TRAIN_FRACTION,
                      "bootstrap": BOOTSTRAP, "block_s": BLOCK_S, "moving_fraction": idf.MOVING_FRACTION,
                      "controller_residual": u_law is not None},

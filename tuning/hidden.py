@@ -149,9 +149,13 @@ def reference_profile(rng: np.random.Generator, t) -> np.ndarray:
 
     gate = ramp((t - START_DWELL_S) / EVENT_RAMP_S)
     n_events = max(1, round(EVENTS_PER_S * duration))
-    centres = rng.uniform(START_DWELL_S + 0.7, max(duration - 0.5, START_DWELL_S + 0.8), n_events)
+    # one event per equal stratum of the record, so that the held-out block (the last 30 %) gets
+    # one too; the last is a crawl, so that low-speed friction shows in the held-out block
+    edges = np.linspace(START_DWELL_S + 0.7, max(duration - 0.5, START_DWELL_S + 0.8), n_events + 1)
+    centres = rng.uniform(edges[:-1], edges[1:])
     widths = rng.uniform(*EVENT_WIDTH_S, n_events)
     depths = np.where(rng.uniform(size=n_events) < 0.5, 1.0, rng.uniform(*SLOW_DEPTH, n_events))
+    depths[-1] = rng.uniform(*SLOW_DEPTH)
     for c, w, d in zip(centres, widths, depths):
         window = ramp((t - (c - w / 2)) / EVENT_RAMP_S) * ramp(((c + w / 2) - t) / EVENT_RAMP_S)
         gate = gate * (1 - d * window)
