@@ -11,6 +11,9 @@ def _atomic_target(path) -> tuple[Path, int, str]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)  # mkstemp makes the file private; give it the permissions open() would
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     return path, fd, tmp
 
 

@@ -93,6 +93,7 @@ def test_emps_report_files(emps):
     assert {"coulomb", "offset"} <= set(extended["effects"])
     assert extended["plant"]["coulomb"] == pytest.approx(report["model_after"]["coulomb"])
     assert "coulomb" in (out / "summary.txt").read_text()
+    assert (out / "diagnosis.json").stat().st_mode & 0o044  # readable by others under the usual umask, like open()
     for png in ("simulation.png", "residual.png", "controller_residual.png"):
         assert (out / png).stat().st_size > 10_000
 

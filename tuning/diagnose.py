@@ -433,8 +433,9 @@ def summary_text(report: dict) -> str:
     rejected = [e for e in report["effects"] if not e["significant"]]
     if rejected and kept:
         e = rejected[0]
-        lines.append(f"Nothing significant is left: the best further candidate, {e['name']}, would lower the "
-                     f"residual by {100 * e['gain']:.1f} % only.")
+        change = (f"would lower the residual by {100 * e['gain']:.1f} % only" if e["gain"] > 0.0005
+                  else "would not lower the residual")
+        lines.append(f"Nothing significant is left: the best further candidate, {e['name']}, {change}.")
     lines += ["", f"Overall: held-out RMS force residual {report['rmse_before']:.4g} N -> {report['rmse_after']:.4g} N "
               f"(gain {100 * report['gain']:.1f} %).",
               f"Re-simulated ({report['simulation'].replace('_', ' ')}): RMS position error on the held-out block "
