@@ -3,6 +3,7 @@ report files, and bad input."""
 import csv
 import json
 import math
+import os
 from functools import cache
 
 import numpy as np
@@ -93,7 +94,9 @@ def test_emps_report_files(emps):
     assert {"coulomb", "offset"} <= set(extended["effects"])
     assert extended["plant"]["coulomb"] == pytest.approx(report["model_after"]["coulomb"])
     assert "coulomb" in (out / "summary.txt").read_text()
-    assert (out / "diagnosis.json").stat().st_mode & 0o044  # readable by others under the usual umask, like open()
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (out / "diagnosis.json").stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would make it
     for png in ("simulation.png", "residual.png", "controller_residual.png"):
         assert (out / png).stat().st_size > 10_000
 
