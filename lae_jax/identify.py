@@ -412,7 +412,7 @@ def _apply(rig: ef.RigModel, names, beta, phi, terms) -> ef.RigModel:
 # -- nonlinear parameters ---------------------------------------------------------------------
 GRID_POINTS = 1024  # periods (log-spaced): the objective is sharp in a period over many cycles
 SCREEN_TOP = 6  # grid maxima of the screening score checked with the exact objective
-REFINE_STEPS = 15
+REFINE_STEPS = 25
 
 
 def _grid(prep: Prepared, term: str):
@@ -458,11 +458,15 @@ def _local_maxima(score, k):
     return idx[np.argsort(score[idx])[::-1][:k]]
 
 
-def _refine(value_and_grad, p0: float, lo: float, hi: float, args, kwargs, steps: int = REFINE_STEPS) -> float:
-    """Gradient descent (optax adam) on log p within [lo, hi], from p0; returns the best value seen."""
+def _refine(value_and_grad, p0: float, lo: float, hi: float, args, kwargs, steps: int = REFINE_STEPS,
+            learning_rate: float = 2e-3) -> float:
+    """Gradient descent (optax adam) on log p within [lo, hi], from p0; returns the best value seen.
+
+    ``learning_rate`` (in log p per step) is about half the grid step, so the refinement can
+    cross the grid cell the search found."""
     import optax
 
-    opt = optax.adam(2e-3)
+    opt = optax.adam(learning_rate)
     lo_z, hi_z = math.log(lo), math.log(hi)
     z = jnp.asarray(min(max(math.log(max(p0, lo)), lo_z), hi_z))
     state = opt.init(z)
@@ -488,19 +492,21 @@ def _search(prep: Prepared, rig: ef.RigModel, terms, phi, term, base_residual) -
     fixed = dict(arrays=arrays, mass=kin[0], viscous=kin[1], force_constant=jnp.asarray(rig.force_constant, float),
                  phi=_phi(phi), w=w)
     static = dict(terms=tuple(terms), term=term, Ts=prep.Ts, cutoff_hz=prep.cutoff_hz)
-    if term == "input_delay":
+    if term in ("input_delay", "stribeck"):  # short grids: every point exactly
         candidates = grid
     else:
         score = _screen(jnp.asarray(grid), arrays, kin, jnp.asarray(base_residual), w, term, prep.cutoff_hz)
         candidates = grid[_local_maxima(score, SCREEN_TOP)]
     exact = [float(_projected(jnp.asarray(p), **fixed, **static)) for p in candidates]
     best = float(candidates[int(np.nanargmin(exact))])
+    i = int(np.searchsorted(grid, best))
+    spacing = math.log(grid[min(i + 1, grid.size - 1)] / grid[max(i - 1, 1)]) / 2  # log step of the grid there
     if term == "input_delay":
         lo, hi = prep.Ts / 100, float(grid[-1])
         best = max(best, prep.Ts / 10)
     else:
         lo, hi = float(grid[0]), float(grid[-1])
-    return _refine(_projected_grad, best, lo, hi, (), {**fixed, **static})
+    return _refine(_projected_grad, best, lo, hi, (), {**fixed, **static}, learning_rate=0.5 * spacing)
 
 
 def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:

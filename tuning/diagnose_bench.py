@@ -19,12 +19,12 @@ from .diagnose import diagnose
 from .hidden import EFFECTS, hidden_case
 
 #: Tolerance of each recovered parameter: relative, or absolute in rad for phases.  Strengths and
-#: periods are identified from the force they make; the Stribeck curve's velocity trades against
-#: its height over the few slow samples, and an encoder error of 10-40 mm period is seen over two
-#: or three periods of travel only, so both get wider bands.
+#: periods are identified from the force they make; the Stribeck curve is seen over the few slow
+#: samples only, and an encoder error of 10-40 mm period over two or three periods of travel, so
+#: both get wider bands.
 TOLERANCE = {
     "coulomb": {"coulomb": 0.05}, "viscous": {"viscous": 0.02}, "mass": {"mass": 0.02}, "offset": {"offset": 0.05},
-    "stribeck": {"static": 0.30, "velocity": 0.40},
+    "stribeck": {"static": 0.10, "velocity": 0.15},
     "cogging": {"amplitude": 0.05, "period": 0.01, "phase": 0.1},
     "encoder_cyclic": {"amplitude": 0.15, "period": 0.05, "phase": 0.2},
     "input_delay": {"delay": 0.25},
