@@ -49,12 +49,13 @@ def test_nothing_hidden_gives_none():
 
 def test_bench_summary_counts_rates():
     rows = [{"effect": "coulomb", "named": "coulomb", "correct": True, "errors": {"coulomb": 0.01},
-             "within_tolerance": True},
-            {"effect": "coulomb", "named": "viscous", "correct": False},
-            {"effect": "none", "named": "none", "correct": True},
-            {"effect": "none", "named": "offset", "correct": False}]
+             "within_tolerance": True, "all_named": ["coulomb", "offset"]},
+            {"effect": "coulomb", "named": "viscous", "correct": False, "all_named": ["viscous"]},
+            {"effect": "none", "named": "none", "correct": True, "all_named": []},
+            {"effect": "none", "named": "offset", "correct": False, "all_named": ["offset"]}]
     s = summarise(rows)
     assert s["correct_rate"] == 0.5 and s["false_alarm_rate"] == 0.5 and s["within_tolerance_rate"] == 0.5
+    assert s["extra_effect_rate"] == 0.5
     assert parameter_errors("cogging", {"amplitude": 1, "period": 1, "phase": 3.1},
                             {"amplitude": 1.1, "period": 1, "phase": -3.1})["phase"] == pytest.approx(2 * math.pi - 6.2)
 

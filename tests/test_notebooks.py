@@ -12,6 +12,7 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
     ("paper.py", {"DURATION_S = 1.0": "DURATION_S = 0.3"}),
     ("tradeoffs.py", {"N_PROFILES = 16": "N_PROFILES = 2", "N_PERIODS = 2500": "N_PERIODS = 500",
                       "N_PLANTS = 8": "N_PLANTS = 2", "N_GRID = 9": "N_GRID = 3"}),
+    ("discrepancy.py", {"EMPS_MAX_EFFECTS = 4": "EMPS_MAX_EFFECTS = 2", "HIDDEN_MAX_EFFECTS = 4": "HIDDEN_MAX_EFFECTS = 1"}),
 ])
 def test_notebook_executes(name, overrides, tmp_path):
     text = (NOTEBOOKS / name).read_text()

@@ -222,6 +222,8 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         fits = {}
         for add in _candidates(prep, current.rig):
             f = idf.fit(prep, current.rig, add)
+            if add == "stribeck" and not ef.has_effect(f.rig, "stribeck"):
+                continue  # the best fit is friction that *falls* at low speed: not a Stribeck hump
             name = add if add is not None else _refit_name(current.rig, f.rig, prep)
             if name in fits and fits[name][0].rmse_held <= f.rmse_held:
                 continue

@@ -118,6 +118,8 @@ def summarise(rows) -> dict:
         "correct_rate": float(np.mean([r["correct"] for r in hidden])) if hidden else None,
         "false_alarm_rate": float(np.mean([not r["correct"] for r in none])) if none else None,
         "within_tolerance_rate": float(np.mean([r.get("within_tolerance", False) for r in hidden])) if hidden else None,
+        # a correct cause followed by a further, wrong effect (the search went one step too far)
+        "extra_effect_rate": float(np.mean([r["correct"] and len(r["all_named"]) > 1 for r in hidden])) if hidden else None,
         "targets": {"correct_rate": TARGET_CORRECT, "false_alarm_rate": TARGET_FALSE_ALARM},
         "hidden_logs": len(hidden), "none_logs": len(none), "per_effect": per_effect,
     }
@@ -138,7 +140,8 @@ def markdown(summary: dict) -> str:
     lines = [f"correct names: {summary['correct_rate']:.3f} of {summary['hidden_logs']} hidden-effect logs "
              f"(target >= {TARGET_CORRECT}); false alarms: {summary['false_alarm_rate']:.3f} of "
              f"{summary['none_logs']} logs with nothing hidden (target <= {TARGET_FALSE_ALARM}); "
-             f"named and within tolerance: {summary['within_tolerance_rate']:.3f}", "",
+             f"named and within tolerance: {summary['within_tolerance_rate']:.3f}; correct but followed by a "
+             f"further effect: {summary['extra_effect_rate']:.3f}", "",
              "| effect | logs | correct | named as | within tolerance | parameter errors: median / p95 (tolerance) |",
              "| --- | ---: | ---: | --- | ---: | --- |"]
     for effect, e in summary["per_effect"].items():
