@@ -47,6 +47,15 @@ def test_nothing_hidden_gives_none():
     assert report["gain"] == 0.0
 
 
+def test_bench_plan_hides_each_effect_in_turn_beside_a_none_log():
+    from tuning.diagnose_bench import plan
+
+    logs = plan(range(18))
+    assert len(logs) == 36 and sum(e == "none" for _, e in logs) == 18
+    assert {e for _, e in logs if e != "none"} == set(EFFECTS) - {"none"}
+    assert len(plan(range(2), every_effect=True)) == 2 * len(EFFECTS)
+
+
 def test_bench_summary_counts_rates():
     rows = [{"effect": "coulomb", "named": "coulomb", "correct": True, "errors": {"coulomb": 0.01},
              "within_tolerance": True, "all_named": ["coulomb", "offset"]},

@@ -167,7 +167,8 @@ def _cmd_diagnose_bench(args) -> int:
     from .hidden import EFFECTS
 
     effects = tuple(args.effects.split(",")) if args.effects else EFFECTS
-    out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, progress=not args.quiet)
+    out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, args.every_effect,
+                progress=not args.quiet)
     print(markdown(out["summary"]))
     print(f"wrote bench.json and bench.md to {args.out}")
     return 0
@@ -275,6 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=50, help="seeds, from --seed on (default: 50)")
     p.add_argument("--effects", default="", help="comma-separated effects to hide, `none` included (default: all)")
     p.add_argument("--duration", type=float, default=8.0, help="seconds per synthetic log (default: 8)")
+    p.add_argument("--every-effect", action="store_true",
+                   help="hide every effect for every seed (default: per seed one effect, in turn, and one `none` log)")
     p.set_defaults(func=_cmd_diagnose_bench)
 
     p = sub.add_parser("bench", help="throughput of the batched pipeline against the NumPy reference (JSON)")

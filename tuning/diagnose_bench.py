@@ -1,8 +1,9 @@
 """``lae-tune diagnose-bench``: hide each effect in synthetic rigs and count how often it is named.
 
-For every seed and every effect of :data:`tuning.hidden.EFFECTS` (``none`` included) a synthetic
-log is made (:func:`tuning.hidden.hidden_case`) and diagnosed with the nominal model that lacks
-the effect.  Reported: the rate of correct names among hidden effects, the rate of false alarms
+Each seed gives two synthetic logs (:func:`tuning.hidden.hidden_case`): one hiding an effect of
+the vocabulary (seed ``s`` hides effect ``s mod 9``, so 50 seeds hide each effect five or six
+times) and one with nothing hidden; ``every_effect=True`` hides every effect for every seed
+instead.  Each is diagnosed with the nominal model that lacks the effect.  Reported: the rate of correct names among hidden effects, the rate of false alarms
 among ``none`` logs, and the errors of the recovered parameters against their stated tolerances.
 """
 from __future__ import annotations
@@ -152,7 +153,33 @@ def markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def bench(out_dir, seeds=range(50), effects=EFFECTS, duration_s: float = 8.0, progress: bool = True) -> dict:
+def plan(seeds, effects=EFFECTS, every_effect: bool = False) -> list:
+    """The (seed, effect) logs of a bench run.
+
+    Parameters
+    ----------
+    seeds : iterable of int
+    effects : sequence of str
+        Effects to hide (``"none"`` among them for the false-alarm logs).
+    every_effect : bool
+        Every effect for every seed, instead of one hidden effect and one ``none`` log per seed.
+
+    Returns
+    -------
+    list of tuple
+    """
+    hidden = [e for e in effects if e != "none"]
+    out = []
+    for seed in seeds:
+        if every_effect:
+            out += [(seed, e) for e in effects]
+        else:
+            out += ([(seed, hidden[seed % len(hidden)])] if hidden else []) + ([(seed, "none")] if "none" in effects else [])
+    return out
+
+
+def bench(out_dir, seeds=range(50), effects=EFFECTS, duration_s: float = 8.0, every_effect: bool = False,
+          progress: bool = True) -> dict:
     """Run the hidden-effect bench and write ``bench.json`` and ``bench.md``.
 
     Parameters
@@ -163,6 +190,8 @@ def bench(out_dir, seeds=range(50), effects=EFFECTS, duration_s: float = 8.0, pr
         Effects to hide (``"none"`` for the false-alarm logs).
     duration_s : float
         Log length.
+    every_effect : bool
+        See :func:`plan`.
     progress : bool
 
     Returns
@@ -179,14 +208,11 @@ def bench(out_dir, seeds=range(50), effects=EFFECTS, duration_s: float = 8.0, pr
     if not seeds:
         raise ValueError("diagnose-bench needs at least one seed")
     rows = []
-    with tqdm(total=len(seeds) * len(effects), desc="diagnose-bench", disable=not progress) as bar:
-        for seed in seeds:
-            for effect in effects:
-                rows.append(run_case(seed, effect, duration_s))
-                bar.set_postfix_str(f"{effect}: {rows[-1]['named']}")
-                bar.update()
-    out = {"summary": summarise(rows), "rows": rows, "setup": {"seeds": seeds, "effects": list(effects),
-                                                                "duration_s": duration_s}}
+    todo = plan(seeds, effects, every_effect)
+    for seed, effect in tqdm(todo, desc="diagnose-bench", disable=not progress):
+        rows.append(run_case(seed, effect, duration_s))
+    out = {"summary": summarise(rows), "rows": rows,
+           "setup": {"seeds": seeds, "effects": list(effects), "every_effect": every_effect, "duration_s": duration_s}}
     out_dir = Path(out_dir)
     write_json_atomic(out_dir / "bench.json", out)
     write_text_atomic(out_dir / "bench.md", markdown(out["summary"]))
