@@ -375,12 +375,9 @@ def _coefficient(rig: ef.RigModel, term: str, name: str) -> float:
         return float(getattr(rig, term))
     if term == "stribeck":
         return max(float(rig.stribeck.static) - float(rig.coulomb), 0.0)
+    # A sin(th + ph) = (A cos ph) sin th + (A sin ph) cos th, for the cogging force and the encoder error alike
     p = getattr(rig, term)
-    amp, phase = float(p.amplitude), float(p.phase)
-    if term == "cogging":  # -A sin(th + ph) = c_sin * (-sin th) + c_cos * (-cos th)
-        return amp * math.cos(phase) if name == "c_sin" else amp * math.sin(phase)
-    # encoder: e = A sin(th + ph) = (A cos ph) sin th + (A sin ph) cos th
-    return amp * math.cos(phase) if name == "c_sin" else amp * math.sin(phase)
+    return float(p.amplitude) * (math.cos(float(p.phase)) if name == "c_sin" else math.sin(float(p.phase)))
 
 
 def _controller_residual(prep: Prepared, rig: ef.RigModel):
