@@ -114,6 +114,8 @@ class Prepared(NamedTuple):
     train_u, held_u : array [T] of bool
         Controller-residual samples of each block.
     Ts, cutoff_hz : float
+    x_measured : array [T]
+        The logged position itself.
     """
 
     t: object
@@ -128,6 +130,7 @@ class Prepared(NamedTuple):
     held_u: object
     Ts: float
     cutoff_hz: float
+    x_measured: object = None
 
 
 def prepare(t, x, u, Ts, u_law=None, cutoff_hz: float = CUTOFF_HZ, moving_fraction: float = MOVING_FRACTION,
@@ -185,7 +188,7 @@ def prepare(t, x, u, Ts, u_law=None, cutoff_hz: float = CUTOFF_HZ, moving_fracti
         train_u, held_u = ok & (k < split), ok & (k >= split)
     else:
         train_u = held_u = np.zeros(n, bool)
-    return Prepared(t, xf, v, a, u, u_law, train, held, train_u, held_u, float(Ts), float(cutoff_hz))
+    return Prepared(t, xf, v, a, u, u_law, train, held, train_u, held_u, float(Ts), float(cutoff_hz), x)
 
 
 # -- terms of the inverse dynamics -------------------------------------------------------------
@@ -200,7 +203,12 @@ NONLINEAR = {"stribeck": "velocity", "cogging": "period", "encoder_cyclic": "per
 
 
 def _columns(x, v, a, term: str, phi, kin):
-    """Unfiltered columns of ``term`` (force per unit coefficient); ``kin`` = (mass, viscous)."""
+    """Unfiltered columns of ``term`` (force per unit coefficient); ``kin`` = (mass, viscous).
+
+    For ``encoder_cyclic`` these are the analytic derivatives of the error along the estimated
+    path, used by the screening; the fit itself filters and differentiates the error as the
+    estimates are (:func:`_system`).
+    """
     if term == "mass":
         return [a]
     if term == "viscous":
@@ -255,13 +263,25 @@ def design_of(rig: ef.RigModel) -> Design:
 def _force_system(prep: Prepared, rig: ef.RigModel, terms, phi):
     """Filtered target and columns of the force equation; ``phi`` maps term -> nonlinear value."""
     names = [(term, c) for term in terms if term in LINEAR for c in LINEAR[term]]
-    y, X = _system(_arrays(prep), jnp.asarray(rig.mass, float), jnp.asarray(rig.viscous, float),
+    arrays = _arrays(prep)
+    if "encoder_cyclic" in terms and float(rig.encoder_cyclic.amplitude) != 0.0:
+        arrays = arrays[:4] + (_true_position(arrays[4], rig.encoder_cyclic._replace(period=phi["encoder_cyclic"])),)
+    y, X = _system(arrays, jnp.asarray(rig.mass, float), jnp.asarray(rig.viscous, float),
                    jnp.asarray(rig.force_constant, float), _phi(phi), tuple(terms), prep.Ts, prep.cutoff_hz)
     return y, X, names
 
 
+def _true_position(x_measured, error: ef.Periodic, iterations: int = 8):
+    """Invert ``x_m = x + e(x)`` by fixed point (a contraction while 2 pi A / P < 1)."""
+    x = x_measured
+    for _ in range(iterations):
+        x = x_measured - ef.periodic(x, error)
+    return x
+
+
 def _arrays(prep: Prepared):
-    return tuple(jnp.asarray(a, float) for a in (prep.x, prep.v, prep.a, prep.u))
+    raw = prep.x if prep.x_measured is None else prep.x_measured
+    return tuple(jnp.asarray(a, float) for a in (prep.x, prep.v, prep.a, prep.u, raw))
 
 
 def _phi(phi: dict):
@@ -270,14 +290,22 @@ def _phi(phi: dict):
 
 @partial(jax.jit, static_argnames=("terms", "Ts", "cutoff_hz"))
 def _system(arrays, mass, viscous, force_constant, phi, terms, Ts, cutoff_hz):
-    x, v, a, u = arrays
+    x, v, a, u, raw = arrays
     kin = (mass, viscous)
     # the held input acts over [t_k, t_k+1): as a band-limited signal it lags the samples by Ts/2
     delay = 0.5 * Ts + (phi["input_delay"] if "input_delay" in terms else 0.0)
     y = lowpass(force_constant * u, Ts, cutoff_hz, delay=delay)
     cols = []
     for term in terms:
-        if term in LINEAR:
+        if term == "encoder_cyclic":
+            # the error rides on the measured position, so it reaches the estimates through the
+            # same low-pass and differences: true a = a_m - D2 LP e(x_m), true v = v_m - D1 LP e(x_m)
+            theta = 2 * math.pi * raw / phi[term]
+            for e in (jnp.sin(theta), jnp.cos(theta)):
+                e_f = lowpass(e, Ts, cutoff_hz)
+                de = derivative(e_f, Ts)
+                cols.append(-(mass * derivative(de, Ts) + viscous * de))
+        elif term in LINEAR:
             cols += _columns(x, v, a, term, phi.get(term), kin)
     X = lowpass(jnp.stack(cols, axis=1), Ts, cutoff_hz)
     return y, X
@@ -435,7 +463,7 @@ def _screen(grid, arrays, kin, r, w, term, cutoff_hz):
     """Cheap score of each grid value: the drop of the weighted SSE when the base residual ``r``
     is regressed on the term's columns, filtered by the quasi-static gain of the low-pass at the
     column's instantaneous frequency (|v| / period) instead of the FFT filter."""
-    x, v, a, _ = arrays
+    x, v, a = arrays[:3]
 
     def one(p):
         cols = jnp.stack(_columns(x, v, a, term, p, kin), 1)
@@ -480,16 +508,18 @@ def _refine(value_and_grad, p0: float, lo: float, hi: float, args, kwargs, steps
     return best
 
 
-def _search(prep: Prepared, rig: ef.RigModel, terms, phi, term, base_residual) -> float:
+def _search(prep: Prepared, rig: ef.RigModel, terms, phi, term, base_residual, start=None) -> float:
     """Nonlinear parameter of a new ``term``: screening grid, exact check of its best maxima,
-    gradient refinement of the winner."""
+    gradient refinement of the winner (only the refinement, from ``start``, when given)."""
     arrays, w = _arrays(prep), jnp.asarray(prep.train, float)
     kin = (jnp.asarray(rig.mass, float), jnp.asarray(rig.viscous, float))
     grid = _grid(prep, term)
     fixed = dict(arrays=arrays, mass=kin[0], viscous=kin[1], force_constant=jnp.asarray(rig.force_constant, float),
                  phi=_phi(phi), w=w)
     static = dict(terms=tuple(terms), term=term, Ts=prep.Ts, cutoff_hz=prep.cutoff_hz)
-    if term in ("input_delay", "stribeck"):  # short grids: every point exactly
+    if start is not None:
+        candidates = np.asarray([start])
+    elif term in ("input_delay", "stribeck"):  # short grids: every point exactly
         candidates = grid
     else:
         score = _screen(jnp.asarray(grid), arrays, kin, jnp.asarray(base_residual), w, term, prep.cutoff_hz)
@@ -539,7 +569,13 @@ def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:
     y, X, names = _force_system(prep, rig, terms, phi)
     beta = _solve(y, X, w)
     out = _apply(rig, names, beta, phi, terms)
-    if "encoder_cyclic" in terms:  # its columns carry the mass and viscous: solve once more with the new ones
+    for it in range(6 if "encoder_cyclic" in terms else 0):
+        # its columns carry the mass and viscous, and its argument the true position: solve again
+        # with the new values (and, for a new error, search its period again from there)
+        if it == 3 and new == "encoder_cyclic":
+            true_x = _true_position(jnp.asarray(prep.x_measured, float), out.encoder_cyclic)
+            phi[new] = _search(prep._replace(x_measured=true_x), out._replace(encoder_cyclic=ef.Periodic()), terms,
+                               phi, new, None, start=phi[new])
         y, X, names = _force_system(prep, out, terms, phi)
         beta = _solve(y, X, w)
         out = _apply(out, names, beta, phi, terms)

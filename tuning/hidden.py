@@ -53,10 +53,10 @@ EXTRA_HZ = (0.4, 2.0)  # further sines (N_EXTRA of them), velocity share VELOCIT
 N_EXTRA = 3
 VELOCITY_SHARE = (0.05, 0.25)
 START_DWELL_S = 0.3  # rest at the start (the rig starts at rest on the reference)
-EVENTS_PER_S = 3 / 8.0  # dwells (full stop) and slow segments (5-25 % of the speed)
+EVENTS_PER_S = 3 / 8.0  # dwells (full stop) and slow segments (crawls)
 EVENT_WIDTH_S = (0.4, 0.9)
 EVENT_RAMP_S = 0.1
-SLOW_DEPTH = (0.75, 0.95)
+SLOW_DEPTH = (0.90, 0.98)  # crawl at 2-10 % of the speed: through the Stribeck range
 
 # -- hidden-effect ranges ----------------------------------------------------------------------
 FRACTION = (0.05, 0.30)  # target RMS(effect force) / RMS(drive force), drawn uniformly
