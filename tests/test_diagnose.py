@@ -145,3 +145,17 @@ def test_cli_diagnose_needs_a_model_for_a_log_file(tmp_path, capsys):
 
     assert main(["diagnose", str(tmp_path / "log.npz"), "--out", str(tmp_path)]) == 2
     assert "--model" in capsys.readouterr().err
+
+
+def test_cli_diagnose_and_bench_end_to_end(tmp_path, capsys):
+    from tuning.cli import main
+    from tuning.hidden import write_case
+
+    log_path, model_path = write_case(hidden_case(SEED, "offset"), tmp_path / "case")
+    assert main(["diagnose", str(log_path), "--model", str(model_path), "--out", str(tmp_path / "d"), "--quiet"]) == 0
+    assert json.loads((tmp_path / "d" / "diagnosis.json").read_text())["cause"] == "offset"
+    assert "offset" in capsys.readouterr().out
+    assert main(["diagnose-bench", "--seeds", "1", "--effects", "none", "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    bench = json.loads((tmp_path / "b" / "bench.json").read_text())
+    assert bench["summary"]["none_logs"] == 1 and bench["summary"]["false_alarm_rate"] == 0.0
+    assert main(["diagnose-bench", "--effects", "backlash", "--out", str(tmp_path / "c"), "--quiet"]) == 2

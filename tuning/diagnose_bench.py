@@ -138,11 +138,13 @@ def markdown(summary: dict) -> str:
     -------
     str
     """
-    lines = [f"correct names: {summary['correct_rate']:.3f} of {summary['hidden_logs']} hidden-effect logs "
-             f"(target >= {TARGET_CORRECT}); false alarms: {summary['false_alarm_rate']:.3f} of "
+    rate = {k: "-" if summary[k] is None else f"{summary[k]:.3f}"  # None: no log of that kind in the run
+            for k in ("correct_rate", "false_alarm_rate", "within_tolerance_rate", "extra_effect_rate")}
+    lines = [f"correct names: {rate['correct_rate']} of {summary['hidden_logs']} hidden-effect logs "
+             f"(target >= {TARGET_CORRECT}); false alarms: {rate['false_alarm_rate']} of "
              f"{summary['none_logs']} logs with nothing hidden (target <= {TARGET_FALSE_ALARM}); "
-             f"named and within tolerance: {summary['within_tolerance_rate']:.3f}; correct but followed by a "
-             f"further effect: {summary['extra_effect_rate']:.3f}", "",
+             f"named and within tolerance: {rate['within_tolerance_rate']}; correct but followed by a "
+             f"further effect: {rate['extra_effect_rate']}", "",
              "| effect | logs | correct | named as | within tolerance | parameter errors: median / p95 (tolerance) |",
              "| --- | ---: | ---: | --- | ---: | --- |"]
     for effect, e in summary["per_effect"].items():
