@@ -159,3 +159,12 @@ def test_cli_diagnose_and_bench_end_to_end(tmp_path, capsys):
     bench = json.loads((tmp_path / "b" / "bench.json").read_text())
     assert bench["summary"]["none_logs"] == 1 and bench["summary"]["false_alarm_rate"] == 0.0
     assert main(["diagnose-bench", "--effects", "backlash", "--out", str(tmp_path / "c"), "--quiet"]) == 2
+
+
+def test_a_log_without_a_controller_is_diagnosed_open_loop_over_restarted_windows():
+    case, _ = _case("offset")
+    model = {k: v for k, v in check_model(case.model).items() if k != "controller"}
+    report = dg.diagnose(case.log._replace(x_ref=None), model)
+    assert report["cause"] == "offset" and report["simulation"] == "open_loop_windows"
+    assert not report["settings"]["controller_residual"]
+    assert report["position_rmse_after"] < report["position_rmse_before"]
