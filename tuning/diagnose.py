@@ -28,7 +28,7 @@ import numpy as np
 from lae_jax import effects as ef
 from lae_jax import identify as idf
 from lae_jax import rigsim as rs
-from lae_jax.io import save_figure_atomic, write_json_atomic, write_text_atomic
+from lae_jax.io import write_json_atomic, write_text_atomic
 from lae_jax.model_file import model_tables, rig_model, write_model
 
 MIN_GAIN = 0.02  # a kept effect lowers the held-out RMS residual by at least 2 % (95 % bootstrap bound)
