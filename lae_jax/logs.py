@@ -105,6 +105,29 @@ def _columns_mat(path):
     return {"t": col("t"), "x": col("qm"), "u": col("vir"), "x_ref": col("qg")}, meta
 
 
+def check_on_grid(name: str, x, resolution: float) -> None:
+    """Refuse positions that are not on the encoder grid.
+
+    Parameters
+    ----------
+    name : str
+        Used in messages.
+    x : array
+        Positions in m.
+    resolution : float
+        Encoder resolution in m, > 0.
+    """
+    check_positive("resolution", resolution, "m")
+    x = np.asarray(x, float)
+    off = np.abs(x / resolution - np.round(x / resolution))
+    if off.max() > GRID_TOLERANCE:
+        i = int(np.argmax(off))
+        raise ValueError(
+            f"{name}: position x[{i}] = {x[i]!r} m is not on the encoder grid of {resolution!r} m "
+            f"(off by {off[i]:.3g} count); wrong resolution or units (mm instead of m?)"
+        )
+
+
 def read_log(path, resolution: float | None = None) -> Log:
     """Read a measured log and check it.
 
@@ -137,12 +160,5 @@ def read_log(path, resolution: float | None = None) -> Log:
             check_finite_array(f"{path.name}: column {key}", cols[key])
     Ts = check_uniform_time(f"{path.name}: column t", cols["t"], rtol=TIME_TOLERANCE)
     if resolution is not None:
-        check_positive("resolution", resolution, "m")
-        off = np.abs(cols["x"] / resolution - np.round(cols["x"] / resolution))
-        if off.max() > GRID_TOLERANCE:
-            i = int(np.argmax(off))
-            raise ValueError(
-                f"{path.name}: position x[{i}] = {cols['x'][i]!r} m is not on the encoder grid of "
-                f"{resolution!r} m (off by {off[i]:.3g} count); wrong resolution or units?"
-            )
+        check_on_grid(path.name, cols["x"], resolution)
     return Log(cols["t"], cols["x"], cols["u"], cols.get("v_ref"), cols.get("x_ref"), Ts, meta)

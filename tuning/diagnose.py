@@ -29,6 +29,7 @@ from lae_jax import effects as ef
 from lae_jax import identify as idf
 from lae_jax import rigsim as rs
 from lae_jax.io import write_json_atomic, write_text_atomic
+from lae_jax.logs import check_on_grid
 from lae_jax.model_file import model_tables, rig_model, write_model
 
 MIN_GAIN = 0.02  # a kept effect lowers the held-out RMS residual by at least 2 % (95 % bootstrap bound)
@@ -71,11 +72,7 @@ def check_log_against_model(log, model: dict, name: str = "log") -> None:
         hint = " (time in ms instead of s?)" if abs(log.Ts / Ts - 1000) < 10 else ""
         raise ValueError(f"{name}: sampling period {log.Ts:g} s differs from the model's Ts = {Ts:g} s{hint}")
     res = model["encoder"]["resolution"]
-    off = np.abs(log.x / res - np.round(log.x / res))
-    if off.max() > 1e-6:
-        i = int(np.argmax(off))
-        raise ValueError(f"{name}: position x[{i}] = {log.x[i]!r} m is not on the model's encoder grid of {res!r} m "
-                         f"(off by {off[i]:.3g} count); wrong resolution or units (mm instead of m?)")
+    check_on_grid(name, log.x, res)
     if np.ptp(log.x) < 100 * res:
         raise ValueError(f"{name}: the position moves over {np.ptp(log.x) / res:.0f} counts only; nothing to diagnose")
     ctrl = model.get("controller")
@@ -282,8 +279,6 @@ def resimulate(log, model: dict, rig: ef.RigModel, prep: idf.Prepared):
     spec = rs.sim_spec(log.Ts, model["encoder"]["resolution"], SUBSTEPS, u_max)
     controller = controller_of(model)
     ref = _reference(log, controller)
-    rig = rig._replace(stribeck=ef.Stribeck(max(float(rig.stribeck.static), float(rig.coulomb)),
-                                            float(rig.stribeck.velocity)))
     if controller is not None and ref is not None:
         trace = rs.simulate_closed_loop(rig, controller, spec, ref, x0=float(log.x[0]), t0=float(log.t[0]))
         return np.asarray(trace.x_m), "closed_loop"
