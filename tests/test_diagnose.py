@@ -168,3 +168,12 @@ def test_a_log_without_a_controller_is_diagnosed_open_loop_over_restarted_window
     assert report["cause"] == "offset" and report["simulation"] == "open_loop_windows"
     assert not report["settings"]["controller_residual"]
     assert report["position_rmse_after"] < report["position_rmse_before"]
+
+
+def test_bench_refuses_no_seeds_and_unknown_effects(tmp_path):
+    from tuning.diagnose_bench import bench
+
+    with pytest.raises(ValueError, match="at least one seed"):
+        bench(tmp_path, seeds=[], progress=False)
+    with pytest.raises(ValueError, match="unknown effect"):
+        bench(tmp_path, seeds=[0], effects=("none", "backlash"), progress=False)
