@@ -7,14 +7,14 @@ differentiation (ND), the low-acceleration estimator (LAE) and the combined esti
 
 Data flows one way: profile -> encoder -> M/T velocity -> estimators -> metrics.
 """
-from .encoder import find_edges, read_encoder, substep_times
-from .estimators import combined, lae, nd
-from .gains import check_jury, lae_gains
-from .mt import mt_velocity
-from .params import EncoderSpec, LAEGains, SwitchParams, encoder_spec
-from .pipeline import EstimatorOptions, OpenLoopResult, open_loop, open_loop_batch
-from .quantizer import Quantizer
-from .readings import EncoderReadings, MTVelocity
+from lae_jax.encoder.edges import find_edges, read_encoder, substep_times
+from lae_jax.estimators.paper import combined, lae, nd
+from lae_jax.estimators.gains import check_jury, lae_gains
+from lae_jax.encoder.mt import mt_velocity
+from lae_jax.params import EncoderSpec, LAEGains, SwitchParams, encoder_spec
+from lae_jax.pipeline import EstimatorOptions, OpenLoopResult, open_loop, open_loop_batch
+from lae_jax.encoder.quantizer import Quantizer
+from lae_jax.encoder.readings import EncoderReadings, MTVelocity
 
 __version__ = "0.1.0"
 

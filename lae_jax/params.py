@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from .validation import check_positive
+from lae_jax.validation import check_positive
 
 #: Paper setup (Lee & Song 2001, Sec. II-A): 0.5 um per count, Ts = 400 us, 1 us auxiliary clock.
 PAPER_RESOLUTION = 0.5e-6

@@ -5,12 +5,12 @@ from typing import NamedTuple
 
 import jax
 
-from . import quantizer as qz
-from .encoder import read_encoder
-from .estimators import CombinedResult, LAEResult, combined, lae, nd
-from .mt import mt_velocity
-from .params import EncoderSpec, LAEGains, SwitchParams
-from .readings import EncoderReadings, MTVelocity
+from lae_jax.encoder import quantizer as qz
+from lae_jax.encoder.edges import read_encoder
+from lae_jax.estimators.paper import CombinedResult, LAEResult, combined, lae, nd
+from lae_jax.encoder.mt import mt_velocity
+from lae_jax.params import EncoderSpec, LAEGains, SwitchParams
+from lae_jax.encoder.readings import EncoderReadings, MTVelocity
 
 
 class EstimatorOptions(NamedTuple):

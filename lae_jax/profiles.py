@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .validation import check_finite_array, check_positive, is_concrete
+from lae_jax.validation import check_finite_array, check_positive, is_concrete
 
 __all__ = ["Trajectory", "sine", "eq12", "random_profile", "random_family", "from_velocity"]
 

@@ -14,7 +14,7 @@
 # # What does the model get wrong? Diagnosing a rig model against a measured log
 #
 # A rig model (mass, viscous friction, drive gain, controller) is only as good as the force it
-# predicts.  `tuning.diagnose` answers three questions about a measured closed-loop log:
+# predicts.  `tuning.diagnose.run` answers three questions about a measured closed-loop log:
 #
 # 1. **What is missing?**  It computes the *force residual* of the model: the drive force
 #    ``Kf u`` minus the force the model says the motion needs (``m a + Fv v + ...``), with the
@@ -45,13 +45,13 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from lae_jax import identify as idf
-from lae_jax.logs import emps_model_path, emps_path, read_log
-from lae_jax.model_file import check_model, read_model, rig_model
-from lae_jax.rigsim import PDPosition, controller_law
-from tuning.diagnose import diagnose, resimulate
-from tuning.diagnose_bench import TOLERANCE, parameter_errors
-from tuning.hidden import NOISE_SIGMA, hidden_case
+from lae_jax.diagnosis import identify as idf
+from lae_jax.io.logs import emps_model_path, emps_path, read_log
+from lae_jax.io.model_file import check_model, read_model, rig_model
+from lae_jax.plant.rigsim import PDPosition, controller_law
+from tuning.diagnose.run import diagnose, resimulate
+from tuning.diagnose.bench import TOLERANCE, parameter_errors
+from tuning.diagnose.hidden import NOISE_SIGMA, hidden_case
 
 work = tempfile.TemporaryDirectory(prefix="discrepancy-")  # the report files of each diagnosis
 
@@ -243,7 +243,7 @@ print(f"loop stiffness Kf kp kv = {stiffness:.3g} N/m: a friction force of {whol
 #
 # ## Part 2. A hidden effect that looks like another one
 #
-# `tuning.hidden.hidden_case` simulates a small paper-like axis (5 kg, PD position loop) with
+# `tuning.diagnose.hidden.hidden_case` simulates a small paper-like axis (5 kg, PD position loop) with
 # one effect added to the truth and returns the log and the nominal model that lacks it.  Here
 # the hidden effect is an **encoder cyclic error**: the encoder reads ``x + A sin(2 pi x / P +
 # phase)``.  Its look-alike is **cogging**, a force ``A sin(2 pi x / P + phase)`` on the mover.
@@ -358,7 +358,7 @@ _ = ax.legend(fontsize=8)
 # %% [markdown]
 # ### Recovered parameters against the truth
 # Amplitude (m) and period (m) as relative errors, phase as a wrapped error in rad; the
-# tolerances are those of the project's diagnosis bench (`tuning.diagnose_bench.TOLERANCE`).
+# tolerances are those of the project's diagnosis bench (`tuning.diagnose.bench.TOLERANCE`).
 
 # %%
 found = next((e for e in hreport["effects"] if e["name"] == case.effect), None)
@@ -378,7 +378,7 @@ else:
 # %% [markdown]
 # With the encoder error in the model most of the periodic pattern against position is gone.
 # What remains is compared with two floors: the simulation's force noise after the same
-# low-pass (white noise of `tuning.hidden.NOISE_SIGMA` per sample, mostly above the cut-off),
+# low-pass (white noise of `tuning.diagnose.hidden.NOISE_SIGMA` per sample, mostly above the cut-off),
 # and the residual of the *true* model, evaluated the same way.  If the true model leaves as much
 # as the fitted one, the remainder is a limit of the residual computation, not of the fit: the
 # encoder term is linear in the error, but it is evaluated on a velocity and an acceleration that

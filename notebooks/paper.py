@@ -27,11 +27,12 @@ jax.config.update("jax_enable_x64", True)  # positions are sub-micrometre differ
 import matplotlib.pyplot as plt
 import numpy as np
 
-from lae_jax import metrics, profiles
-from lae_jax.encoder import read_encoder, substep_times
-from lae_jax.estimators import combined, lae, nd
-from lae_jax.gains import lae_gains
-from lae_jax.mt import mt_velocity
+from lae_jax import metrics
+from lae_jax import profiles
+from lae_jax.encoder.edges import read_encoder, substep_times
+from lae_jax.estimators.paper import combined, lae, nd
+from lae_jax.estimators.gains import lae_gains
+from lae_jax.encoder.mt import mt_velocity
 from lae_jax.params import SwitchParams, encoder_spec
 
 DURATION_S = 1.0  # the test suite runs a shorter horizon

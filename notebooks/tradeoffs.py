@@ -18,7 +18,7 @@
 #
 # The paper fixes its gains by hand: a 50 Hz LAE at damping 0.707, the switching thresholds
 # Vmin = 1.2 mm/s and C = 0.05, and Ka = 25 V s^2/m.  This notebook maps what happens around
-# those choices, with the tuning objectives of `tuning.objectives` evaluated over batches
+# those choices, with the tuning objectives of `tuning.optim.objectives` evaluated over batches
 # (vmapped over the gains where the functions allow):
 #
 # 1. open loop: the LAE's RMS error against its bandwidth and damping (lag against quantisation);
@@ -42,9 +42,9 @@ from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from lae_jax import metrics
 from lae_jax.params import encoder_spec
-from lae_jax.rig import paper_rig
-from tuning import objectives as obj
-from tuning.space import PAPER
+from lae_jax.plant.rig import paper_rig
+from tuning.optim import objectives as obj
+from tuning.optim.space import PAPER
 
 spec = encoder_spec()
 

@@ -3,7 +3,7 @@ import jax
 import jax.numpy as jnp
 
 from lae_jax import profiles
-from lae_jax.encoder import substep_times
+from lae_jax.encoder.edges import substep_times
 
 
 def random_motion(seed: int, n_periods: int, spec, vmax: float = 0.1):

@@ -25,7 +25,7 @@ def _enable_x64() -> None:
 
 
 def _cmd_paper(args) -> int:
-    from .paper import reproduce
+    from tuning.paper.open_loop import reproduce
 
     results = reproduce(args.out, mapping=args.mapping, progress=not args.quiet)
     table = results["open_loop"]
@@ -50,9 +50,9 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    from .tune import tune
+    from tuning.optim.tune import tune
 
-    from . import registry
+    from tuning.optim import registry
 
     registry.get(args.estimator)
     report = tune(
@@ -100,9 +100,9 @@ def _print_evaluation(held: dict) -> None:
 
 
 def _cmd_evaluate(args) -> int:
-    from .evaluate import evaluate
-    from .gainsfile import read_gains
-    from .space import TunableGains
+    from tuning.optim.evaluate import evaluate
+    from tuning.optim.gainsfile import read_gains
+    from tuning.optim.space import TunableGains
 
     gains = read_gains(args.gains)
     if gains["estimator"] not in ("lae", "combined"):
@@ -111,7 +111,7 @@ def _cmd_evaluate(args) -> int:
     tuned = TunableGains(gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
     held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / gains["Ts"])),
                     args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"))
-    from lae_jax.io import write_json_atomic
+    from lae_jax.io.atomic import write_json_atomic
 
     write_json_atomic(f"{args.out}/evaluation.json", held)
     _print_evaluation(held)
@@ -127,7 +127,7 @@ def _floats(flag, text):
 
 
 def _cmd_compare(args) -> int:
-    from .compare import compare, markdown_table
+    from tuning.optim.compare import compare, markdown_table
 
     rows = compare(args.out, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration, budget=args.budget,
                    grad_steps=args.grad_steps, eval_profiles=args.eval_profiles, n_plants=args.plants,
@@ -139,10 +139,10 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_diagnose(args) -> int:
-    from lae_jax.logs import emps_model_path, emps_path, read_log
-    from lae_jax.model_file import read_model
+    from lae_jax.io.logs import emps_model_path, emps_path, read_log
+    from lae_jax.io.model_file import read_model
 
-    from .diagnose import diagnose
+    from tuning.diagnose.run import diagnose
 
     log_path = emps_path() if args.log == "emps" else args.log
     model_path = args.model or (emps_model_path() if args.log == "emps" else None)
@@ -163,8 +163,8 @@ def _cmd_diagnose(args) -> int:
 
 
 def _cmd_diagnose_bench(args) -> int:
-    from .diagnose_bench import bench, markdown
-    from .hidden import EFFECTS
+    from tuning.diagnose.bench import bench, markdown
+    from tuning.diagnose.hidden import EFFECTS
 
     effects = tuple(args.effects.split(",")) if args.effects else EFFECTS
     out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, args.every_effect,
@@ -175,7 +175,7 @@ def _cmd_diagnose_bench(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import run_bench
+    from tuning.perf.bench import run_bench
 
     try:
         horizons = tuple(float(h) for h in args.horizons.split(","))

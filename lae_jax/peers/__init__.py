@@ -2,7 +2,7 @@
 
 Each peer is a ``lax.scan`` kernel with the LAE's call shape,
 ``estimate(readings, params, spec) -> PeerResult``, on the encoder readings of
-:func:`lae_jax.encoder.read_encoder` (counts at the sampling instants and the first latched edge
+:func:`lae_jax.encoder.edges.read_encoder` (counts at the sampling instants and the first latched edge
 of each period), and has its own NumPy per-sample reference in :mod:`lae_jax.reference`.
 """
 from typing import NamedTuple

@@ -46,11 +46,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..params import EncoderSpec
-from ..readings import EncoderReadings
-from ..validation import check_positive
-from . import PeerResult
-from .kalman import previous_rows
+from lae_jax.params import EncoderSpec
+from lae_jax.encoder.readings import EncoderReadings
+from lae_jax.validation import check_positive
+from lae_jax.peers import PeerResult
+from lae_jax.peers.kalman import previous_rows
 
 #: Relative slack of the band test: ``|deviation| <= d*(1 + SLACK)`` passes.
 SLACK = 1e-6

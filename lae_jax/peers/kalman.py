@@ -41,10 +41,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..params import EncoderSpec
-from ..readings import EncoderReadings
-from ..validation import check_nonnegative, check_positive
-from . import PeerResult
+from lae_jax.params import EncoderSpec
+from lae_jax.encoder.readings import EncoderReadings
+from lae_jax.validation import check_nonnegative, check_positive
+from lae_jax.peers import PeerResult
 
 #: Prior standard deviation of the velocity at t_0 in m/s (the training family peaks at 0.1 m/s).
 V0_STD = 0.1

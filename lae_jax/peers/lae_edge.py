@@ -20,11 +20,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..estimators import lae_init, lae_step
-from ..mt import mt_init, mt_output, mt_update
-from ..params import EncoderSpec, LAEGains
-from ..readings import EncoderReadings
-from . import PeerResult
+from lae_jax.estimators.paper import lae_init, lae_step
+from lae_jax.encoder.mt import mt_init, mt_output, mt_update
+from lae_jax.params import EncoderSpec, LAEGains
+from lae_jax.encoder.readings import EncoderReadings
+from lae_jax.peers import PeerResult
 
 
 class EdgeLAEState(NamedTuple):
@@ -99,7 +99,7 @@ def lae_edge(readings: EncoderReadings, gains: LAEGains, spec: EncoderSpec, stal
     readings : EncoderReadings
         Counts and first latched edges, one row per period.
     gains : LAEGains
-        LAE gains (see :func:`lae_jax.gains.lae_gains`).
+        LAE gains (see :func:`lae_jax.estimators.gains.lae_gains`).
     spec : EncoderSpec
         Encoder and sampling.
     stale_bound : bool

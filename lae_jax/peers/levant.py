@@ -44,7 +44,7 @@ discrete-time realizations of homogeneous differentiators", Int. J. Robust Nonli
 2021).  In the sliding set it reduces to backward differences, ``z1 = (x_k - x_{k-1})/h`` and
 ``z2 = (z1_k - z1_{k-1})/h``, which lag by ``h/2`` and ``h`` (``a`` is off by ``~ jerk*h``).
 Tested: bounded at Ts = 400 us for ``L`` from 1 to 1e6 m/s^3 on the paper's 5 Hz sine
-(``tests/test_peers_levant_foaw.py``).
+(``tests/peers/test_peers_levant_foaw.py``).
 
 What quantisation does: the sliding set is ``|w| <= 1.1 L h^3`` (6e-9 m at L = 100 m/s^3 and
 Ts = 400 us), far inside one count (5e-7 m), so on the paper's encoder the differentiator spends
@@ -79,11 +79,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..params import EncoderSpec
-from ..readings import EncoderReadings
-from ..validation import check_positive
-from . import PeerResult
-from .kalman import previous_rows
+from lae_jax.params import EncoderSpec
+from lae_jax.encoder.readings import EncoderReadings
+from lae_jax.validation import check_positive
+from lae_jax.peers import PeerResult
+from lae_jax.peers.kalman import previous_rows
 
 #: Levant's standard gains of the second-order differentiator (recursive form, Levant 2003).
 LAMBDAS = (3.0, 1.5, 1.1)

@@ -35,10 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..params import EncoderSpec
-from ..readings import EncoderReadings
-from ..validation import check_positive, is_concrete
-from . import PeerResult
+from lae_jax.params import EncoderSpec
+from lae_jax.encoder.readings import EncoderReadings
+from lae_jax.validation import check_positive, is_concrete
+from lae_jax.peers import PeerResult
 
 
 class PLLParams(NamedTuple):

@@ -9,7 +9,7 @@ extrapolated to ``t_k``: ``v = p'(t_k)``, ``a = p''(t_k)``.  With the "skip" opt
 ``skip``-th edge is used (the latest, the ``skip``-th before it, ...), which widens the time base
 at speed, where consecutive edges lie a few ticks apart.
 
-Conventions (:mod:`lae_jax.readings`): an edge at true time ``t_e`` latches at tick
+Conventions (:mod:`lae_jax.encoder.readings`): an edge at true time ``t_e`` latches at tick
 ``L = floor(t_e/clock_period) + 1``; its time stamp is ``L*clock_period``.  An edge of period
 ``k`` (latched in ``[k*N + 1, (k+1)*N]``) is usable from ``t_{k+1}`` on, so the output at ``t_k``
 uses the edges of periods ``< k`` only (causal).  Its position is the count boundary crossed,
@@ -26,7 +26,7 @@ for order 3) drift with the time since the latest edge.  This is the method as p
 as such; compare it with the other peers where the mover rests.
 
 Input: :func:`edge_stream` lists every latched edge per sampling period (the
-:class:`~lae_jax.readings.EncoderReadings` of :func:`lae_jax.encoder.read_encoder` keep only the
+:class:`~lae_jax.encoder.readings.EncoderReadings` of :func:`lae_jax.encoder.edges.read_encoder` keep only the
 first one).  Kernel: :func:`timestamp`, a ``lax.scan`` whose carry is the window of the latest
 edges, with times in ticks relative to the current instant and positions in counts relative to
 the latest edge, so float32 keeps every digit of both; the small least-squares problem is solved
@@ -42,10 +42,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..encoder import find_edges
-from ..params import EncoderSpec
-from ..validation import check_finite_array, is_concrete
-from . import PeerResult
+from lae_jax.encoder.edges import find_edges
+from lae_jax.params import EncoderSpec
+from lae_jax.validation import check_finite_array, is_concrete
+from lae_jax.peers import PeerResult
 
 #: Largest ``n_edges*skip`` accepted (the window is kept in the scan carry).
 MAX_BUFFER = 4096
@@ -151,14 +151,14 @@ def timestamp_params(n_edges: int = 8, order: int = 2, skip: int = 1) -> Timesta
 def edge_stream(x, v, spec: EncoderSpec, *, offset=0.0, max_per_period: int = 64) -> EdgeStream:
     """Every latched edge of a motion, grouped by the sampling period it latches in.
 
-    Built from :func:`lae_jax.encoder.find_edges`: an edge at ``t_e`` latches at tick
+    Built from :func:`lae_jax.encoder.edges.find_edges`: an edge at ``t_e`` latches at tick
     ``L = floor(t_e/clock_period) + 1`` and belongs to period ``k = (L - 1) // N``, so the edges of
     row ``k`` happened in ``[t_k, t_{k+1})``.  Edges latching after ``t_K`` are dropped.
 
     Parameters
     ----------
     x : array [K*substeps + 1]
-        Position in metres on the sub-step grid (:func:`lae_jax.encoder.substep_times`).
+        Position in metres on the sub-step grid (:func:`lae_jax.encoder.edges.substep_times`).
     v : array [K*substeps + 1]
         Velocity in m/s on the same grid.
     spec : EncoderSpec

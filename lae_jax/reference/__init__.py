@@ -5,8 +5,8 @@ loop, re-exported here (``lae_jax.reference.closed_loop`` ...).  The peer estima
 are the submodules ``kalman``, ``pll``, ``levant``, ``foaw``, ``timestamp`` and ``lae_edge``, each
 with a function of the module's name (``lae_jax.reference.pll.pll``).
 """
-from . import foaw, kalman, lae_edge, levant, pll, rigsim  # noqa: F401
-from .core import *  # noqa: F401,F403
-from .core import __all__ as _core_all
+from lae_jax.reference import foaw, kalman, lae_edge, levant, pll, rigsim  # noqa: F401
+from lae_jax.reference.core import *  # noqa: F401,F403
+from lae_jax.reference.core import __all__ as _core_all
 
 __all__ = list(_core_all)

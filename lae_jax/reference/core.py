@@ -1,7 +1,7 @@
 """Plain-numpy reference implementation (the oracle the JAX kernels are tested against).
 
 Everything here is float64, written as per-sample Python loops from the contract in DESIGN.md
-section 4 and the conventions of :mod:`lae_jax.readings`.  It is slow on purpose: each step is
+section 4 and the conventions of :mod:`lae_jax.encoder.readings`.  It is slow on purpose: each step is
 meant to be checked by eye against Lee & Song, "Acceleration Estimator for Low-Velocity and
 Low-Acceleration Regions Based on Encoder Position Data", IEEE/ASME Trans. Mechatronics 6(1):58-64,
 2001.
@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from ..readings import EncoderReadings, MTVelocity
+from lae_jax.encoder.readings import EncoderReadings, MTVelocity
 
 __all__ = [
     "hermite",

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core import mt_velocity
+from lae_jax.reference.core import mt_velocity
 
 
 def lae_edge(readings, KD1, KD2, spec, stale_bound=True):

@@ -1,7 +1,7 @@
-"""Plain-NumPy reference of :mod:`lae_jax.rigsim` (float64 per-sample loops, no JAX).
+"""Plain-NumPy reference of :mod:`lae_jax.plant.rigsim` (float64 per-sample loops, no JAX).
 
-Written from the contract in the docstring of :mod:`lae_jax.rigsim` and the sign conventions of
-:mod:`lae_jax.effects`: per sample ``k`` the encoder reading ``round((x + e(x))/R)*R``, the
+Written from the contract in the docstring of :mod:`lae_jax.plant.rigsim` and the sign conventions of
+:mod:`lae_jax.plant.effects`: per sample ``k`` the encoder reading ``round((x + e(x))/R)*R``, the
 controller law, the logged input ``clip(u_law + disturbance(t_k))``, then ``substeps`` implicit
 (Moreau) friction steps, each under the mean over the sub-step of the delayed zero-order-hold
 input, found here by summing the overlap of the sub-step with every sampling period.
@@ -80,7 +80,7 @@ def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0):
 
     Parameters
     ----------
-    model : lae_jax.effects.RigModel
+    model : lae_jax.plant.effects.RigModel
         Rig with every effect (floats).
     controller : PDPosition or PIVelocity
         Recognised by its fields (``kp, kv`` or ``Kp, Ki, Ka``).
@@ -98,7 +98,7 @@ def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0):
     Returns
     -------
     dict
-        float64 arrays [T] named as the fields of :class:`lae_jax.rigsim.RigTrace`.
+        float64 arrays [T] named as the fields of :class:`lae_jax.plant.rigsim.RigTrace`.
     """
     ref = np.asarray(ref, dtype=np.float64)
     T = ref.shape[0]
@@ -141,7 +141,7 @@ def open_loop(model, spec, u, x0, v0, t0=0.0, noise=None):
 
     Parameters
     ----------
-    model : lae_jax.effects.RigModel
+    model : lae_jax.plant.effects.RigModel
         Rig with every effect (the disturbance is not added: it is in ``u``).
     spec : SimSpec
         Ts, resolution, substeps.
@@ -157,7 +157,7 @@ def open_loop(model, spec, u, x0, v0, t0=0.0, noise=None):
     Returns
     -------
     dict
-        float64 arrays [T] named as the fields of :class:`lae_jax.rigsim.RigTrace`.
+        float64 arrays [T] named as the fields of :class:`lae_jax.plant.rigsim.RigTrace`.
     """
     u = np.asarray(u, dtype=np.float64)
     T = u.shape[0]
@@ -191,7 +191,7 @@ def open_loop_windows(model, spec, u, x_start, v_start, window):
 
     Parameters
     ----------
-    model : lae_jax.effects.RigModel
+    model : lae_jax.plant.effects.RigModel
         Rig with every effect.
     spec : SimSpec
         Ts, resolution, substeps.

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from .core import find_edges
+from lae_jax.reference.core import find_edges
 
 __all__ = ["timestamp"]
 

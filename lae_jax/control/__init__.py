@@ -1,0 +1,1 @@
+"""The closed loop: the velocity loop kernel with acceleration feedback (loop) and its linearised stability margins (linear)."""

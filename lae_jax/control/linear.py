@@ -1,0 +1,140 @@
+"""Stability margins of the linearised velocity loop (sampled-data model, NumPy).
+
+Without friction and quantisation the loop of :mod:`lae_jax.control.loop` is linear at the sampling
+instants: the ZOH-discretised mover ``m dv/dt = Ku*u - (Kb + Fv)*v``, the M/T velocity read one
+period late as the mean speed of the previous period, the LAE (or ND) on the position, and the
+PI + Ka controller.  Breaking the loop at ``u`` gives ``L(z)``; its gain and phase margins bound how
+much a larger ``Ka`` (which adds the estimator's lag inside the loop) may be trusted.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Margins(NamedTuple):
+    """Classical margins of the loop transfer ``L(z)`` broken at the controller output.
+
+    Attributes
+    ----------
+    gain_margin_db : float
+        ``-20 log10 |L|`` at the worst phase crossover (inf when the phase never crosses -180).
+    phase_margin_deg : float
+        ``180 + angle(L)`` at the worst gain crossover (inf when ``|L|`` never crosses 1).
+    crossover_hz : float
+        Frequency of the worst gain crossover.
+    stable : bool
+        Whether both margins are positive; the open loop has no pole outside the unit circle
+        (the PI integrator sits on it), so this is the Nyquist condition for stability.
+    """
+
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover_hz: float
+    stable: bool
+
+
+def _lae_x_to_a(z, KD1, KD2, Ts):
+    """LAE transfer from position to estimated acceleration, ``a_e(z)/x(z)``."""
+    A0 = np.array([[1.0, Ts], [0.0, 1.0]])
+    b = np.array([Ts * Ts / 2.0, Ts])
+    k = np.array([KD1, KD2])
+    A = A0 - np.outer(b, k)
+    out = np.empty_like(z)
+    for i, zi in enumerate(z):
+        out[i] = KD1 - k @ np.linalg.solve(zi * np.eye(2) - A, b * KD1)
+    return out
+
+
+def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False):
+    """Loop transfer ``L(z)`` of the linearised loop, broken at ``u``.
+
+    Parameters
+    ----------
+    z : complex array
+        Points of the z-plane (``exp(1j*w*Ts)`` for a frequency response).
+    plant : PlantParams
+        Mass, force constant, back-EMF and viscous friction are used; friction nonlinearities,
+        cogging and the amplifier lag are left out.
+    ctrl : ControllerGains
+        Kp, Ki, Ka.
+    KD1, KD2 : float
+        LAE gains.
+    Ts : float
+        Sampling period.
+    estimator : {"lae", "nd", "combined"}
+        Estimator feeding Ka ("combined" is linearised as the LAE, which it uses at low speed).
+    computation_delay : bool
+        One extra period of delay on ``u``.
+
+    Returns
+    -------
+    complex array
+        ``L(z)``.
+    """
+    z = np.asarray(z, dtype=complex)
+    m = float(plant.mass)
+    ku = float(plant.force_constant)
+    static_map = getattr(plant.friction, "friction", plant.friction)  # LuGre carries its static map
+    damping = float(plant.back_emf) + float(static_map.viscous)
+    alpha = damping / m
+    # ZOH on m dv/dt = Ku u - damping v; expm1 forms stay finite as the damping goes to 0
+    decay = -np.expm1(-alpha * Ts)  # 1 - p
+    p = 1.0 - decay
+    if alpha > 0:
+        gain_v = decay * ku / damping
+        spread = decay / alpha  # integral of exp(-alpha t) over one period
+        gain_x = ku / damping * (Ts - spread)
+    else:
+        gain_v, spread, gain_x = ku * Ts / m, Ts, ku * Ts * Ts / (2 * m)
+    v_u = gain_v / (z - p)
+    x_u = (spread * v_u + gain_x) / (z - 1.0)
+    vm_u = (z - 1.0) / (z * z * Ts) * x_u  # M/T: mean speed of the previous period, read one late
+    if estimator == "nd":
+        a_u = (1.0 - 1.0 / z) / Ts * vm_u
+    else:
+        a_u = _lae_x_to_a(z, KD1, KD2, Ts) * x_u
+    pi = float(ctrl.Kp) + float(ctrl.Ki) * Ts / (z - 1.0)
+    L = pi * vm_u + float(ctrl.Ka) * a_u
+    return L / z if computation_delay else L
+
+
+def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False, n: int = 4000) -> Margins:
+    """Gain and phase margins of the linearised loop, and its closed-loop stability.
+
+    Parameters
+    ----------
+    plant : PlantParams
+        The axis.
+    ctrl : ControllerGains
+        Controller gains.
+    KD1, KD2 : float
+        LAE gains.
+    Ts : float
+        Sampling period.
+    estimator : {"lae", "nd", "combined"}
+        Estimator feeding Ka.
+    computation_delay : bool
+        One extra period of delay.
+    n : int
+        Frequency points between 0.01 Hz and Nyquist.
+
+    Returns
+    -------
+    Margins
+    """
+    f = np.geomspace(0.01, 0.5 / Ts * 0.999, n)
+    z = np.exp(2j * np.pi * f * Ts)
+    L = loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator, computation_delay)
+    mag = np.abs(L)
+    gm, pm, fc = np.inf, np.inf, float("nan")
+    for i in np.nonzero(np.diff(np.sign(mag - 1.0)) != 0)[0]:  # gain crossovers
+        pm_i = (np.degrees(np.angle(L[i])) + 180.0) % 360.0
+        pm_i = pm_i - 360.0 if pm_i > 180.0 else pm_i
+        if pm_i < pm:
+            pm, fc = pm_i, float(f[i])
+    for i in np.nonzero((np.diff(np.sign(L.imag)) != 0) & (L.real[:-1] < 0))[0]:  # phase crossovers
+        gm = min(gm, -20.0 * np.log10(mag[i]))
+    # the open loop has no pole outside the unit circle, so positive margins mean stability
+    return Margins(float(gm), float(pm), fc, bool(gm > 0 and pm > 0))

@@ -1,0 +1,616 @@
+"""Force residual of a rig model on a measured log, and the fit of each effect of the vocabulary.
+
+The inverse dynamics of :mod:`lae_jax.plant.effects` is linear in most parameters once velocity and
+acceleration are known.  They are estimated from the measured position with a zero-phase
+low-pass (the magnitude of a Butterworth filter applied forwards and backwards, done in the
+frequency domain so that it is differentiable and exact for a delay), and every term of the
+equation is passed through the same filter ("parallel filtering"), so that the residual
+
+    r = LP[Kf u(t - Ts/2 - delay)] - sum_i theta_i LP[column_i]
+
+(``Ts/2``: the zero-order hold.)
+holds in the band where the estimates are good.  Parameters that enter linearly are solved by
+least squares; a parameter that does not (a Stribeck velocity, a cogging or encoder period, a
+delay, a disturbance frequency) is found by a vmapped grid of the projected objective and refined
+by gradient descent (optax) through the same computation.  When the log is closed loop, the
+controller law gives a second residual, ``Kf (u_logged - u_law)``, where an input disturbance
+shows (and only there).
+
+Every fit refits the nominal parameters of the model jointly with the extension; the force
+constant is the scale of the equation and is kept.
+"""
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax.plant import effects as ef
+
+#: Defaults of the residual computation.
+CUTOFF_HZ = 40.0  # low-pass of the velocity/acceleration estimates and of every term
+FILTER_ORDER = 4
+TRAIN_FRACTION = 0.7  # DESIGN.md: the held-out block is the last 30 % of the log, contiguous
+GUARD_S = 0.1  # samples this close to either end or to the split are left out (filter transients)
+#: A sample enters the force residual when the estimated speed exceeds this fraction of the
+#: 99th percentile of |v|: around v = 0 the friction force is whatever stiction holds, not a
+#: function of v.
+MOVING_FRACTION = 0.01
+STOP_MARGIN_CYCLES = 1.0  # samples within one cut-off period of a stop are left out too
+PAD_CYCLES = 8.0  # mirrored extension at each end, in periods of the cut-off
+
+
+def lowpass(signal, Ts: float, cutoff_hz: float, order: int = FILTER_ORDER, delay: float = 0.0):
+    """Zero-phase low-pass ``|H(f)|^2 = 1 / (1 + (f/fc)^(2 order))``, optionally delayed.
+
+    The record is extended at both ends by its mirror image over ``PAD_CYCLES`` periods of the
+    cut-off before the FFT, so that the ends do not wrap around.
+
+    Parameters
+    ----------
+    signal : array [T] or [T, N]
+        Samples, time along axis 0.
+    Ts : float
+        Sampling period in s.
+    cutoff_hz : float
+        Cut-off in Hz.
+    order : int
+        Butterworth order of each pass.
+    delay : float or array
+        Delay in s applied as a linear phase (exact for the band-limited signal).
+
+    Returns
+    -------
+    array
+        Same shape as ``signal``.
+    """
+    from scipy.fft import next_fast_len
+
+    signal = jnp.asarray(signal)
+    n = signal.shape[0]
+    pad = min(n - 1, int(math.ceil(PAD_CYCLES / (cutoff_hz * Ts))))  # the filter's memory, mirrored
+    ext = jnp.concatenate([signal[pad:0:-1], signal, signal[-2:-pad - 2:-1]], axis=0)
+    size = next_fast_len(ext.shape[0] + pad, real=True)  # zeros beyond: the wrap-around lands in them
+    f = jnp.fft.rfftfreq(size, Ts)
+    gain = 1.0 / (1.0 + (f / cutoff_hz) ** (2 * order))
+    response = gain * jnp.exp(-2j * math.pi * f * delay)
+    shape = (-1,) + (1,) * (signal.ndim - 1)
+    out = jnp.fft.irfft(jnp.fft.rfft(ext, n=size, axis=0) * response.reshape(shape), n=size, axis=0)
+    return out[pad:pad + n]
+
+
+def derivative(signal, Ts: float):
+    """Central difference (one-sided at the ends).
+
+    Parameters
+    ----------
+    signal : array [T, ...]
+    Ts : float
+
+    Returns
+    -------
+    array
+    """
+    return jnp.gradient(jnp.asarray(signal), Ts, axis=0)
+
+
+class Prepared(NamedTuple):
+    """A log made ready for fitting.
+
+    Attributes
+    ----------
+    t, x, v, a : array [T]
+        Time, low-passed measured position, its velocity and acceleration estimates.
+    u : array [T]
+        Logged controller output.
+    u_law : array [T] or None
+        What the controller law gives from the logged position and reference.
+    train, held : array [T] of bool
+        Force-residual samples of the training and held-out blocks.
+    train_u, held_u : array [T] of bool
+        Controller-residual samples of each block.
+    Ts, cutoff_hz : float
+    x_measured : array [T]
+        The logged position itself.
+    """
+
+    t: object
+    x: object
+    v: object
+    a: object
+    u: object
+    u_law: object
+    train: object
+    held: object
+    train_u: object
+    held_u: object
+    Ts: float
+    cutoff_hz: float
+    x_measured: object = None
+
+
+def prepare(t, x, u, Ts, u_law=None, cutoff_hz: float = CUTOFF_HZ, moving_fraction: float = MOVING_FRACTION,
+            train_fraction: float = TRAIN_FRACTION, u_max: float = math.inf) -> Prepared:
+    """Velocity and acceleration estimates, and the training / held-out sample masks.
+
+    Parameters
+    ----------
+    t, x, u : array [T]
+        Time (s), measured position (m), logged controller output.
+    Ts : float
+        Sampling period in s.
+    u_law : array [T], optional
+        Controller law evaluated on the log (closed-loop logs).
+    cutoff_hz : float
+        Low-pass cut-off; must lie below the Nyquist frequency.
+    moving_fraction : float
+        Speed threshold of the force residual as a fraction of the 99th percentile of |v|.
+    train_fraction : float
+        Length of the training block.
+    u_max : float
+        Saturation of u: saturated samples leave the controller residual.
+
+    Returns
+    -------
+    Prepared
+    """
+    t, x, u = (np.asarray(a, float) for a in (t, x, u))
+    if not 0 < cutoff_hz < 0.5 / Ts:
+        raise ValueError(f"cutoff_hz must lie in (0, {0.5 / Ts:g}) Hz (Nyquist of Ts = {Ts:g} s), got {cutoff_hz!r}")
+    if not 0 < train_fraction < 1:
+        raise ValueError(f"train_fraction must lie in (0, 1), got {train_fraction!r}")
+    n = t.shape[0]
+    guard = int(round(GUARD_S / Ts))
+    if n < 10 * guard:
+        raise ValueError(f"the log is too short for diagnosis: {n} samples, need at least {10 * guard} "
+                         f"({10 * GUARD_S:g} s)")
+    xf = np.asarray(lowpass(x - x[0], Ts, cutoff_hz)) + x[0]
+    v = np.asarray(derivative(xf, Ts))
+    a = np.asarray(derivative(v, Ts))
+    split = int(round(train_fraction * n))
+    k = np.arange(n)
+    inside = (k >= guard) & (k < n - guard) & (np.abs(k - split) >= guard)
+    moving = np.abs(v) > moving_fraction * np.percentile(np.abs(v), 99)
+    # a stop smears over the filter's memory: leave out that much on either side of it as well
+    reach = int(math.ceil(STOP_MARGIN_CYCLES / (cutoff_hz * Ts)))
+    moving &= ~np.convolve(~moving, np.ones(2 * reach + 1), "same").astype(bool)
+    train, held = inside & moving & (k < split), inside & moving & (k >= split)
+    if train.sum() < 100 or held.sum() < 100:
+        raise ValueError("the log has too few moving samples in its training or held-out block "
+                         f"({int(train.sum())}, {int(held.sum())}); need at least 100 each")
+    if u_law is not None:
+        u_law = np.asarray(u_law, float)
+        ok = (k >= 2) & (np.abs(u) < u_max) & (np.abs(u_law) < u_max)
+        train_u, held_u = ok & (k < split), ok & (k >= split)
+    else:
+        train_u = held_u = np.zeros(n, bool)
+    return Prepared(t, xf, v, a, u, u_law, train, held, train_u, held_u, float(Ts), float(cutoff_hz), x)
+
+
+# -- terms of the inverse dynamics -------------------------------------------------------------
+#: Linear coefficients of each term, in the order of its columns.
+LINEAR = {
+    "mass": ("mass",), "viscous": ("viscous",), "coulomb": ("coulomb",), "offset": ("offset",),
+    "stribeck": ("hump",), "cogging": ("c_sin", "c_cos"), "encoder_cyclic": ("c_sin", "c_cos"),
+}
+#: The parameter of each term that enters nonlinearly (found by grid and gradient).
+NONLINEAR = {"stribeck": "velocity", "cogging": "period", "encoder_cyclic": "period", "input_delay": "delay",
+             "input_disturbance": "frequency"}
+
+
+def _columns(x, v, a, term: str, phi, kin):
+    """Unfiltered columns of ``term`` (force per unit coefficient); ``kin`` = (mass, viscous).
+
+    For ``encoder_cyclic`` these are the analytic derivatives of the error along the estimated
+    path, used by the screening; the fit itself filters and differentiates the error as the
+    estimates are (:func:`_system`).
+    """
+    if term == "mass":
+        return [a]
+    if term == "viscous":
+        return [v]
+    if term == "coulomb":
+        return [jnp.sign(v)]
+    if term == "offset":
+        return [jnp.ones_like(v)]
+    if term == "stribeck":
+        return [jnp.sign(v) * jnp.exp(-jnp.square(v / phi))]
+    theta = 2 * math.pi * x / phi
+    if term == "cogging":  # a force on the mover: Kf u = ... - cogging(x)
+        return [-jnp.sin(theta), -jnp.cos(theta)]
+    if term == "encoder_cyclic":  # the estimates carry e(x): true a = a_m - d2e/dt2, true v = v_m - de/dt
+        w = 2 * math.pi / phi
+        mass, viscous = kin
+        cols = []
+        for f, df, d2f in ((jnp.sin, jnp.cos, lambda z: -jnp.sin(z)), (jnp.cos, lambda z: -jnp.sin(z), lambda z: -jnp.cos(z))):
+            de = df(theta) * w * v
+            d2e = d2f(theta) * w * w * v * v + df(theta) * w * a
+            cols.append(-(mass * d2e + viscous * de))
+        return cols
+    raise ValueError(f"term {term!r} has no columns")
+
+
+class Design(NamedTuple):
+    """Model structure of a fit: which terms are in and the fixed nonlinear parameters."""
+
+    terms: tuple
+    phi: dict
+
+
+def design_of(rig: ef.RigModel) -> Design:
+    """Terms a model contains and their nonlinear parameters.
+
+    Parameters
+    ----------
+    rig : RigModel
+
+    Returns
+    -------
+    Design
+    """
+    terms = tuple(n for n in ("mass", "viscous", "coulomb", "offset", "stribeck", "cogging", "encoder_cyclic",
+                              "input_delay", "input_disturbance") if ef.has_effect(rig, n))
+    phi = {"stribeck": float(rig.stribeck.velocity), "cogging": float(rig.cogging.period),
+           "encoder_cyclic": float(rig.encoder_cyclic.period), "input_delay": float(rig.input_delay),
+           "input_disturbance": float(rig.input_disturbance.frequency)}
+    return Design(terms, phi)
+
+
+def _force_system(prep: Prepared, rig: ef.RigModel, terms, phi):
+    """Filtered target and columns of the force equation; ``phi`` maps term -> nonlinear value."""
+    names = [(term, c) for term in terms if term in LINEAR for c in LINEAR[term]]
+    arrays = _arrays(prep)
+    if "encoder_cyclic" in terms and float(rig.encoder_cyclic.amplitude) != 0.0:
+        arrays = arrays[:4] + (_true_position(arrays[4], rig.encoder_cyclic._replace(period=phi["encoder_cyclic"])),)
+    y, X = _system(arrays, jnp.asarray(rig.mass, float), jnp.asarray(rig.viscous, float),
+                   jnp.asarray(rig.force_constant, float), _phi(phi), tuple(terms), prep.Ts, prep.cutoff_hz)
+    return y, X, names
+
+
+def _true_position(x_measured, error: ef.Periodic, iterations: int = 8):
+    """Invert ``x_m = x + e(x)`` by fixed point (a contraction while 2 pi A / P < 1)."""
+    x = x_measured
+    for _ in range(iterations):
+        x = x_measured - ef.periodic(x, error)
+    return x
+
+
+def _arrays(prep: Prepared):
+    raw = prep.x if prep.x_measured is None else prep.x_measured
+    return tuple(jnp.asarray(a, float) for a in (prep.x, prep.v, prep.a, prep.u, raw))
+
+
+def _phi(phi: dict):
+    return {k: jnp.asarray(phi[k], float) for k in NONLINEAR}
+
+
+@partial(jax.jit, static_argnames=("terms", "Ts", "cutoff_hz"))
+def _system(arrays, mass, viscous, force_constant, phi, terms, Ts, cutoff_hz):
+    x, v, a, u, raw = arrays
+    kin = (mass, viscous)
+    # the held input acts over [t_k, t_k+1): as a band-limited signal it lags the samples by Ts/2
+    delay = 0.5 * Ts + (phi["input_delay"] if "input_delay" in terms else 0.0)
+    y = lowpass(force_constant * u, Ts, cutoff_hz, delay=delay)
+    cols = []
+    for term in terms:
+        if term == "encoder_cyclic":
+            # the error rides on the measured position, so it reaches the estimates through the
+            # same low-pass and differences: true a = a_m - D2 LP e(x_m), true v = v_m - D1 LP e(x_m)
+            theta = 2 * math.pi * raw / phi[term]
+            for e in (jnp.sin(theta), jnp.cos(theta)):
+                e_f = lowpass(e, Ts, cutoff_hz)
+                de = derivative(e_f, Ts)
+                cols.append(-(mass * derivative(de, Ts) + viscous * de))
+        elif term in LINEAR:
+            cols += _columns(x, v, a, term, phi.get(term), kin)
+    X = lowpass(jnp.stack(cols, axis=1), Ts, cutoff_hz)
+    return y, X
+
+
+@partial(jax.jit, static_argnames=("terms", "term", "Ts", "cutoff_hz"))
+def _projected(value, arrays, mass, viscous, force_constant, phi, w, terms, term, Ts, cutoff_hz):
+    """Training MSE after least squares, as a function of one nonlinear parameter."""
+    y, X = _system(arrays, mass, viscous, force_constant, {**phi, term: value}, terms, Ts, cutoff_hz)
+    return _mse(y - X @ _solve(y, X, w), w)
+
+
+_projected_grad = jax.jit(jax.value_and_grad(_projected.__wrapped__),
+                          static_argnames=("terms", "term", "Ts", "cutoff_hz"))
+
+
+def _solve(y, X, w):
+    """Weighted least squares with column scaling (conditioning) and a tiny ridge."""
+    scale = jnp.sqrt(jnp.sum(w[:, None] * X * X, axis=0) / jnp.sum(w)) + 1e-30
+    Xs = X / scale
+    A = (Xs * w[:, None]).T @ Xs
+    b = (Xs * w[:, None]).T @ y
+    beta = jnp.linalg.solve(A + 1e-10 * jnp.trace(A) / A.shape[0] * jnp.eye(A.shape[0]), b) / scale
+    return beta
+
+
+def _mse(r, w):
+    return jnp.sum(w * r * r) / jnp.sum(w)
+
+
+def _disturbance_columns(t, frequency):
+    return jnp.stack([jnp.ones_like(t), jnp.sin(2 * math.pi * frequency * t), jnp.cos(2 * math.pi * frequency * t)], 1)
+
+
+class Fit(NamedTuple):
+    """A fitted model and its residuals.
+
+    Attributes
+    ----------
+    rig : RigModel
+        Fitted model.
+    terms : tuple of str
+        Terms in the model.
+    residual : numpy.ndarray [T]
+        Filtered force residual (N).
+    residual_u : numpy.ndarray [T] or None
+        Controller residual ``Kf (u - u_law - d(t))`` (N).
+    rmse_train, rmse_held : float
+        RMS residual in N on each block (force and controller residual together).
+    n_params : int
+        Fitted parameters.
+    """
+
+    rig: ef.RigModel
+    terms: tuple
+    residual: np.ndarray
+    residual_u: object
+    rmse_train: float
+    rmse_held: float
+    n_params: int
+
+
+def _rmse(prep: Prepared, r, r_u, block):
+    w = np.asarray(prep.train if block == "train" else prep.held, float)
+    mse = float(np.sum(w * r * r) / np.sum(w))
+    if r_u is not None:
+        wu = np.asarray(prep.train_u if block == "train" else prep.held_u, float)
+        if wu.sum() > 0:
+            mse += float(np.sum(wu * r_u * r_u) / np.sum(wu))
+    return math.sqrt(mse)
+
+
+def evaluate(prep: Prepared, rig: ef.RigModel) -> Fit:
+    """Residuals of a model as it is (nothing refitted).
+
+    Parameters
+    ----------
+    prep : Prepared
+    rig : RigModel
+
+    Returns
+    -------
+    Fit
+    """
+    d = design_of(rig)
+    y, X, names = _force_system(prep, rig, d.terms, d.phi)
+    beta = jnp.asarray([_coefficient(rig, term, c) for term, c in names])
+    r = np.asarray(y - X @ beta)
+    r_u = _controller_residual(prep, rig)
+    return Fit(rig, d.terms, r, r_u, _rmse(prep, r, r_u, "train"), _rmse(prep, r, r_u, "held"), 0)
+
+
+def _coefficient(rig: ef.RigModel, term: str, name: str) -> float:
+    if term in ("mass", "viscous", "coulomb", "offset"):
+        return float(getattr(rig, term))
+    if term == "stribeck":
+        return max(float(rig.stribeck.static) - float(rig.coulomb), 0.0)
+    # A sin(th + ph) = (A cos ph) sin th + (A sin ph) cos th, for the cogging force and the encoder error alike
+    p = getattr(rig, term)
+    return float(p.amplitude) * (math.cos(float(p.phase)) if name == "c_sin" else math.sin(float(p.phase)))
+
+
+def _controller_residual(prep: Prepared, rig: ef.RigModel):
+    if prep.u_law is None:
+        return None
+    d = np.asarray(ef.disturbance(jnp.asarray(prep.t), rig.input_disturbance))
+    return float(rig.force_constant) * (prep.u - prep.u_law - d)
+
+
+def _apply(rig: ef.RigModel, names, beta, phi, terms) -> ef.RigModel:
+    vals = {}
+    for (term, c), b in zip(names, np.asarray(beta, float)):
+        vals.setdefault(term, {})[c] = float(b)
+    out = rig
+    for term in ("mass", "viscous", "coulomb", "offset"):
+        if term in vals:
+            out = out._replace(**{term: vals[term][term]})
+    if "stribeck" in vals:
+        out = out._replace(stribeck=ef.Stribeck(float(out.coulomb) + vals["stribeck"]["hump"], phi["stribeck"]))
+    for term in ("cogging", "encoder_cyclic"):
+        if term in vals:
+            cs, cc = vals[term]["c_sin"], vals[term]["c_cos"]
+            out = out._replace(**{term: ef.Periodic(math.hypot(cs, cc), phi[term], math.atan2(cc, cs))})
+    if "input_delay" in terms:
+        out = out._replace(input_delay=phi["input_delay"])
+    return out
+
+
+# -- nonlinear parameters ---------------------------------------------------------------------
+GRID_POINTS = 1024  # periods (log-spaced): the objective is sharp in a period over many cycles
+SCREEN_TOP = 6  # grid maxima of the screening score checked with the exact objective
+REFINE_STEPS = 25
+
+
+def _grid(prep: Prepared, term: str):
+    """Grid of the nonlinear parameter of ``term`` (ranges from the log's own scales).
+
+    Stribeck velocity: from the moving threshold to half the top speed.  Periods: from the one
+    whose passing frequency at the median moving speed is 0.8 of the cut-off (shorter ones are
+    filtered out of the residual) to two thirds of the travel.  Delay: 0 to 20 Ts.
+    """
+    speed = float(np.percentile(np.abs(prep.v), 99))
+    if term == "stribeck":
+        return np.geomspace(max(MOVING_FRACTION * speed, 1e-9), 0.5 * speed, 48)
+    if term in ("cogging", "encoder_cyclic"):
+        vmed = float(np.median(np.abs(prep.v[prep.train])))
+        return np.geomspace(max(vmed / (0.8 * prep.cutoff_hz), 1e-9), float(np.ptp(prep.x)) / 1.5, GRID_POINTS)
+    if term == "input_delay":
+        return np.linspace(0.0, 20 * prep.Ts, 81)
+    raise ValueError(f"term {term!r} has no grid")
+
+
+@partial(jax.jit, static_argnames=("term", "cutoff_hz"))
+def _screen(grid, arrays, kin, r, w, term, cutoff_hz):
+    """Cheap score of each grid value: the drop of the weighted SSE when the base residual ``r``
+    is regressed on the term's columns, filtered by the quasi-static gain of the low-pass at the
+    column's instantaneous frequency (|v| / period) instead of the FFT filter."""
+    x, v, a = arrays[:3]
+
+    def one(p):
+        cols = jnp.stack(_columns(x, v, a, term, p, kin), 1)
+        if term in ("cogging", "encoder_cyclic"):
+            cols = cols / (1.0 + (jnp.abs(v) / (p * cutoff_hz)) ** 8)[:, None]
+        A = (cols * w[:, None]).T @ cols
+        b = (cols * w[:, None]).T @ r
+        return b @ jnp.linalg.solve(A + 1e-12 * jnp.trace(A) * jnp.eye(A.shape[0]), b)
+
+    return jax.lax.map(one, grid)
+
+
+def _local_maxima(score, k):
+    score = np.nan_to_num(np.asarray(score), nan=-np.inf)
+    peak = np.r_[score[0] >= score[1], (score[1:-1] >= score[:-2]) & (score[1:-1] >= score[2:]), score[-1] >= score[-2]]
+    idx = np.where(peak)[0]
+    return idx[np.argsort(score[idx])[::-1][:k]]
+
+
+def _refine(value_and_grad, p0: float, lo: float, hi: float, args, kwargs, steps: int = REFINE_STEPS,
+            learning_rate: float = 2e-3) -> float:
+    """Gradient descent (optax adam) on log p within [lo, hi], from p0; returns the best value seen.
+
+    ``learning_rate`` (in log p per step) is about half the grid step, so the refinement can
+    cross the grid cell the search found."""
+    import optax
+
+    opt = optax.adam(learning_rate)
+    lo_z, hi_z = math.log(lo), math.log(hi)
+    z = jnp.asarray(min(max(math.log(max(p0, lo)), lo_z), hi_z))
+    state = opt.init(z)
+    best, best_val = float(jnp.exp(z)), math.inf
+    for _ in range(steps):
+        val, g = value_and_grad(jnp.exp(z), *args, **kwargs)
+        val, g = float(val), float(g) * float(jnp.exp(z))  # chain rule to log p
+        if not (math.isfinite(val) and math.isfinite(g)):
+            break
+        if val < best_val:
+            best_val, best = val, float(jnp.exp(z))
+        upd, state = opt.update(jnp.asarray(g), state)
+        z = jnp.clip(z + upd, lo_z, hi_z)
+    return best
+
+
+def _search(prep: Prepared, rig: ef.RigModel, terms, phi, term, base_residual, start=None) -> float:
+    """Nonlinear parameter of a new ``term``: screening grid, exact check of its best maxima,
+    gradient refinement of the winner (only the refinement, from ``start``, when given)."""
+    arrays, w = _arrays(prep), jnp.asarray(prep.train, float)
+    kin = (jnp.asarray(rig.mass, float), jnp.asarray(rig.viscous, float))
+    grid = _grid(prep, term)
+    fixed = dict(arrays=arrays, mass=kin[0], viscous=kin[1], force_constant=jnp.asarray(rig.force_constant, float),
+                 phi=_phi(phi), w=w)
+    static = dict(terms=tuple(terms), term=term, Ts=prep.Ts, cutoff_hz=prep.cutoff_hz)
+    if start is not None:
+        candidates = np.asarray([start])
+    elif term in ("input_delay", "stribeck"):  # short grids: every point exactly
+        candidates = grid
+    else:
+        score = _screen(jnp.asarray(grid), arrays, kin, jnp.asarray(base_residual), w, term, prep.cutoff_hz)
+        candidates = grid[_local_maxima(score, SCREEN_TOP)]
+    exact = [float(_projected(jnp.asarray(p), **fixed, **static)) for p in candidates]
+    best = float(candidates[int(np.nanargmin(exact))])
+    i = int(np.searchsorted(grid, best))
+    spacing = math.log(grid[min(i + 1, grid.size - 1)] / grid[max(i - 1, 1)]) / 2  # log step of the grid there
+    if term == "input_delay":
+        lo, hi = prep.Ts / 100, float(grid[-1])
+        best = max(best, prep.Ts / 10)
+    else:
+        lo, hi = float(grid[0]), float(grid[-1])
+    return _refine(_projected_grad, best, lo, hi, (), {**fixed, **static}, learning_rate=0.5 * spacing)
+
+
+def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:
+    """Refit the model's parameters, with effect ``add`` added when given.
+
+    Parameters
+    ----------
+    prep : Prepared
+    rig : RigModel
+        Current model; every term it contains is refitted (its nonlinear parameters kept, its
+        coefficients solved again), the force constant kept.
+    add : str, optional
+        Effect of :data:`lae_jax.plant.effects.VOCABULARY` to add (``"mass"``: nothing to add, it is
+        always in the model).
+
+    Returns
+    -------
+    Fit
+    """
+    if add is not None and add not in ef.VOCABULARY:
+        raise ValueError(f"unknown effect {add!r}; the vocabulary is {ef.VOCABULARY}")
+    if add == "input_disturbance" and prep.u_law is None:
+        raise ValueError("input_disturbance needs a closed-loop log: a [controller] in the model and a reference in the log")
+    d = design_of(rig)
+    terms = d.terms + ((add,) if add is not None and add not in d.terms and add != "mass" else ())
+    phi = dict(d.phi)
+    w = jnp.asarray(prep.train, float)
+    new = add if add in NONLINEAR and add != "input_disturbance" and add not in d.terms else None
+    if new is not None:
+        y, X, _ = _force_system(prep, rig, d.terms, phi)
+        base_residual = y - X @ _solve(y, X, w)
+        phi[new] = _search(prep, rig, terms, phi, new, base_residual)
+    y, X, names = _force_system(prep, rig, terms, phi)
+    beta = _solve(y, X, w)
+    out = _apply(rig, names, beta, phi, terms)
+    for it in range(6 if "encoder_cyclic" in terms else 0):
+        # its columns carry the mass and viscous, and its argument the true position: solve again
+        # with the new values (and, for a new error, search its period again from there)
+        if it == 3 and new == "encoder_cyclic":
+            true_x = _true_position(jnp.asarray(prep.x_measured, float), out.encoder_cyclic)
+            phi[new] = _search(prep._replace(x_measured=true_x), out._replace(encoder_cyclic=ef.Periodic()), terms,
+                               phi, new, None, start=phi[new])
+        y, X, names = _force_system(prep, out, terms, phi)
+        beta = _solve(y, X, w)
+        out = _apply(out, names, beta, phi, terms)
+    r = np.asarray(y - X @ beta)
+    n_params = len(names) + (1 if new is not None else 0)
+    if "input_disturbance" in terms:
+        out, n_dist = _fit_disturbance(prep, out, search=add == "input_disturbance" and "input_disturbance" not in d.terms)
+        n_params += n_dist
+    r_u = _controller_residual(prep, out)
+    return Fit(out, terms, r, r_u, _rmse(prep, r, r_u, "train"), _rmse(prep, r, r_u, "held"), n_params)
+
+
+@jax.jit
+def _disturbance_mse(frequency, t, e, w):
+    X = _disturbance_columns(t, frequency)
+    return _mse(e - X @ _solve(e, X, w), w)
+
+
+_disturbance_grad = jax.jit(jax.value_and_grad(_disturbance_mse.__wrapped__))
+
+
+def _fit_disturbance(prep: Prepared, rig: ef.RigModel, search: bool):
+    """Least squares of the controller residual on bias + sine; frequency from the spectrum, refined."""
+    t, e = jnp.asarray(prep.t, float), jnp.asarray(prep.u - prep.u_law, float)
+    w = jnp.asarray(prep.train_u, float)
+    frequency = float(rig.input_disturbance.frequency)
+    if search:
+        k = np.asarray(prep.train_u)
+        seg = np.where(k, np.asarray(e) - np.asarray(e)[k].mean(), 0.0)
+        spectrum = np.abs(np.fft.rfft(seg, n=4 * len(seg)))
+        freqs = np.fft.rfftfreq(4 * len(seg), prep.Ts)
+        spectrum[freqs < 2.0 / (prep.t[-1] - prep.t[0])] = 0.0  # slower than two cycles: the bias's business
+        f0 = float(freqs[int(np.argmax(spectrum))])
+        frequency = _refine(_disturbance_grad, f0, 0.9 * f0, 1.1 * f0, (t, e, w), {})
+    X = _disturbance_columns(t, frequency)
+    b, s, c = (float(val) for val in _solve(e, X, w))
+    dist = ef.Disturbance(b, math.hypot(s, c), frequency, math.atan2(c, s))
+    return rig._replace(input_disturbance=dist), 3 + (1 if search else 0)

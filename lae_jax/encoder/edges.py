@@ -1,0 +1,318 @@
+"""Incremental encoder with capture unit: counts, edges and latched edge times.
+
+The motion is given on the sub-step grid (``substeps`` points per sampling period, see
+:func:`substep_times`) and interpolated inside each sub-step by the cubic Hermite through
+position and velocity at both ends, so reversals inside a sub-step are seen.  Each sub-step is
+split into at most three monotone pieces at the roots of the Hermite's derivative; on each piece
+the count boundaries crossed follow from the end values, and each crossing time is found by
+bisection.  Timing conventions are in :mod:`lae_jax.encoder.readings`.
+
+Gradients (for tuning through the encoder) pass through the :class:`~lae_jax.encoder.quantizer.Quantizer`
+surrogates of the count and the latch, and through edge times by the implicit-function rule
+``dt/dtheta = -(dx/dtheta)/(dx/dt)`` (one Newton correction whose value is cancelled).
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax.encoder import quantizer as qz
+from lae_jax.params import EncoderSpec
+from lae_jax.encoder.readings import EncoderReadings
+from lae_jax.validation import check_finite_array, check_nonnegative, is_concrete
+
+_BISECTION_STEPS = 44  # 2^-44 of a sub-step: far below one clock tick in float64
+_MIN_SLOPE = 1e-3  # counts per sub-step; flatter crossings get no implicit gradient
+
+
+class EdgeList(NamedTuple):
+    """Every edge of a motion, padded to a fixed number of slots per sub-step.
+
+    Attributes
+    ----------
+    time : array [M, E]
+        Edge time in seconds from the start of the motion (0 in unused slots).
+    count_after : array [M, E]
+        Count right after the edge.
+    valid : bool array [M, E]
+        Which slots hold an edge.
+    n_edges : int array [M]
+        Edges in each sub-step (may exceed E, which :func:`find_edges` reports).
+    """
+
+    time: object
+    count_after: object
+    valid: object
+    n_edges: object
+
+
+def substep_times(n_periods: int, spec: EncoderSpec, dtype=None):
+    """Time grid on which the motion is sampled: ``n_periods*substeps + 1`` points.
+
+    Parameters
+    ----------
+    n_periods : int
+        Number of sampling periods K, >= 1.
+    spec : EncoderSpec
+        Sampling configuration.
+    dtype : dtype, optional
+        Floating dtype of the grid (default: JAX's default float).
+
+    Returns
+    -------
+    jax.Array
+        ``t_j = j*Ts/substeps``; sampling instant k is ``t[k*substeps]``.
+    """
+    if not isinstance(n_periods, (int, np.integer)) or n_periods < 1:
+        raise ValueError(f"n_periods must be an integer >= 1, got {n_periods!r}")
+    j = jnp.arange(int(n_periods) * spec.substeps + 1)
+    return j.astype(dtype or jnp.result_type(float)) * spec.substep_period
+
+
+def _horner(c, u):
+    return ((c[3] * u + c[2]) * u + c[1]) * u + c[0]
+
+
+def _slope(c, u):
+    return (3.0 * c[3] * u + 2.0 * c[2]) * u + c[1]
+
+
+def _local_cubic(p0, p1, m0, m1):
+    """Power-basis coefficients of the Hermite in u in [0, 1], shifted so the start count is 0."""
+    n0 = jnp.floor(p0)
+    d = p1 - p0
+    c0 = p0 - n0
+    return n0, (c0, m0, 3.0 * d - 2.0 * m0 - m1, m0 + m1 - 2.0 * d)
+
+
+def _breakpoints(c):
+    """Roots of the Hermite's derivative inside (0, 1), sorted; 1 where there is none."""
+    a, b, cc = 3.0 * c[3], 2.0 * c[2], c[1]
+    disc = b * b - 4.0 * a * cc
+    root = jnp.sqrt(jnp.maximum(disc, 0.0))
+    qq = -0.5 * (b + jnp.where(b >= 0, root, -root))  # stable quadratic formula
+    safe_a = jnp.where(a == 0, 1.0, a)
+    safe_q = jnp.where(qq == 0, 1.0, qq)
+    r1 = jnp.where((a == 0) | (qq == 0), jnp.inf, qq / safe_a)
+    r2 = jnp.where(qq == 0, jnp.inf, cc / safe_q)
+    inside = lambda r: jnp.where((disc >= 0) & (r > 0) & (r < 1), r, 1.0)  # noqa: E731
+    r1, r2 = inside(r1), inside(r2)
+    return jnp.minimum(r1, r2), jnp.maximum(r1, r2)
+
+
+def _pieces(c):
+    """Monotone pieces: breakpoints [4, ...] and floor of the local count at each of them."""
+    b1, b2 = _breakpoints(c)
+    ones = jnp.ones_like(b1)
+    brk = jnp.stack([jnp.zeros_like(b1), b1, b2, ones])
+    floors = jnp.floor(jnp.stack([c[0], _horner(c, b1), _horner(c, b2), _horner(c, ones)]))
+    return brk, floors
+
+
+def _bisect(c, lo, hi, level, rising):
+    """First u in [lo, hi] where a monotone piece has crossed ``level``."""
+
+    def crossed(u):
+        q = _horner(c, u)
+        return jnp.where(rising, q >= level, q < level)
+
+    def body(_, bounds):
+        lo, hi = bounds
+        mid = 0.5 * (lo + hi)
+        hit = crossed(mid)
+        return jnp.where(hit, lo, mid), jnp.where(hit, mid, hi)
+
+    return jax.lax.fori_loop(0, _BISECTION_STEPS, body, (lo, hi))[1]
+
+
+def _edge_in_piece(c, brk, floors, piece, within):
+    """Local time (u) and count change of the ``within``-th crossing of a monotone piece."""
+    take = lambda arr: jnp.take_along_axis(arr, piece[None], axis=0)[0]  # noqa: E731
+    lo, hi = take(brk), take(jnp.roll(brk, -1, axis=0))
+    f_lo, f_hi = take(floors), take(jnp.roll(floors, -1, axis=0))
+    rising = f_hi > f_lo
+    level = jnp.where(rising, f_lo + 1.0 + within, f_lo - within)
+    c_fixed = jax.tree_util.tree_map(jax.lax.stop_gradient, c)
+    u = _bisect(c_fixed, lo, hi, level, rising)
+    # Implicit-function gradient of the crossing time; its value is cancelled out exactly.
+    slope = _slope(c, u)
+    slope = jnp.where(jnp.abs(slope) > _MIN_SLOPE, slope, jnp.where(slope >= 0, _MIN_SLOPE, -_MIN_SLOPE))
+    correction = -(_horner(c, u) - level) / slope
+    u = u + correction - jax.lax.stop_gradient(correction)
+    count_after = jnp.where(rising, level, level - 1.0)
+    return u, count_after
+
+
+def _counts_path(x, spec: EncoderSpec, offset, noise_std, key):
+    """Position path in counts, with measurement noise when a key is given."""
+    if key is not None:
+        x = x + noise_std * jax.random.normal(key, x.shape, x.dtype)
+    return (x + offset) / spec.resolution
+
+
+def _check_path(x, v, spec: EncoderSpec):
+    if jnp.ndim(x) != 1 or jnp.shape(x) != jnp.shape(v):
+        raise ValueError(
+            f"x and v must be 1-D arrays of equal length (one trajectory; vmap for batches), "
+            f"got shapes {jnp.shape(x)} and {jnp.shape(v)}"
+        )
+    n = jnp.shape(x)[0]
+    if n < spec.substeps + 1 or (n - 1) % spec.substeps:
+        raise ValueError(
+            f"x must hold K*substeps + 1 sub-step samples (substeps = {spec.substeps}), "
+            f"got {n}; use substep_times(K, spec) for the grid"
+        )
+    check_finite_array("x", x)
+    check_finite_array("v", v)
+
+
+def read_encoder(
+    x,
+    v,
+    spec: EncoderSpec,
+    *,
+    offset=0.0,
+    quantizer: qz.Quantizer = qz.Quantizer(),
+    noise_std=0.0,
+    key=None,
+) -> EncoderReadings:
+    """Counts at the sampling instants and the first latched edge of every period.
+
+    Parameters
+    ----------
+    x : array [K*substeps + 1]
+        Position in metres on the sub-step grid (:func:`substep_times`).
+    v : array [K*substeps + 1]
+        Velocity in m/s on the same grid (the Hermite tangents).
+    spec : EncoderSpec
+        Encoder resolution, sampling and clock.
+    offset : float
+        Encoder phase in metres, added to the position before counting.
+    quantizer : Quantizer
+        Rounding rule for counts and latched ticks (hard by default).
+    noise_std : float
+        Standard deviation of position noise in metres added at every sub-step point, so an
+        encoder resting on an edge chatters; 0 disables it.
+    key : jax.Array, optional
+        PRNG key, required when ``noise_std > 0``.
+
+    Returns
+    -------
+    EncoderReadings
+        One row per sampling period.
+    """
+    _check_path(x, v, spec)
+    check_nonnegative("noise_std", noise_std, "m")
+    if key is None and not (is_concrete(noise_std) and float(noise_std) == 0.0):
+        raise ValueError("noise_std > 0 needs a PRNG key (argument key)")
+    return _read_encoder(x, v, spec, offset, quantizer, noise_std, key)
+
+
+@partial(jax.jit, static_argnums=(2, 4))
+def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
+    S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
+    p = _counts_path(x, spec, offset, noise_std, key)
+    m = v * (spec.substep_period / spec.resolution)  # tangent in counts per sub-step
+    windows = lambda a: jnp.concatenate([a[:-1].reshape(K, S), a[S::S, None]], axis=1)  # noqa: E731
+    return period_readings(windows(p), windows(m), spec, quantizer)
+
+
+def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:
+    """Count at the start and first latched edge of sampling periods given in counts.
+
+    The building block of :func:`read_encoder` and of the closed loop, which produces one
+    period of motion at a time.
+
+    Parameters
+    ----------
+    p : array [..., substeps + 1]
+        Position in counts, ``(x + offset)/R``, at the sub-step boundaries of each period
+        (both ends included).
+    m : array [..., substeps + 1]
+        Velocity in counts per sub-step, ``v*h/R``, at the same points.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    quantizer : Quantizer
+        Rounding rule for the count and the latched tick.
+
+    Returns
+    -------
+    EncoderReadings
+        Fields shaped like ``p[..., 0]``.
+    """
+    n0, c = _local_cubic(p[..., :-1], p[..., 1:], m[..., :-1], m[..., 1:])
+    c_fixed = jax.tree_util.tree_map(jax.lax.stop_gradient, c)
+    brk, floors = _pieces(c_fixed)  # [4, ..., S]
+    edges_per_piece = jnp.abs(jnp.diff(floors, axis=0))  # [3, ..., S]
+    has_edge_sub = edges_per_piece.sum(axis=0) > 0
+
+    first_sub = jnp.argmax(has_edge_sub, axis=-1)  # first sub-step of each period with an edge
+    pick = lambda a: jnp.take_along_axis(a, first_sub[..., None], axis=-1)[..., 0]  # noqa: E731
+    pick_all = lambda a: jax.vmap(pick)(a)  # over the leading piece/breakpoint axis  # noqa: E731
+    piece = jnp.argmax(pick_all(edges_per_piece) > 0, axis=0)
+    u, count_local = _edge_in_piece(tuple(pick(ci) for ci in c), pick_all(brk), pick_all(floors), piece, 0.0)
+
+    ticks_sub = spec.ticks_per_substep
+    tick_in_sub = qz.apply(quantizer, u * ticks_sub)
+    has_edge = has_edge_sub.any(axis=-1)
+    start = p[..., 0]
+    counts = qz.apply(quantizer, start)
+    edge_tick = jnp.where(has_edge, (first_sub * ticks_sub).astype(p.dtype) + tick_in_sub + 1.0, 0.0)
+    edge_count = jnp.where(has_edge, pick(n0) + count_local, jax.lax.stop_gradient(jnp.floor(start)))
+    return EncoderReadings(counts=counts, has_edge=has_edge, edge_tick=edge_tick, edge_count=edge_count)
+
+
+def find_edges(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> EdgeList:
+    """Every edge of a motion, found inside the sub-steps.
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1]
+        Position (m) and velocity (m/s) on the sub-step grid.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    offset : float
+        Encoder phase in metres.
+    max_edges : int
+        Slots per sub-step; a sub-step with more edges raises ValueError (concrete inputs).
+
+    Returns
+    -------
+    EdgeList
+        Edge times (s) and counts after each edge, per sub-step.
+    """
+    _check_path(x, v, spec)
+    if not isinstance(max_edges, int) or max_edges < 1:
+        raise ValueError(f"max_edges must be an integer >= 1, got {max_edges!r}")
+    p = (x + offset) / spec.resolution
+    m = v * (spec.substep_period / spec.resolution)
+    n0, c = _local_cubic(p[:-1], p[1:], m[:-1], m[1:])
+    brk, floors = _pieces(c)
+    per_piece = jnp.abs(jnp.diff(floors, axis=0))  # [3, M]
+    n_edges = per_piece.sum(axis=0).astype(jnp.int32)
+    if is_concrete(n_edges) and int(jnp.max(n_edges)) > max_edges:
+        raise ValueError(
+            f"a sub-step holds {int(jnp.max(n_edges))} edges but max_edges = {max_edges}; "
+            f"raise max_edges"
+        )
+    cum = jnp.cumsum(per_piece, axis=0)  # edges up to the end of each piece
+    slot = jnp.arange(max_edges, dtype=p.dtype)[:, None]  # [E, 1]
+    piece = jnp.minimum((slot >= cum[None, 0]).astype(jnp.int32) + (slot >= cum[None, 1]), 2)
+    before = jnp.where(piece == 0, 0.0, jnp.where(piece == 1, cum[0], cum[1]))
+    shape = (max_edges,) + n0.shape
+    bc = lambda a: jnp.broadcast_to(a, (max_edges,) + a.shape)  # noqa: E731
+    u, count_local = _edge_in_piece(
+        tuple(bc(ci) for ci in c),
+        jnp.broadcast_to(brk[:, None], (4,) + shape),
+        jnp.broadcast_to(floors[:, None], (4,) + shape),
+        piece,
+        slot - before,
+    )
+    valid = slot < n_edges[None].astype(p.dtype)
+    start = jnp.arange(n0.shape[0], dtype=p.dtype)
+    time = jnp.where(valid, (start + u) * spec.substep_period, 0.0)
+    return EdgeList(time=time.T, count_after=(n0 + count_local).T, valid=valid.T, n_edges=n_edges)

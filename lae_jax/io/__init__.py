@@ -1,0 +1,1 @@
+"""Files: atomic writes (atomic), measured logs (logs) and rig model files (model_file)."""

@@ -1,0 +1,74 @@
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from lae_jax.params import encoder_spec
+from tuning.optim import objectives as obj
+from tuning.optim import registry
+from tuning.optim.gainsfile import validate
+
+SPEC = encoder_spec()
+ROW_KEYS = {"estimator", "rms_all", "rms_low_velocity", "rms_low_acceleration", "max_error", "delay_s",
+            "ns_per_sample", "stop_region_ms"}
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return obj.estimation_set(jax.random.PRNGKey(7), 2, 400, SPEC)
+
+
+@pytest.mark.parametrize("name", sorted(registry.REGISTRY))
+def test_every_registered_estimator_runs_at_its_start_and_bounds(name, tiny):
+    entry = registry.get(name)
+    if entry.choices:  # discrete settings: the first, the start and the last
+        candidates = [entry.choices[0], entry.start, entry.choices[-1]]
+    else:
+        candidates = [jnp.asarray([pick(*entry.bounds[p][:2], entry.start[p]) for p in entry.params])
+                      for pick in (lambda lo, hi, s: s, lambda lo, hi, s: lo, lambda lo, hi, s: hi)]
+    for vals in candidates:
+        a = entry.estimate(vals, tiny, SPEC, None)
+        assert a.shape == tiny.a_true.shape and np.all(np.isfinite(np.asarray(a))), name
+    theta = registry.from_values(entry, entry.start)
+    back = registry.to_values(entry, theta)
+    np.testing.assert_allclose(np.asarray(back), [entry.start[p] for p in entry.params], rtol=1e-9)
+
+
+def test_unknown_estimator_and_out_of_bounds_values_are_refused():
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        registry.get("wiener")
+    with pytest.raises(ValueError, match="bw_hz must lie in"):
+        registry.from_values(registry.get("pll"), {"bw_hz": 5000.0})
+
+
+def test_peer_gains_files_are_checked():
+    good = {"schema_version": 1, "estimator": "pll", "Ts": SPEC.Ts, "resolution": SPEC.resolution,
+            "clock_period": SPEC.clock_period, "params": {"bw_hz": 60.0}, "provenance": {}}
+    validate(good)
+    with pytest.raises(ValueError, match="params of pll is missing 'bw_hz'"):
+        validate({**good, "params": {}})
+    with pytest.raises(ValueError, match="bw_hz must lie in"):
+        validate({**good, "params": {"bw_hz": -1.0}})
+    with pytest.raises(ValueError, match="missing key"):
+        validate({k: v for k, v in good.items() if k != "params"})
+
+
+def test_compare_end_to_end_small(tmp_path):
+    from tuning.cli import main
+
+    args = ["compare", "--out", str(tmp_path), "--quiet", "--estimators", "nd,lae,lae_edge,pll", "--profiles", "2",
+            "--duration", "0.2", "--budget", "8", "--grad-steps", "2", "--eval-profiles", "2", "--plants", "1",
+            "--ka-grid", "0,10"]
+    assert main(args) == 0
+    rows = json.loads((tmp_path / "compare.json").read_text())
+    assert [r["estimator"] for r in rows] == ["nd", "lae", "lae_edge", "pll", "lae_paper"]
+    for r in rows:
+        assert ROW_KEYS <= set(r)
+        assert r["rms_all"] > 0 and r["ns_per_sample"] > 0
+        assert len(r["frequency_response"]["magnitude_db"]) == len(r["frequency_response"]["freq_hz"])
+    table = (tmp_path / "compare.md").read_text()
+    assert table.count("\n") == len(rows) + 2
+    for name in ("compare_errors.png", "compare_frequency_response.png"):
+        assert (tmp_path / name).stat().st_size > 0

@@ -1,0 +1,179 @@
+"""Diagnosis end to end: hidden effects are named and recovered, EMPS names coulomb then offset,
+report files, and bad input."""
+import csv
+import json
+import math
+import os
+from functools import cache
+
+import numpy as np
+import pytest
+
+from lae_jax.io.logs import Log, emps_model_path, emps_path, read_log
+from lae_jax.io.model_file import check_model, read_model
+from tuning.diagnose import run as dg
+from tuning.diagnose.bench import TOLERANCE, parameter_errors, summarise
+from tuning.diagnose.hidden import EFFECTS, hidden_case
+
+SEED = 0
+#: Effects that look alike: the one hidden must be named, never its look-alike.
+LOOK_ALIKE = {"cogging": "encoder_cyclic", "encoder_cyclic": "cogging", "offset": "input_disturbance",
+              "input_disturbance": "offset", "coulomb": "stribeck", "mass": "input_delay"}
+
+
+@cache
+def _case(effect):
+    case = hidden_case(SEED, effect)
+    return case, dg.diagnose(case.log, check_model(case.model), None, seed=SEED)
+
+
+@pytest.mark.parametrize("effect", [e for e in EFFECTS if e != "none"])
+def test_a_hidden_effect_is_named_and_its_parameters_recovered(effect):
+    case, report = _case(effect)
+    assert 0.05 <= case.fraction <= 0.30
+    assert report["cause"] == effect, [(e["name"], e["gain"]) for e in report["effects"]]
+    errors = parameter_errors(effect, case.params, report["effects"][0]["params"])
+    for key, err in errors.items():
+        assert err <= TOLERANCE[effect][key], (key, err, case.params, report["effects"][0]["params"])
+    assert report["gain"] > 0.1
+    if effect in LOOK_ALIKE:
+        assert LOOK_ALIKE[effect] not in [e["name"] for e in report["effects"] if e["significant"]]
+
+
+def test_nothing_hidden_gives_none():
+    _, report = _case("none")
+    assert report["cause"] == "none"
+    assert not any(e["significant"] for e in report["effects"])
+    assert report["gain"] == 0.0
+
+
+def test_bench_plan_hides_each_effect_in_turn_beside_a_none_log():
+    from tuning.diagnose.bench import plan
+
+    logs = plan(range(18))
+    assert len(logs) == 36 and sum(e == "none" for _, e in logs) == 18
+    assert {e for _, e in logs if e != "none"} == set(EFFECTS) - {"none"}
+    assert len(plan(range(2), every_effect=True)) == 2 * len(EFFECTS)
+
+
+def test_bench_summary_counts_rates():
+    rows = [{"effect": "coulomb", "named": "coulomb", "correct": True, "errors": {"coulomb": 0.01},
+             "within_tolerance": True, "all_named": ["coulomb", "offset"]},
+            {"effect": "coulomb", "named": "viscous", "correct": False, "all_named": ["viscous"]},
+            {"effect": "none", "named": "none", "correct": True, "all_named": []},
+            {"effect": "none", "named": "offset", "correct": False, "all_named": ["offset"]}]
+    s = summarise(rows)
+    assert s["correct_rate"] == 0.5 and s["false_alarm_rate"] == 0.5 and s["within_tolerance_rate"] == 0.5
+    assert s["extra_effect_rate"] == 0.5
+    assert parameter_errors("cogging", {"amplitude": 1, "period": 1, "phase": 3.1},
+                            {"amplitude": 1.1, "period": 1, "phase": -3.1})["phase"] == pytest.approx(2 * math.pi - 6.2)
+
+
+@pytest.fixture(scope="module")
+def emps(tmp_path_factory):
+    out = tmp_path_factory.mktemp("emps")
+    model = read_model(emps_model_path())
+    log = read_log(emps_path(), resolution=model["encoder"]["resolution"])
+    return out, dg.diagnose(log, model, out, cutoff_hz=20.0, max_effects=2)
+
+
+def test_emps_names_coulomb_then_offset_and_recovers_the_reference_model(emps):
+    _, report = emps
+    kept = [e["name"] for e in report["effects"] if e["significant"]]
+    assert kept[:2] == ["coulomb", "offset"]
+    fit = next(f for f in report["whole_record_fits"] if f["effects"] == ["coulomb", "offset"])
+    reference = {"mass": 95.1089, "viscous": 203.5034, "coulomb": 20.3935, "offset": -3.1648}  # Janot et al. 2019
+    for key, tol in (("mass", 0.03), ("viscous", 0.03), ("coulomb", 0.03), ("offset", 0.10)):
+        assert abs(fit[key] / reference[key] - 1) <= tol, (key, fit[key])
+    assert report["gain"] > 0.5
+    assert report["simulation"] == "closed_loop"
+    assert report["position_rmse_after"] < report["position_rmse_before"]
+
+
+def test_emps_report_files(emps):
+    out, report = emps
+    on_disk = json.loads((out / "diagnosis.json").read_text())
+    for key in ("cause", "effects", "rmse_before", "rmse_after", "gain", "position_rmse_before", "position_rmse_after"):
+        assert key in on_disk
+    for e in on_disk["effects"]:
+        assert {"name", "params", "significant", "rmse_before", "rmse_after", "gain"} <= set(e)
+    with open(out / "residual.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 24841 and {"t", "residual_before", "residual_after"} <= set(rows[0])
+    extended = read_model(out / "extended_model.toml")
+    assert {"coulomb", "offset"} <= set(extended["effects"])
+    assert extended["plant"]["coulomb"] == pytest.approx(report["model_after"]["coulomb"])
+    assert "coulomb" in (out / "summary.txt").read_text()
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (out / "diagnosis.json").stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would make it
+    for png in ("simulation.png", "residual.png", "controller_residual.png"):
+        assert (out / png).stat().st_size > 10_000
+
+
+def _log(case, **changes):
+    return case.log._replace(**changes)
+
+
+def test_bad_logs_are_refused_with_the_reason():
+    case, _ = _case("none")
+    model = check_model(case.model)
+    with pytest.raises(ValueError, match="sampling period"):
+        dg.diagnose(_log(case, t=case.log.t * 2, Ts=case.log.Ts * 2), model)
+    with pytest.raises(ValueError, match="ms instead of s"):
+        dg.check_log_against_model(_log(case, Ts=case.log.Ts * 1000), model)
+    with pytest.raises(ValueError, match="encoder grid"):
+        dg.diagnose(_log(case, x=case.log.x * 1000 + 1.3e-7), model)
+    with pytest.raises(ValueError, match="u_max"):
+        dg.diagnose(_log(case, u=case.log.u * 100), model)
+    still = Log(case.log.t, np.zeros_like(case.log.x), case.log.u, None, case.log.x_ref, case.log.Ts, {})
+    with pytest.raises(ValueError, match="nothing to diagnose"):
+        dg.diagnose(still, model)
+
+
+def test_bad_models_and_settings_are_refused():
+    case, _ = _case("none")
+    model = check_model(case.model)
+    with pytest.raises(ValueError, match="unknown effect"):
+        dg.diagnose(case.log, {**model, "effects": {"backlash": {"size": 1.0}}})
+    with pytest.raises(ValueError, match="min_gain"):
+        dg.diagnose(case.log, model, min_gain=1.5)
+
+
+def test_cli_diagnose_needs_a_model_for_a_log_file(tmp_path, capsys):
+    from tuning.cli import main
+
+    assert main(["diagnose", str(tmp_path / "log.npz"), "--out", str(tmp_path)]) == 2
+    assert "--model" in capsys.readouterr().err
+
+
+def test_cli_diagnose_and_bench_end_to_end(tmp_path, capsys):
+    from tuning.cli import main
+    from tuning.diagnose.hidden import write_case
+
+    log_path, model_path = write_case(hidden_case(SEED, "offset"), tmp_path / "case")
+    assert main(["diagnose", str(log_path), "--model", str(model_path), "--out", str(tmp_path / "d"), "--quiet"]) == 0
+    assert json.loads((tmp_path / "d" / "diagnosis.json").read_text())["cause"] == "offset"
+    assert "offset" in capsys.readouterr().out
+    assert main(["diagnose-bench", "--seeds", "1", "--effects", "none", "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    bench = json.loads((tmp_path / "b" / "bench.json").read_text())
+    assert bench["summary"]["none_logs"] == 1 and bench["summary"]["false_alarm_rate"] == 0.0
+    assert main(["diagnose-bench", "--effects", "backlash", "--out", str(tmp_path / "c"), "--quiet"]) == 2
+
+
+def test_a_log_without_a_controller_is_diagnosed_open_loop_over_restarted_windows():
+    case, _ = _case("offset")
+    model = {k: v for k, v in check_model(case.model).items() if k != "controller"}
+    report = dg.diagnose(case.log._replace(x_ref=None), model)
+    assert report["cause"] == "offset" and report["simulation"] == "open_loop_windows"
+    assert not report["settings"]["controller_residual"]
+    assert report["position_rmse_after"] < report["position_rmse_before"]
+
+
+def test_bench_refuses_no_seeds_and_unknown_effects(tmp_path):
+    from tuning.diagnose.bench import bench
+
+    with pytest.raises(ValueError, match="at least one seed"):
+        bench(tmp_path, seeds=[], progress=False)
+    with pytest.raises(ValueError, match="unknown effect"):
+        bench(tmp_path, seeds=[0], effects=("none", "backlash"), progress=False)

@@ -1,0 +1,74 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from helpers import random_motion
+from lae_jax import profiles
+from lae_jax import reference
+from lae_jax.encoder.edges import substep_times
+from lae_jax.estimators.gains import lae_gains
+from lae_jax.params import SwitchParams
+from lae_jax.pipeline import EstimatorOptions, open_loop, open_loop_batch
+
+
+@pytest.mark.parametrize("seed, hysteresis", [(30, 0.0), (31, 0.3), (32, 0.0)])
+def test_open_loop_matches_reference_on_random_profiles(seed, hysteresis, spec):
+    m = random_motion(seed, 400, spec)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    opts = EstimatorOptions(stale_bound=seed == 32, hysteresis=hysteresis)
+    got = open_loop(m.x, m.v, spec, g, SwitchParams(0.0012, 0.05), offset=0.07e-6, options=opts)
+    want = reference.open_loop(
+        np.asarray(m.x), np.asarray(m.v), spec, float(g.KD1), float(g.KD2), 0.0012, 0.05,
+        offset=0.07e-6, stale_bound=opts.stale_bound, hysteresis=hysteresis,
+    )
+    pairs = {
+        "counts": got.readings.counts, "v_mt": got.mt.v, "dv": got.mt.dv, "published": got.mt.published,
+        "window_ticks": got.mt.window_ticks, "pulses": got.mt.pulses, "a_nd": got.a_nd,
+        "a_lae": got.lae.a, "a_combined": got.combined.a, "use_lae": got.combined.use_lae,
+    }
+    for name, value in pairs.items():
+        scale = max(1.0, float(np.abs(want[name]).max()))
+        np.testing.assert_allclose(np.asarray(value, float), np.asarray(want[name], float), atol=1e-9 * scale, err_msg=name)
+
+
+def test_batch_is_vmap_of_single_runs(spec):
+    t = substep_times(150, spec)
+    fam = profiles.random_family(jax.random.PRNGKey(3), 3, t)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    batch = open_loop_batch(fam.x, fam.v, spec, g)
+    assert batch.lae.a.shape == (150, 3)
+    for b in range(3):
+        single = open_loop(fam.x[:, b], fam.v[:, b], spec, g)
+        np.testing.assert_allclose(np.asarray(batch.combined.a[:, b]), np.asarray(single.combined.a), rtol=1e-12, atol=1e-12)
+
+
+def test_jitted_pipeline_does_not_recompile(spec):
+    compiles = []
+
+    def run(x, v, gains):
+        compiles.append(1)  # runs once per trace
+        return open_loop(x, v, spec, gains).combined.a
+
+    fn = jax.jit(run)
+    m1, m2 = random_motion(40, 100, spec), random_motion(41, 100, spec)
+    fn(m1.x, m1.v, lae_gains(50.0, 0.707, spec.Ts)).block_until_ready()
+    fn(m2.x, m2.v, lae_gains(80.0, 0.9, spec.Ts)).block_until_ready()
+    assert len(compiles) == 1
+    assert fn._cache_size() == 1
+
+
+def test_whole_pipeline_runs_in_float32(spec):
+    m = random_motion(42, 300, spec, vmax=0.05)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    a64 = open_loop(m.x, m.v, spec, g).lae.a
+    with jax.enable_x64(False):
+        x32 = jnp.asarray(np.asarray(m.x), jnp.float32)
+        v32 = jnp.asarray(np.asarray(m.v), jnp.float32)
+        g32 = jax.tree_util.tree_map(jnp.float32, g)
+        out = open_loop(x32, v32, spec, g32, SwitchParams(jnp.float32(0.0012), jnp.float32(0.05)))
+        leaves = jax.tree_util.tree_leaves(out)
+        assert all(leaf.dtype in (jnp.float32, jnp.bool_) for leaf in leaves)
+    assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in leaves)
+    # the LAE sees the same counts up to float32 ties, so it agrees closely with float64
+    assert np.sqrt(np.mean((np.asarray(out.lae.a) - np.asarray(a64)) ** 2)) < 0.02 * np.abs(np.asarray(a64)).max()

@@ -1,0 +1,58 @@
+import numpy as np
+import pytest
+
+from lae_jax.io.logs import emps_path, read_log
+
+
+def test_shipped_emps_record_reads_on_its_50_nm_grid():
+    log = read_log(emps_path(), resolution=5e-8)
+    assert log.t.shape == (24841,) and log.Ts == pytest.approx(1e-3, rel=1e-6)
+    assert log.meta["layout"] == "EMPS" and log.meta["gtau"] == pytest.approx(35.15, rel=1e-3)
+    assert log.x_ref is not None and log.v_ref is None
+    assert np.abs(log.u).max() <= 10.0 + 1e-9  # the drive saturates at 10 V
+
+
+def _write(tmp_path, name, **cols):
+    path = tmp_path / name
+    if name.endswith(".npz"):
+        np.savez(path, **cols)
+    else:
+        keys = list(cols)
+        np.savetxt(path, np.column_stack([cols[k] for k in keys]), delimiter=",", header=",".join(keys), comments="")
+    return path
+
+
+@pytest.mark.parametrize("name", ["log.npz", "log.csv"])
+def test_npz_and_csv_round_trip(tmp_path, name):
+    t = np.arange(500) * 1e-3
+    x = np.round(0.01 * np.sin(t) / 5e-8) * 5e-8
+    path = _write(tmp_path, name, t=t, x=x, u=np.cos(t), v_ref=0.01 * np.cos(t))
+    log = read_log(path, resolution=5e-8)
+    np.testing.assert_allclose(log.x, x, rtol=1e-12)
+    assert log.v_ref is not None and log.x_ref is None
+
+
+@pytest.mark.parametrize(
+    "cols, match",
+    [
+        (dict(t=np.arange(10.0), x=np.zeros(10)), r"missing column\(s\) \['u'\]"),
+        (dict(t=np.r_[0.0, 1.0, 1.0, 2.0], x=np.zeros(4), u=np.zeros(4)), "strictly increasing"),
+        (dict(t=np.r_[0.0, 1.0, 2.0, 3.5], x=np.zeros(4), u=np.zeros(4)), "uniformly spaced"),
+        (dict(t=np.arange(4.0), x=np.r_[0.0, np.nan, 0.0, 0.0], u=np.zeros(4)), "column x must be finite"),
+        (dict(t=np.arange(4.0), x=np.r_[0.0, 1.3e-8, 0.0, 0.0], u=np.zeros(4)), "not on the encoder grid"),
+        (dict(t=np.arange(4.0), x=np.zeros(4), u=np.zeros(3)), "column u must be 1-D with the length of t"),
+    ],
+)
+def test_bad_logs_raise(tmp_path, cols, match):
+    with pytest.raises(ValueError, match=match):
+        read_log(_write(tmp_path, "bad.npz", **cols), resolution=5e-8)
+
+
+def test_unknown_format_and_missing_file_raise(tmp_path):
+    with pytest.raises(ValueError, match="log format must be one of"):
+        read_log(tmp_path / "log.xlsx")
+    with pytest.raises(ValueError, match="does not exist"):
+        read_log(tmp_path / "log.npz")
+    (tmp_path / "other.mat").write_bytes(b"not a mat file")
+    with pytest.raises(ValueError, match="not a readable MATLAB file"):
+        read_log(tmp_path / "other.mat")

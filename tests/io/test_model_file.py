@@ -1,0 +1,99 @@
+import pytest
+
+from lae_jax.io.model_file import read_model
+
+GOOD = """
+[plant]
+mass = 95.0
+force_constant = 35.15
+viscous = 200.0
+coulomb = 0.0
+offset = 0.0
+[encoder]
+resolution = 5e-8
+[sampling]
+Ts = 1e-3
+[controller]
+kind = "pd_position"
+kp = 160.18
+kv = 243.45
+u_max = 10.0
+"""
+
+
+def _write(tmp_path, text, name="model.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_reads_the_emps_style_nominal_model(tmp_path):
+    model = read_model(_write(tmp_path, GOOD))
+    assert model["plant"]["mass"] == 95.0 and model["controller"]["kind"] == "pd_position"
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda s: s.replace("mass = 95.0\n", ""), r"\[plant\] is missing \['mass'\]"),
+        (lambda s: s.replace("mass = 95.0", "mass = -1.0"), r"\[plant\] mass must be > 0"),
+        (lambda s: s.replace("viscous = 200.0", "viscous = -3.0"), r"\[plant\] viscous must be >= 0"),
+        (lambda s: s.replace("[encoder]\nresolution = 5e-8\n", ""), r"missing table \[encoder\]"),
+        (lambda s: s.replace('kind = "pd_position"', 'kind = "lqr"'), "kind must be one of"),
+        (lambda s: s.replace("kv = 243.45\n", ""), "pd_position needs 'kv'"),
+        (lambda s: s.replace("coulomb = 0.0", "coulomb = 5.0") + "[friction]\nstatic = 1.0\n", "Fs < Fc"),
+        (lambda s: s.replace("mass = 95.0", 'mass = "heavy"'), "must be a finite number"),
+        (lambda s: s.replace("[plant]", "[plant"), "not valid TOML"),
+    ],
+)
+def test_bad_models_raise(tmp_path, edit, match):
+    with pytest.raises(ValueError, match=match):
+        read_model(_write(tmp_path, edit(GOOD)))
+
+
+def test_wrong_suffix_and_missing_file(tmp_path):
+    with pytest.raises(ValueError, match="must be a .toml file"):
+        read_model(_write(tmp_path, GOOD, "model.yaml"))
+    with pytest.raises(ValueError, match="does not exist"):
+        read_model(tmp_path / "none.toml")
+
+
+def test_rig_model_round_trips_through_an_extended_model_file(tmp_path):
+    from lae_jax.plant import effects as ef
+    from lae_jax.io.model_file import model_tables, rig_model, write_model
+
+    base = read_model(_write(tmp_path, GOOD))
+    rig = rig_model(base)._replace(
+        coulomb=20.0, offset=-3.0, stribeck=ef.Stribeck(25.0, 0.004), cogging=ef.Periodic(1.5, 0.02, 0.3),
+        encoder_cyclic=ef.Periodic(2e-5, 0.03, -1.0), input_delay=0.002,
+        input_disturbance=ef.Disturbance(0.1, 0.2, 7.0, 0.5))
+    added = ["coulomb", "offset", "stribeck", "cogging", "encoder_cyclic", "input_delay", "input_disturbance"]
+    path = write_model(tmp_path / "extended.toml", model_tables(rig, base, added))
+    back = read_model(path)
+    assert set(back["effects"]) == set(added)
+    assert back["controller"] == base["controller"] and back["encoder"] == base["encoder"]
+    assert rig_model(back) == rig
+
+
+@pytest.mark.parametrize("table, match", [
+    ("[effects.backlash]\nsize = 1.0\n", "unknown effect"),
+    ("[effects.cogging]\namplitude = 1.0\nphase = 0.0\n", r"missing \['period'\]"),
+    ("[effects.cogging]\namplitude = 1.0\nperiod = 0.0\nphase = 0.0\n", "period must be > 0"),
+    ("[effects.input_delay]\ndelay = -0.001\n", "delay must be >= 0"),
+])
+def test_bad_effect_tables_raise(tmp_path, table, match):
+    from lae_jax.io.model_file import rig_model
+
+    with pytest.raises(ValueError, match=match):
+        rig_model(read_model(_write(tmp_path, GOOD + table)))
+
+
+def test_write_model_refuses_a_wrong_suffix_and_a_bad_model(tmp_path):
+    from lae_jax.io.model_file import write_model
+
+    good = read_model(_write(tmp_path, GOOD))
+    with pytest.raises(ValueError, match="must be a .toml file"):
+        write_model(tmp_path / "m.json", good)
+    with pytest.raises(ValueError, match="mass must be > 0"):
+        write_model(tmp_path / "m.toml", {**good, "plant": {**good["plant"], "mass": 0.0}})
+    assert not (tmp_path / "m.toml").exists()

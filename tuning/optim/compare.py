@@ -1,0 +1,363 @@
+"""``lae-tune compare``: every registered estimator tuned the same way, compared on the same work.
+
+Each estimator is tuned on the same training batch with the same budget (random search and the
+cross-entropy method with ``budget`` evaluations each, then gradient steps where the estimator is
+differentiable), then evaluated with the hard quantiser on the same held-out profiles: RMS error
+overall and by region, largest error, effective delay (the best constant shift), cost per
+sample, frequency response of ``a_e/a`` from sine sweeps, the noise on constant-speed motion
+(quantisation only), and the shortest stop region the estimator achieves feeding the Ka term
+of the paper-like rig, over a grid of Ka within the ripple and saturation limits.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax import metrics
+from lae_jax import profiles
+from lae_jax.encoder.edges import substep_times
+from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
+from lae_jax.params import encoder_spec
+
+from tuning.optim import objectives as obj
+from tuning.optim import registry
+from tuning.optim.evaluate import held_out_key
+from tuning.optim.gradient import gradient_tune
+from tuning.optim.search import batched, cross_entropy, random_search
+from tuning.optim.space import PAPER
+
+LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
+def _loop_setup(name, values):
+    """Estimator gains, peer parameters and loop configuration for one estimator in the loop."""
+    from lae_jax.peers import foaw, kalman, levant, pll
+
+    peers = {
+        "pll": lambda v: pll.PLLParams(v["bw_hz"]),
+        "kalman": lambda v: kalman.KalmanParams(v["q"], 0.0),
+        "kalman_edges": lambda v: kalman.KalmanParams(v["q"], 0.0),
+        "levant": lambda v: levant.LevantParams(v["L"]),
+        "foaw": lambda v: foaw.FOAWParams(v["d"]),
+    }
+    if name in peers:
+        return {}, peers[name](values), obj.LoopConfig(estimator=name)
+    if name == "timestamp":
+        settings = (int(values["n_edges"]), int(values["order"]), int(values["skip"]))
+        return {}, None, obj.LoopConfig(estimator=name, timestamp=settings)
+    return dict(values), None, obj.LoopConfig(estimator=name)
+SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
+SWEEP_SPEED = 0.02  # m/s amplitude of the sweep motions
+NOISE_SPEEDS = (0.002, 0.01, 0.05)  # m/s, constant-speed motions
+
+
+def _objective(entry, data, spec, temperature=None):
+    def f(theta):
+        a = entry.estimate(registry.to_values(entry, theta), data, spec, temperature)
+        rms_all, rms_lv, rms_la = obj.pooled_errors(a, data)
+        return rms_all + rms_lv + rms_la
+
+    return f
+
+
+def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progress=None) -> dict:
+    """Tune one registered estimator on ``data`` (hard objective; gradient where smooth).
+
+    Parameters
+    ----------
+    entry : registry.Entry
+        Estimator.
+    data : EstimationSet
+        Training batch.
+    spec : EncoderSpec
+        Encoder and sampling.
+    seed : int
+        Seed of the searches.
+    budget : int
+        Evaluations of each batched search.
+    grad_steps : int
+        Gradient steps (smooth entries only).
+    progress : tqdm, optional
+        Progress bar.
+
+    Returns
+    -------
+    dict
+        ``values`` (tunables by name), ``objective``, ``start_objective`` and the evaluations.
+    """
+    if entry.choices:  # discrete settings: try each, within the budget
+        scored = []
+        for choice in entry.choices[:budget]:
+            a = entry.estimate(choice, data, spec, None)
+            rms_all, rms_lv, rms_la = obj.pooled_errors(a, data)
+            scored.append((float(rms_all + rms_lv + rms_la), choice))
+            if progress is not None:
+                progress.update(1)
+        start = next((v for v, c in scored if c == entry.start), None)
+        value, choice = min(scored, key=lambda vc: vc[0])
+        return {"values": dict(choice), "objective": value, "start_objective": start, "evaluations": len(scored)}
+    if not entry.params:
+        value = float(_objective(entry, data, spec)(jnp.zeros(0)))
+        return {"values": {}, "objective": value, "start_objective": value, "evaluations": 1}
+    hard_one = _objective(entry, data, spec)
+    hard, hard_batch = jax.jit(hard_one), batched(hard_one)
+    theta0 = registry.from_values(entry, entry.start)
+    active = np.ones(len(entry.params), bool)
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    rs = random_search(hard_batch, k1, theta0, active, budget, progress=progress)
+    ce = cross_entropy(hard_batch, k2, theta0, active, max(1, budget // 64), 64, progress=progress)
+    best = rs if rs.value < ce.value else ce
+    theta, value, evals = best.theta, best.value, rs.evaluations + ce.evaluations
+    if entry.smooth and grad_steps > 0:
+        soft = lambda th, temp: _objective(entry, data, spec, temp)(th)  # noqa: E731
+        gr = gradient_tune(soft, hard, theta, active, grad_steps, progress=progress)
+        evals += gr.evaluations
+        if gr.value < value:
+            theta, value = gr.theta, gr.value
+    values = registry.to_values(entry, jnp.asarray(theta))
+    return {"values": {n: float(v) for n, v in zip(entry.params, values)}, "objective": float(value),
+            "start_objective": float(hard(theta0)), "evaluations": evals}
+
+
+def _sine_set(spec, n_periods):
+    t = substep_times(n_periods, spec)
+    w = 2 * jnp.pi * jnp.asarray(SWEEP_HZ)
+    amp = SWEEP_SPEED / w
+    x = amp * jnp.sin(w * t[:, None]) + 1e-3
+    v = SWEEP_SPEED * jnp.cos(w * t[:, None])
+    a = -SWEEP_SPEED * w * jnp.sin(w * t[:, None])
+    return obj.estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(len(SWEEP_HZ), 0.13e-6), spec)
+
+
+def _ramp_set(spec, n_periods):
+    t = substep_times(n_periods, spec)
+    speeds = jnp.asarray(NOISE_SPEEDS)
+    x = 1e-3 + speeds * t[:, None]
+    v = jnp.broadcast_to(speeds, x.shape)
+    return obj.estimation_set_from_motion(profiles.Trajectory(t, x, v, jnp.zeros_like(x)),
+                                          jnp.full(len(NOISE_SPEEDS), 0.21e-6), spec)
+
+
+def frequency_response(a, data, spec) -> dict:
+    """Gain and phase of ``a_e/a`` from sine-sweep estimates (second half of each run).
+
+    Parameters
+    ----------
+    a : array [K, F]
+        Estimates on the sweep motions.
+    data : EstimationSet
+        The sweep motions (truth).
+    spec : EncoderSpec
+        Sampling.
+
+    Returns
+    -------
+    dict
+        ``freq_hz``, ``magnitude_db``, ``phase_deg``.
+    """
+    K = a.shape[0]
+    t = jnp.arange(K) * spec.Ts
+    w = 2 * jnp.pi * jnp.asarray(SWEEP_HZ)
+    tail = slice(K // 2, K)
+
+    def project(sig):
+        s, c = jnp.sin(w * t[:, None])[tail], jnp.cos(w * t[:, None])[tail]
+        return jnp.mean(sig[tail] * s, 0) + 1j * jnp.mean(sig[tail] * c, 0)
+
+    resp = np.asarray(project(a)) / np.asarray(project(data.a_true))
+    return {"freq_hz": list(SWEEP_HZ), "magnitude_db": (20 * np.log10(np.abs(resp))).tolist(),
+            "phase_deg": np.degrees(np.angle(resp)).tolist()}
+
+
+def _delay(a, data, spec, max_shift=40):
+    delays = []
+    for b in range(a.shape[1]):
+        _, d = metrics.best_shift_rms(a[:, b], data.a_true[:, b], spec.Ts, max_shift)
+        delays.append(float(d))
+    return float(np.median(delays))
+
+
+def _ns_per_sample(entry, values, data, spec, repeats=3):
+    if entry.choices:  # static settings: the estimate is already compiled per setting
+        fn = lambda: entry.estimate(values, data, spec, None)  # noqa: E731
+    else:
+        vals = jnp.asarray([values[n] for n in entry.params])
+        jitted = jax.jit(lambda v: entry.estimate(v, data, spec, None))
+        fn = lambda: jitted(vals)  # noqa: E731
+    jax.block_until_ready(fn())
+    start = time.perf_counter()
+    for _ in range(repeats):
+        jax.block_until_ready(fn())
+    return 1e9 * (time.perf_counter() - start) / repeats / data.a_true.size
+
+
+def _loop(name, values, spec, draws, ka_grid=None) -> dict:
+    """Shortest p95 stop region when the estimator feeds Ka, over a grid of Ka within the limits.
+
+    Each Ka of :data:`LOOP_KA_GRID` is run over the plant draws; a Ka counts when the loop keeps
+    the ripple and saturation limits of :data:`tuning.optim.objectives.LIMITS` (an estimator whose
+    noise or lag destabilises the loop fails them).  Ka = 0 (PI alone) always qualifies.
+    """
+    lae_values, peer, config = _loop_setup(name, values)
+    ref = obj.calibration(spec)
+    best = None
+    for ka in ka_grid or LOOP_KA_GRID:
+        g = PAPER._replace(Ka=ka, **lae_values)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer)
+        scores = obj.loop_scores(res, ref.v, spec)
+        row = {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)), "loop_Ka": float(ka),
+               "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)),
+               "loop_saturation": float(np.percentile(scores["saturation_fraction"], 95))}
+        ok = (row["loop_ripple_v"] <= obj.LIMITS["ripple_rms_v"]
+              and row["loop_saturation"] <= obj.LIMITS["saturation_fraction"])
+        if ok and (best is None or row["stop_region_ms"] < best["stop_region_ms"]):
+            best = row
+    return best
+
+
+def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0, budget: int = 512,
+            grad_steps: int = 60, eval_profiles: int = 64, n_plants: int = 8, names=None, ka_grid=None,
+            progress: bool = True) -> list:
+    """Tune every estimator the same way and compare them on the same held-out work.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output folder (``compare.json``, ``compare.md``, PNGs).
+    seed : int
+        Seed of training, searches and held-out draws.
+    n_profiles, duration_s : int, float
+        Training batch.
+    budget, grad_steps : int
+        Tuning budget, the same for every estimator.
+    eval_profiles : int
+        Held-out profiles.
+    n_plants : int
+        Plant draws for the stop region.
+    names : sequence of str, optional
+        Estimators to compare (default: all registered).
+    ka_grid : sequence of float, optional
+        Ka values tried in the loop (default :data:`LOOP_KA_GRID`).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    list of dict
+        The rows of ``compare.json``.
+    """
+    from tqdm import tqdm
+
+    for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles),
+                       ("n_plants", n_plants)):
+        if not isinstance(val, int) or val < 1:
+            raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
+    names = list(names or registry.REGISTRY)
+    entries = [registry.get(n) for n in names]
+    spec = encoder_spec()
+    n_periods = int(round(duration_s / spec.Ts))
+    train = obj.estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec)
+    k_prof, k_plant = jax.random.split(held_out_key(seed))
+    held = obj.estimation_set(k_prof, eval_profiles, n_periods, spec)
+    sweep, ramps = _sine_set(spec, 5000), _ramp_set(spec, 2500)
+    draws = obj.draw_plants(k_plant, n_plants, spec)
+    rows, extras = [], {}
+    jobs = [(e, False) for e in entries] + [(registry.get("lae"), True)]
+    bar = tqdm(total=len(jobs), desc="compare", disable=not progress)
+    for entry, paper in jobs:
+        if paper:
+            label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
+        else:
+            label, tuned = entry.name, tune_entry(entry, train, spec, seed, budget, grad_steps)
+        vals = tuned["values"] if entry.choices else jnp.asarray([tuned["values"][n] for n in entry.params])
+        a = entry.estimate(vals, held, spec, None)
+        rms_all, rms_lv, rms_la = (float(x) for x in obj.pooled_errors(a, held))
+        err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
+        rows.append({
+            "estimator": label,
+            "rms_all": rms_all,
+            "rms_low_velocity": rms_lv,
+            "rms_low_acceleration": rms_la,
+            "max_error": float(jnp.max(err.max_error)),
+            "delay_s": _delay(a, held, spec),
+            "ns_per_sample": _ns_per_sample(entry, tuned["values"], held, spec),
+            **_loop(entry.name, tuned["values"], spec, draws, ka_grid),
+            "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps, spec, None)[ramps.keep] ** 2))),
+            "params": tuned["values"],
+            "training_objective": tuned["objective"],
+            "evaluations": tuned["evaluations"],
+        })
+        extras[label] = frequency_response(entry.estimate(vals, sweep, spec, None), sweep, spec)
+        bar.update()
+    bar.close()
+    for row in rows:
+        row["frequency_response"] = extras[row["estimator"]]
+    out_dir = Path(out_dir)
+    write_json_atomic(out_dir / "compare.json", rows)
+    write_text_atomic(out_dir / "compare.md", markdown_table(rows))
+    _plots(out_dir, rows)
+    return rows
+
+
+def markdown_table(rows) -> str:
+    """The comparison as a markdown table.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``compare.json``.
+
+    Returns
+    -------
+    str
+    """
+    head = ("| estimator | RMS all | RMS low vel. | RMS low acc. | max error | delay (ms) | ns/sample | "
+            "noise at constant speed | stop region p95 (ms, best Ka within limits) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+    lines = []
+    for r in rows:
+        stop = "-" if r["stop_region_ms"] is None else f"{r['stop_region_ms']:.1f} (Ka = {r['loop_Ka']:g})"
+        lines.append(
+            f"| {r['estimator']} | {r['rms_all']:.4f} | {r['rms_low_velocity']:.4f} | {r['rms_low_acceleration']:.4f} | "
+            f"{r['max_error']:.3f} | {1e3 * r['delay_s']:.1f} | {r['ns_per_sample']:.0f} | "
+            f"{r['noise_rms_constant_speed']:.4f} | {stop} |"
+        )
+    return head + "\n".join(lines) + "\n"
+
+
+def _plots(out_dir, rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    keys = ("rms_all", "rms_low_velocity", "rms_low_acceleration")
+    width = 0.8 / len(rows)
+    for i, r in enumerate(rows):
+        ax.bar(np.arange(3) + i * width, [r[k] for k in keys], width, label=r["estimator"], hatch="//" if i >= 10 else None)
+    ax.set_xticks(np.arange(3) + 0.4 - width / 2, keys)
+    ax.set_ylabel("held-out RMS error (m/s$^2$)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3, which="both", axis="y")
+    ax.set_title("Estimators tuned the same way, held-out profiles, hard quantiser", fontsize=10)
+    fig.tight_layout()
+    save_figure_atomic(fig, out_dir / "compare_errors.png")
+
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for i, r in enumerate(rows):
+        fr = r["frequency_response"]
+        style = "o-" if i < 10 else "s--"  # ten colours in the cycle: a dashed line past them
+        a1.semilogx(fr["freq_hz"], fr["magnitude_db"], style, ms=3, label=r["estimator"])
+        a2.semilogx(fr["freq_hz"], fr["phase_deg"], style, ms=3)
+    a1.set_ylabel("|a_e / a| (dB)")
+    a2.set_ylabel("phase (deg)")
+    a2.set_xlabel("frequency (Hz)")
+    a1.legend(fontsize=7, ncol=2)
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3, which="both")
+    fig.suptitle(f"Frequency response of the estimates (sine sweeps, {SWEEP_SPEED} m/s)", fontsize=10)
+    fig.tight_layout()
+    save_figure_atomic(fig, out_dir / "compare_frequency_response.png")

@@ -1,0 +1,207 @@
+"""Monte-Carlo evaluation with the hard quantiser and hard switching (``lae-tune evaluate``).
+
+Held-out profiles come from a key that tuning never uses; perturbed plants are drawn within
+:data:`tuning.optim.objectives.PLANT_RANGES` with a random encoder phase.  Every metric is reported as
+mean, median and 95th percentile over profiles (open loop) or plant draws (closed loop), for the
+given gains beside the paper's.
+
+The firmware may run two LAEs on the same counts (``gains.json``'s optional ``loop`` block): the
+estimation LAE, whose gains the open-loop part evaluates, and a loop LAE, whose output Ka
+multiplies.  The closed-loop part (and the linearised margins) then run the loop LAE; without a
+loop LAE both parts run the estimation gains.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax import metrics
+from lae_jax.params import encoder_spec
+
+from tuning.optim import objectives as obj
+from tuning.optim.space import PAPER, TunableGains
+
+HELD_OUT_SALT = 1_000_003  # held-out keys are PRNGKey(seed + HELD_OUT_SALT): never a tuning key
+
+
+def held_out_key(seed: int):
+    """PRNG key of the held-out profiles and plants for ``seed``.
+
+    Parameters
+    ----------
+    seed : int
+        The run's seed.
+
+    Returns
+    -------
+    jax.Array
+    """
+    return jax.random.PRNGKey(seed + HELD_OUT_SALT)
+
+
+def summarise(values) -> dict:
+    """Mean, median and 95th percentile of per-profile or per-draw values.
+
+    Parameters
+    ----------
+    values : array
+        Values (NaN entries are ignored).
+
+    Returns
+    -------
+    dict
+    """
+    v = np.asarray(values, float)
+    return {"mean": float(np.nanmean(v)), "median": float(np.nanmedian(v)), "p95": float(np.nanpercentile(v, 95))}
+
+
+def open_loop_report(gains: TunableGains, data, spec, estimator: str, mapping="pole_matched") -> dict:
+    """Per-profile region errors of the hard estimator, summarised, plus the pooled RMS.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains to evaluate.
+    data : EstimationSet
+        Held-out batch.
+    spec : EncoderSpec
+        Encoder and sampling.
+    estimator : {"lae", "combined"}
+        Estimator.
+    mapping : str
+        LAE gain mapping.
+
+    Returns
+    -------
+    dict
+    """
+    a, use = obj.estimate(gains, data, spec, estimator, "hard", mapping=mapping)
+    err = metrics.region_errors(a, data.a_true, data.v_true, spec.Ts)
+    pooled = obj.pooled_errors(a, data)
+    out = {name: summarise(getattr(err, name)) for name in err._fields}
+    out["pooled"] = dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"), map(float, pooled)))
+    out["lae_fraction"] = float(jnp.mean(jnp.where(data.keep, use, 0)) / jnp.mean(data.keep))
+    return out
+
+
+def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping="pole_matched") -> dict:
+    """Closed-loop metrics over plant draws, summarised, with the nominal loop's margins.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains of the LAE that Ka multiplies (the loop LAE, see :func:`loop_gains`) and Ka.
+    draws : PlantDraws
+        Perturbed plants.
+    spec : EncoderSpec
+        Encoder and sampling.
+    estimator : {"lae", "combined"}
+        Estimator the gains were tuned for (Ka always acts on their LAE, see
+        :data:`tuning.optim.objectives.LOOP_ESTIMATOR`).
+    mapping : str
+        LAE gain mapping.
+
+    Returns
+    -------
+    dict
+    """
+    del estimator
+    ref = obj.calibration(spec)
+    config = obj.LoopConfig(estimator=obj.LOOP_ESTIMATOR)
+    res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, config, mapping)
+    scores = obj.loop_scores(res, ref.v, spec)
+    margin = obj.loop_margins(gains, spec, mapping=mapping)
+    score, violations = obj.closed_loop_score(scores, margin)
+    out = {name: summarise(v) for name, v in scores.items()}
+    out["margins"] = {"gain_margin_db": margin.gain_margin_db, "phase_margin_deg": margin.phase_margin_deg,
+                      "stable": margin.stable}
+    out["objective"] = score
+    out["limit_violations"] = violations
+    return out
+
+
+def loop_gains(gains: TunableGains, loop_lae=None) -> TunableGains:
+    """The gains the closed loop runs: ``gains`` with the loop LAE's bandwidth and damping.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Estimation gains and Ka.
+    loop_lae : tuple of float or dict, optional
+        ``(wb_hz, zeta)`` or a ``{"wb_hz", "zeta", ...}`` mapping (the ``loop`` block of
+        ``gains.json``) of the LAE that Ka multiplies; None: the estimation LAE.
+
+    Returns
+    -------
+    TunableGains
+        ``gains`` unchanged when ``loop_lae`` is None.
+    """
+    if loop_lae is None:
+        return gains
+    wb_hz, zeta = (loop_lae["wb_hz"], loop_lae["zeta"]) if isinstance(loop_lae, dict) else loop_lae
+    return gains._replace(wb_hz=float(wb_hz), zeta=float(zeta))
+
+
+def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
+             n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None,
+             loop_lae=None) -> dict:
+    """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Gains to evaluate.
+    estimator : {"lae", "combined"}
+        Estimator the gains belong to.
+    seed : int
+        Run seed (the held-out key is derived from it, never used in tuning).
+    n_profiles : int
+        Held-out profiles.
+    n_periods : int
+        Periods per profile.
+    n_plants : int
+        Plant draws.
+    mapping : str
+        LAE gain mapping of ``gains`` (the paper's gains use the same one).
+    progress : bool
+        Show a progress bar.
+    spec : EncoderSpec, optional
+        Encoder (default: the paper's).
+    loop_lae : tuple of float or dict, optional
+        ``(wb_hz, zeta)`` of the loop LAE (the one Ka multiplies), or the ``loop`` block of
+        ``gains.json``; None: Ka acts on the estimation LAE of ``gains``.  The open loop always
+        evaluates ``gains``; the paper's gains have one LAE.
+
+    Returns
+    -------
+    dict
+        ``{"tuned": {...}, "paper": {...}, "ratios": {...}, "setup": {...}}``; ``tuned`` and
+        ``paper`` each carry ``loop_lae``, the LAE that drove the closed loop.
+    """
+    from tqdm import tqdm
+
+    spec = spec or encoder_spec()
+    k_prof, k_plant = jax.random.split(held_out_key(seed))
+    bar = tqdm(total=5, desc="evaluate", disable=not progress)
+    data = obj.estimation_set(k_prof, n_profiles, n_periods, spec)
+    bar.update()
+    draws = obj.draw_plants(k_plant, n_plants, spec)
+    out = {"setup": {"seed": seed, "held_out_key": f"PRNGKey(seed + {HELD_OUT_SALT})", "n_profiles": n_profiles,
+                     "n_periods": n_periods, "n_plants": n_plants, "plant_ranges": obj.PLANT_RANGES,
+                     "limits": obj.LIMITS, "quantiser": "hard", "switching": "hard", "estimator": estimator}}
+    for name, g, lae_loop in (("tuned", gains, loop_lae), ("paper", PAPER, None)):
+        g_loop = loop_gains(g, lae_loop)
+        out[name] = {"gains": {k: float(v) for k, v in g._asdict().items()},
+                     "loop_lae": {"wb_hz": float(g_loop.wb_hz), "zeta": float(g_loop.zeta),
+                                  "source": "estimation" if lae_loop is None else "loop"},
+                     "open_loop": open_loop_report(g, data, spec, estimator, mapping)}
+        bar.update()
+        out[name]["closed_loop"] = closed_loop_report(g_loop, draws, spec, estimator, mapping)
+        bar.update()
+    bar.close()
+    t, p = out["tuned"]["open_loop"]["pooled"], out["paper"]["open_loop"]["pooled"]
+    out["ratios"] = {f"{k}_tuned_over_paper": t[k] / p[k] for k in t}
+    tc, pc = out["tuned"]["closed_loop"], out["paper"]["closed_loop"]
+    out["ratios"]["stop_region_p95_tuned_over_paper"] = tc["stop_region_ms"]["p95"] / pc["stop_region_ms"]["p95"]
+    return out

@@ -1,0 +1,491 @@
+"""``lae-tune tune``: the main job.
+
+1. Open loop: the estimator's bandwidth, damping and (for the combined estimator) thresholds are
+   searched on a training batch of the default profile family, by random search and by the
+   cross-entropy method (hard rule, vmapped), then refined by gradient (optax, smooth rule with an
+   annealed temperature) from the best search point.
+2. Closed loop: among a shortlist of estimator gains whose open-loop objective is within 15 % of
+   the best, and a grid of Ka, the pair with the best hard closed-loop objective on perturbed
+   plants is chosen, under the limits on ripple, saturation and linearised margins
+   (:data:`tuning.optim.objectives.LIMITS`); Ka acts on the LAE output, as in the paper's Fig. 14.  Ka
+   is then refined by gradient on the smooth surrogate (smooth quantiser, soft stop time) and the
+   refinement is kept only if the hard objective improves.
+3. Everything is re-evaluated with the hard quantiser and hard switching on held-out profiles and
+   plants (:mod:`tuning.optim.evaluate`), beside the paper's gains, and exported.
+
+Targets: ``"both"`` (default) exports two LAEs that run on the same counts: the estimation LAE
+of step 1 (its output is the reported acceleration) and a loop LAE whose output Ka multiplies,
+chosen in step 2 among the estimation shortlist and the slower, better damped
+:data:`LOOP_BANDWIDTHS_HZ` x :data:`LOOP_DAMPINGS` designs (the ``loop`` block of ``gains.json``,
+left out when the two coincide).  ``"estimation"`` and ``"loop"`` export one LAE that serves both
+uses, tuned for the estimate or for the loop.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax import metrics
+from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
+from lae_jax.control.loop import LoopConfig
+from lae_jax.params import encoder_spec
+from lae_jax.encoder.quantizer import quantizer
+
+from tuning.optim import objectives as obj
+from tuning.optim.evaluate import evaluate
+from tuning.optim.gainsfile import make_gains, write_gains
+from tuning.optim.gradient import gradient_tune
+from tuning.optim.search import batched, cross_entropy, describe, random_search
+from tuning.optim.space import BOUNDS, ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, from_unconstrained, mask, to_unconstrained
+
+MAPPING = "pole_matched"
+KA_INDEX = NAMES.index("Ka")
+
+
+def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar):
+    hard_one = lambda th: obj.open_loop_objective(from_unconstrained(th), data, spec, estimator, mapping=MAPPING)  # noqa: E731
+    soft_one = lambda th, temp: obj.open_loop_objective(  # noqa: E731
+        from_unconstrained(th), data, spec, estimator, "smooth", temp, mapping=MAPPING)
+    hard_batch, hard = batched(hard_one), jax.jit(hard_one)
+    theta0 = to_unconstrained(PAPER)
+    active = mask(ESTIMATOR_PARAMS[estimator])
+    keys = jax.random.split(jax.random.PRNGKey(seed), 3)
+    paper_value = float(hard(theta0))
+    rs = random_search(hard_batch, keys[0], theta0, active, budget, progress=bar)
+    population = 64
+    ce = cross_entropy(hard_batch, keys[1], theta0, active, max(1, budget // population), population, progress=bar)
+    seed_theta = rs.theta if rs.value < ce.value else ce.theta
+    gr = gradient_tune(soft_one, hard, seed_theta, active, grad_steps, progress=bar)
+    gr_cold = gradient_tune(soft_one, hard, theta0, active, grad_steps, progress=bar)
+    candidates = {"random_search": rs, "cross_entropy": ce, "gradient_from_search": gr, "gradient_from_paper": gr_cold}
+    best_name = min(candidates, key=lambda k: candidates[k].value)
+    best = np.asarray(candidates[best_name].theta)
+    shortlist = _shortlist(best, candidates[best_name].value, rs, ce)
+    temp_end = 0.02
+    stage = {
+        "paper_objective": paper_value,
+        "methods": {
+            name: {"best_objective": r.value, "evaluations": r.evaluations, "gains": describe(r.theta),
+                   "history": [list(h) for h in r.history]}
+            for name, r in candidates.items()
+        },
+        "chosen": best_name,
+        "objective": "rms_all + rms_low_velocity + rms_low_acceleration (pooled, m/s^2), hard rule",
+        "surrogate_gap": {
+            "temperature": temp_end,
+            "surrogate": float(soft_one(jnp.asarray(best), temp_end)),
+            "hard": float(hard(jnp.asarray(best))),
+        },
+    }
+    stage["shortlist"] = [{"open_loop_objective": v, **describe(th)} for th, v in shortlist]
+    return best, shortlist, stage
+
+
+def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15):
+    """Distinct estimator gains whose open-loop objective is within ``slack`` of the best."""
+    thetas = np.concatenate([s.thetas for s in searches] + [best[None]])
+    values = np.concatenate([s.values for s in searches] + [[best_value]])
+    out, keys = [], set()
+    for i in np.argsort(values):
+        if values[i] > slack * best_value or len(out) == size:
+            break
+        g = describe(thetas[i])
+        key = (round(np.log(g["wb_hz"]), 1), round(g["zeta"], 1))
+        if key not in keys:
+            keys.add(key)
+            out.append((thetas[i], float(values[i])))
+    return out
+
+
+def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
+    """Pick (estimator gains from the shortlist, Ka on a grid) by the hard closed-loop objective."""
+    ref = obj.calibration(spec)
+    config = LoopConfig(estimator=obj.LOOP_ESTIMATOR)
+    lo, hi, _ = BOUNDS["Ka"]
+    grid = np.linspace(lo, 60.0, n_grid)
+    rows = []
+    for rank, (theta, ol_value) in enumerate(shortlist):
+        base = from_unconstrained(jnp.asarray(theta))
+        for ka in grid:
+            g = base._replace(Ka=float(ka))
+            margin = obj.loop_margins(g, spec, mapping=MAPPING)
+            row = {"candidate": rank, "wb_hz": float(base.wb_hz), "zeta": float(base.zeta), "Ka": float(ka),
+                   "open_loop_objective": ol_value, "gain_margin_db": margin.gain_margin_db,
+                   "phase_margin_deg": margin.phase_margin_deg}
+            if margin.gain_margin_db < obj.LIMITS["gain_margin_db"] or margin.phase_margin_deg < obj.LIMITS["phase_margin_deg"]:
+                rows.append({**row, "objective": None, "feasible": False, "simulated": False})
+                bar.update()
+                continue  # the linearised loop already fails its margins: no need to simulate
+            scores = obj.loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
+            value, violations = obj.closed_loop_score(scores, margin)
+            rows.append({**row, "objective": value, "feasible": not any(violations.values()), "simulated": True,
+                         "stop_region_p95_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)),
+                         "ripple_p95_v": float(np.percentile(scores["ripple_rms_v"], 95)),
+                         "saturation_p95": float(np.percentile(scores["saturation_fraction"], 95))})
+            bar.update()
+    simulated = [r for r in rows if r["simulated"]]
+    if not simulated:
+        raise ValueError("no (estimator gains, Ka) pair meets the margin limits; widen the search")
+    best_row = min(simulated, key=lambda r: (r["objective"], r["open_loop_objective"]))
+    theta = np.asarray(shortlist[best_row["candidate"]][0])
+
+    # gradient refinement of Ka on the smooth surrogate (smooth quantiser, soft stop time)
+    settle = int(round(obj.CLOSED_LOOP_SETTLE_S / spec.Ts))
+    window = jnp.zeros(ref.v.shape[0], bool).at[settle:].set(True)[:, None]
+    soft_config = LoopConfig(estimator=obj.LOOP_ESTIMATOR, quantizer=quantizer("smooth", 0.3))
+
+    def surrogate(th, temperature):
+        g = from_unconstrained(th)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, soft_config, MAPPING)
+        stop_ms = 1e3 * metrics.soft_stop_time(res.v, spec.Ts, spec.resolution, 0.25, window)
+        err = jnp.sqrt(jnp.mean(jnp.where(window, (ref.v[:, None] - res.v) ** 2, 0.0)) / jnp.mean(window))
+        rip = jnp.sqrt(jnp.mean(jnp.where(window, obj.ripple(res.u) ** 2, 0.0), axis=0) / jnp.mean(window))
+        penalty = jnp.mean(jax.nn.relu(rip / obj.LIMITS["ripple_rms_v"] - 1.0))
+        del temperature  # the Ka stage has no switching temperature of its own
+        return jnp.mean(stop_ms) + 1e3 * err + 100.0 * penalty
+
+    def hard_value(th):
+        g = from_unconstrained(jnp.asarray(th))
+        scores = obj.loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
+        return obj.closed_loop_score(scores, obj.loop_margins(g, spec, mapping=MAPPING))[0]
+
+    start = np.asarray(theta).copy()
+    ka_frac = min(max((best_row["Ka"] - lo) / (hi - lo), 1e-4), 1 - 1e-4)
+    start[KA_INDEX] = np.log(ka_frac / (1 - ka_frac))
+    active = mask(("Ka",))
+    gr = gradient_tune(surrogate, hard_value, start, active, grad_steps, learning_rate=0.1,
+                       record_every=max(1, grad_steps // 4), progress=bar)
+    chosen = gr.theta if gr.value < best_row["objective"] else start
+    stage = {
+        "grid": rows,
+        "grid_best": best_row,
+        "gradient": {"best_objective": gr.value, "evaluations": gr.evaluations, "history": [list(h) for h in gr.history],
+                     "Ka": describe(gr.theta)["Ka"]},
+        "chosen": "gradient" if gr.value < best_row["objective"] else "grid",
+        "objective": "p95 stop region (ms) + 1000 * mean RMS velocity error (m/s) + 100 * relative limit violations",
+        "limits": obj.LIMITS,
+        "surrogate_gap": {"surrogate": float(surrogate(jnp.asarray(chosen), 0.0)), "hard": float(hard_value(chosen))},
+    }
+    return np.asarray(chosen), stage
+
+
+def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # convergence of the open-loop stage
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, m in report["open_loop_stage"]["methods"].items():
+        h = np.asarray([row[:2] if len(row) == 2 else (row[0], row[2]) for row in m["history"]], float)
+        ax.plot(h[:, 0], h[:, 1], "o-", ms=3, label=f"{name} ({m['evaluations']} evaluations)")
+    ax.axhline(report["open_loop_stage"]["paper_objective"], color="k", ls="--", label="paper gains")
+    ax.set_xlabel("objective evaluations (gradient: steps)")
+    ax.set_ylabel("training objective (m/s$^2$)")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    ax.set_title("Convergence of the open-loop stage", fontsize=10)
+    fig.tight_layout()
+    save_figure_atomic(fig, out_dir / "convergence.png")
+
+    # held-out errors against the paper's gains
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    keys = ("rms_all", "rms_low_velocity", "rms_low_acceleration", "max_error")
+    x = np.arange(len(keys))
+    for i, name in enumerate(("paper", "tuned")):
+        vals = [held[name]["open_loop"][k]["p95"] for k in keys]
+        a1.bar(x + 0.38 * i, vals, 0.38, label=name)
+    a1.set_xticks(x + 0.19, keys, rotation=15, fontsize=8)
+    a1.set_ylabel("95th percentile over held-out profiles (m/s$^2$)")
+    a1.set_yscale("log")
+    a1.legend()
+    ckeys = ("stop_region_ms",)
+    for i, name in enumerate(("paper", "tuned")):
+        c = held[name]["closed_loop"]["stop_region_ms"]
+        lae_loop = held[name]["loop_lae"]
+        a2.bar(np.arange(3) + 0.38 * i, [c["mean"], c["median"], c["p95"]], 0.38,
+               label=f"{name} (Ka = {held[name]['gains']['Ka']:.1f} on the LAE {lae_loop['wb_hz']:.0f} Hz, "
+                     f"zeta {lae_loop['zeta']:.2f})")
+    a2.set_xticks(np.arange(3) + 0.19, ["mean", "median", "p95"])
+    a2.set_ylabel("stop region over plant draws (ms)")
+    a2.legend(fontsize=8)
+    del ckeys
+    fig.suptitle("Held-out evaluation, hard quantiser and hard switching", fontsize=10)
+    fig.tight_layout()
+    save_figure_atomic(fig, out_dir / "errors_vs_paper.png")
+
+    # estimates on one held-out profile
+    from tuning.optim.evaluate import held_out_key
+
+    data = obj.estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500, spec)
+    t = np.arange(data.a_true.shape[0]) * spec.Ts
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for name, g in (("paper gains", PAPER), ("tuned gains", tuned)):
+        a, _ = obj.estimate(g, data, spec, estimator, mapping=MAPPING)
+        ax.plot(t, np.asarray(a[:, 0]), lw=0.7, label=name)
+    ax.plot(t, np.asarray(data.a_true[:, 0]), "k--", lw=1, label="truth")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("acceleration (m/s$^2$)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{estimator} estimator on a held-out profile", fontsize=10)
+    fig.tight_layout()
+    save_figure_atomic(fig, out_dir / "heldout_estimates.png")
+
+    # the Ka grid
+    chosen = report["ka_stage"]["grid_best"]["candidate"]
+    every = [r for r in report["ka_stage"]["grid"] if r["candidate"] == chosen]
+    rows = [r for r in every if r["simulated"]]
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    ka = [r["Ka"] for r in rows]
+    a1.plot(ka, [r["stop_region_p95_ms"] for r in rows], "o-")
+    a1.set_ylabel("stop region p95 (ms)")
+    a2.plot(ka, [r["ripple_p95_v"] for r in rows], "o-", label="ripple p95 (V)")
+    a2.axhline(obj.LIMITS["ripple_rms_v"], color="r", ls=":", label="ripple limit")
+    a2b = a2.twinx()
+    a2b.plot([r["Ka"] for r in every], [r["phase_margin_deg"] for r in every], "s--", color="g",
+             label="phase margin (deg); beyond its limit Ka is not simulated")
+    a2b.axhline(obj.LIMITS["phase_margin_deg"], color="g", ls=":")
+    a2b.set_ylabel("phase margin (deg)")
+    a2.set_xlabel("Ka (V s$^2$/m)")
+    a2.set_ylabel("ripple (V)")
+    a2.legend(fontsize=8, loc="upper left")
+    a2b.legend(fontsize=8, loc="upper right")
+    for ax in (a1, a2):
+        ax.axvline(report["tuned"]["Ka"], color="k", lw=0.8)
+        ax.grid(alpha=0.3)
+    loop = report["ka_stage"]["grid_best"]
+    fig.suptitle(f"Ka against stop region, ripple and margin (training plants; loop LAE {loop['wb_hz']:.0f} Hz, "
+                 f"zeta {loop['zeta']:.2f})", fontsize=10)
+    fig.tight_layout()
+    save_figure_atomic(fig, out_dir / "ka_tradeoff.png")
+
+
+TARGETS = ("estimation", "loop", "both")
+#: LAE designs tried for the loop target: the loop wants a slower, better damped LAE than estimation.
+LOOP_BANDWIDTHS_HZ = (20.0, 30.0, 40.0, 50.0, 60.0, 80.0)
+LOOP_DAMPINGS = (0.5, 0.707, 1.0)
+
+
+def _loop_designs():
+    """The (wb, zeta) loop designs, in the order of :func:`_loop_shortlist`."""
+    return [(float(wb), float(zeta)) for wb in LOOP_BANDWIDTHS_HZ for zeta in LOOP_DAMPINGS]
+
+
+def _loop_shortlist(data, spec, estimator):
+    """(wb, zeta) designs for the loop target, with their open-loop objective for reference."""
+    out = []
+    for wb, zeta in _loop_designs():
+        g = PAPER._replace(wb_hz=wb, zeta=zeta)
+        out.append((np.asarray(to_unconstrained(g)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
+    return out
+
+
+def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, grad_steps=60, eval_profiles=64,
+              progress=True) -> dict:
+    """Tune a peer estimator with the same data and budget as the LAE, evaluate and export it.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output folder (``gains.json`` with the peer's ``params``, ``report.json``).
+    name : str
+        Registered peer (see :mod:`tuning.optim.registry`).
+    seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress
+        As in :func:`tune`.
+
+    Returns
+    -------
+    dict
+        The report.
+    """
+    from tuning.optim import registry
+    from tuning.optim.compare import tune_entry
+    from tuning.optim.evaluate import held_out_key, summarise
+
+    for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles)):
+        if not isinstance(val, int) or val < 1:
+            raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
+    entry = registry.get(name)
+    spec = encoder_spec()
+    n_periods = int(round(duration_s / spec.Ts))
+    started = time.perf_counter()
+    k_data, _ = jax.random.split(jax.random.PRNGKey(seed))
+    data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
+    tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
+    held = obj.estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods, spec)
+    out = {}
+    for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
+        a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
+        err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
+        out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
+                                                         map(float, obj.pooled_errors(a, held)))),
+                      **{k: summarise(getattr(err, k)) for k in err._fields}}
+    report = {"estimator": name, "tuning": tuned, "held_out": out, "seconds": time.perf_counter() - started}
+    gains = {"schema_version": 1, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
+             "clock_period": spec.clock_period, "params": tuned["values"],
+             "provenance": {"seed": seed, "profile_family": "lae_jax.profiles.random_family (vmax 0.1 m/s)",
+                            "objective": "rms_all + rms_low_velocity + rms_low_acceleration (pooled), hard",
+                            "metrics": out["tuned"]["pooled"]}}
+    out_dir = Path(out_dir)
+    write_gains(out_dir / "gains.json", gains)
+    write_json_atomic(out_dir / "report.json", report)
+    return report
+
+
+def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
+         budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
+         eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True) -> dict:
+    """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output folder.
+    estimator : {"lae", "combined"}
+        Estimator to tune.
+    seed : int
+        Seed of the training profiles, plants and searches.
+    n_profiles : int
+        Training profiles.
+    duration_s : float
+        Length of each profile in seconds.
+    budget : int
+        Evaluations of each batched search (random search; the cross-entropy method gets the
+        same number).
+    grad_steps : int
+        Gradient steps of the open-loop stage.
+    n_plants : int
+        Training plant draws for Ka.
+    ka_grid : int
+        Points of the Ka grid.
+    ka_steps : int
+        Gradient steps refining Ka.
+    eval_profiles, eval_plants : int
+        Size of the held-out evaluation.
+    target : {"both", "estimation", "loop"}
+        What the exported estimator gains serve.  ``"both"`` (default): two LAEs on the same
+        counts, the best open-loop estimate for the reported acceleration and, in the ``loop``
+        block of ``gains.json``, the LAE design (from the estimation shortlist or the loop
+        designs) and Ka with the best closed loop.  ``"estimation"``: one LAE, the best open-loop
+        estimate, then the best Ka it allows in the loop.  ``"loop"``: one LAE, the design and Ka
+        with the best closed loop (the two optima conflict, see the README).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        The report.
+    """
+    from tqdm import tqdm
+
+    from tuning.optim.export import write_header
+
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    from tuning.optim import registry
+
+    registry.get(estimator)  # a clear error for unknown names
+    if estimator not in ESTIMATOR_PARAMS:
+        return tune_peer(out_dir, estimator, seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress)
+    for name, val in (("n_profiles", n_profiles), ("budget", budget), ("grad_steps", grad_steps), ("n_plants", n_plants),
+                      ("ka_grid", ka_grid), ("ka_steps", ka_steps), ("eval_profiles", eval_profiles),
+                      ("eval_plants", eval_plants)):
+        if not isinstance(val, int) or val < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
+    spec = encoder_spec()
+    n_periods = int(round(duration_s / spec.Ts))
+    out_dir = Path(out_dir)
+    started = time.perf_counter()
+    total = 2 * budget + 2 * grad_steps + ka_grid + ka_steps
+    bar = tqdm(total=total, desc=f"tune {estimator}", disable=not progress)
+    k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
+    data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
+    best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar)
+    n_estimation = len(shortlist)
+    if target == "loop":
+        shortlist = _loop_shortlist(data, spec, estimator)
+        ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th)} for th, v in shortlist]
+    elif target == "both":  # the loop LAE may come from either list
+        loop_designs = _loop_shortlist(data, spec, estimator)
+        ol_stage["loop_designs"] = [{"open_loop_objective": v, **describe(th)} for th, v in loop_designs]
+        shortlist = shortlist + loop_designs
+    draws = obj.draw_plants(k_plants, n_plants, spec)
+    bar.total += ka_grid * (len(shortlist) - 1)
+    theta, ka_stage = _ka_stage(shortlist, draws, spec, estimator, ka_grid, ka_steps, bar)
+    bar.close()
+    tuned = TunableGains(**describe(theta))
+    loop_lae = None  # (wb_hz, zeta) of a separate loop LAE
+    if target == "both":
+        for row in ka_stage["grid"]:
+            row["origin"] = "estimation_shortlist" if row["candidate"] < n_estimation else "loop_designs"
+        grid_best = ka_stage["grid_best"]
+        ka = grid_best["Ka"] if ka_stage["chosen"] == "grid" else float(tuned.Ka)  # the grid's exact value
+        chosen, tuned = tuned, TunableGains(**describe(best))._replace(Ka=ka)
+        if grid_best["candidate"] >= n_estimation:  # exact design values, not their sigmoid round trip
+            chosen = chosen._replace(**dict(zip(("wb_hz", "zeta"), _loop_designs()[grid_best["candidate"] - n_estimation])))
+        if not same_design(chosen, tuned):
+            loop_lae = (float(chosen.wb_hz), float(chosen.zeta))
+    if target == "loop":  # the loop design keeps the paper's thresholds: Ka acts on the LAE alone
+        tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
+    if estimator == "lae":
+        tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
+    held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
+                    loop_lae=loop_lae)
+    loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
+    report = {
+        "estimator": estimator,
+        "target": target,
+        "tuned": {k: float(v) for k, v in tuned._asdict().items()},
+        "paper": {k: float(v) for k, v in PAPER._asdict().items()},
+        "loop_lae": {"wb_hz": loop_wb, "zeta": loop_zeta, "Ka": float(tuned.Ka),
+                     "separate": loop_lae is not None,
+                     "origin": (ka_stage["grid_best"].get("origin", "shortlist") if loop_lae is not None
+                                else "estimation LAE")},
+        "setup": {"seed": seed, "n_profiles": n_profiles, "duration_s": duration_s, "budget": budget,
+                  "grad_steps": grad_steps, "n_plants": n_plants, "ka_grid": ka_grid, "ka_steps": ka_steps,
+                  "mapping": MAPPING, "profile_family": "lae_jax.profiles.random_family (vmax 0.1 m/s)",
+                  "rig": "lae_jax.plant.rig.paper_rig", "bounds": {k: list(v[:2]) for k, v in BOUNDS.items()}},
+        "open_loop_stage": ol_stage,
+        "ka_stage": ka_stage,
+        "held_out": held,
+        "seconds": time.perf_counter() - started,
+    }
+    gains = make_gains(
+        estimator, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
+        loop_wb_hz=None if loop_lae is None else loop_lae[0], loop_zeta=None if loop_lae is None else loop_lae[1],
+        provenance={"seed": seed, "target": target, "profile_family": report["setup"]["profile_family"],
+                    "objective": {"open_loop": ol_stage["objective"], "closed_loop": ka_stage["objective"]},
+                    "metrics": {"held_out_ratios": held["ratios"],
+                                "held_out_pooled_rms": held["tuned"]["open_loop"]["pooled"],
+                                "held_out_stop_region_ms": held["tuned"]["closed_loop"]["stop_region_ms"]}},
+    )
+    write_gains(out_dir / "gains.json", gains)
+    write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
+    write_json_atomic(out_dir / "report.json", report)
+    _plots(out_dir, report, held, spec, estimator, tuned, seed)
+    return report
+
+
+def same_design(a: TunableGains, b: TunableGains, rel: float = 1e-9) -> bool:
+    """Whether two gains describe the same LAE (bandwidth and damping equal to ``rel``).
+
+    Parameters
+    ----------
+    a, b : TunableGains
+        Gains to compare (the thresholds and Ka are ignored).
+    rel : float
+        Relative tolerance.
+
+    Returns
+    -------
+    bool
+    """
+    return all(abs(float(x) - float(y)) <= rel * abs(float(y)) for x, y in ((a.wb_hz, b.wb_hz), (a.zeta, b.zeta)))

@@ -1,0 +1,1 @@
+"""Performance studies: the throughput bench (bench) and gradients over long horizons (gradients)."""

@@ -1,0 +1,260 @@
+"""``lae-tune bench``: throughput of the batched open-loop pipeline against the NumPy reference.
+
+Both are measured in the same run on the same kind of profiles, so their ratio is meaningful on a
+shared, noisy machine even when the absolute figures are not.
+"""
+from __future__ import annotations
+
+import os
+import platform
+import time
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lae_jax import profiles
+from lae_jax import reference
+from lae_jax.encoder.edges import substep_times
+from lae_jax.estimators.gains import lae_gains
+from lae_jax.io.atomic import write_json_atomic
+from lae_jax.params import SwitchParams, encoder_spec
+from lae_jax.pipeline import open_loop_batch
+
+
+@partial(jax.jit, static_argnums=(2,))
+def _pipeline(x, v, spec, gains, switch):
+    out = open_loop_batch(x, v, spec, gains, switch)
+    # Reduce on device so the timing covers the whole chain, not a host transfer.
+    return jnp.sum(out.a_nd) + jnp.sum(out.lae.a) + jnp.sum(out.combined.a) + jnp.sum(out.mt.v)
+
+
+def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, out=None, progress=True,
+              grad_batch=64, memory_periods=10_000, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0)) -> dict:
+    """Measure samples per second of the JAX pipeline and of :mod:`lae_jax.reference`.
+
+    Parameters
+    ----------
+    batch : int
+        Profiles in the JAX batch.
+    n_samples : int
+        Sampling periods per profile.
+    reference_batch : int
+        Profiles run through the per-sample NumPy reference (scaled to samples per second).
+    seed : int
+        PRNG seed of the profile family.
+    chunk : int
+        Profiles per compiled call (bounds memory; one compiled function serves every chunk).
+    out : str or Path, optional
+        Folder for ``bench.json``.
+    progress : bool
+        Show a progress bar.
+    grad_batch, memory_periods, horizons_s
+        Sizes of the closed-loop gradient measurements (see :func:`closed_loop_bench`).
+
+    Returns
+    -------
+    dict
+        Throughputs (samples/s), their ratio and the machine description.
+    """
+    from tqdm import tqdm
+
+    sizes = (("batch", batch), ("n_samples", n_samples), ("reference_batch", reference_batch), ("chunk", chunk),
+             ("grad_batch", grad_batch), ("memory_periods", memory_periods))
+    for name, val in sizes:
+        if not isinstance(val, int) or val < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
+    chunk = min(chunk, batch)
+    if batch % chunk:
+        raise ValueError(f"batch ({batch}) must be a multiple of chunk ({chunk})")
+    spec = encoder_spec()
+    gains = lae_gains(50.0, 0.707, spec.Ts)
+    switch = SwitchParams(jnp.asarray(0.0012), jnp.asarray(0.05))
+    t = substep_times(n_samples, spec)
+    key = jax.random.PRNGKey(seed)
+    family = jax.jit(profiles.random_family, static_argnums=(1,))
+    paths = [family(k, chunk, t) for k in jax.random.split(key, batch // chunk)]
+
+    bar = tqdm(total=len(paths) + reference_batch + 1, desc="bench", disable=not progress)
+    jax.block_until_ready(_pipeline(paths[0].x, paths[0].v, spec, gains, switch))  # compile
+    bar.update()
+    start = time.perf_counter()
+    for p in paths:
+        jax.block_until_ready(_pipeline(p.x, p.v, spec, gains, switch))
+        bar.update()
+    jax_s = time.perf_counter() - start
+
+    x_ref = np.asarray(paths[0].x[:, :reference_batch])
+    v_ref = np.asarray(paths[0].v[:, :reference_batch])
+    start = time.perf_counter()
+    for b in range(reference_batch):
+        reference.open_loop(x_ref[:, b], v_ref[:, b], spec, float(gains.KD1), float(gains.KD2), 0.0012, 0.05)
+        bar.update()
+    ref_s = time.perf_counter() - start
+    bar.close()
+
+    jax_rate = batch * n_samples / jax_s
+    ref_rate = reference_batch * n_samples / ref_s
+    report = {
+        "open_loop": {
+            "pipeline": "encoder + M/T + ND + LAE + combined, float64",
+            "batch": batch,
+            "samples_per_profile": n_samples,
+            "jax_seconds": jax_s,
+            "jax_samples_per_s": jax_rate,
+            "reference_batch": reference_batch,
+            "reference_seconds": ref_s,
+            "reference_samples_per_s": ref_rate,
+            "speedup_vs_reference": jax_rate / ref_rate,
+        },
+        "machine": {
+            "backend": jax.default_backend(),
+            "devices": [str(d) for d in jax.devices()],
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "jax": jax.__version__,
+        },
+    }
+    if grad_batch > batch:
+        raise ValueError(f"grad_batch ({grad_batch}) must not exceed batch ({batch})")
+    if not horizons_s or min(horizons_s) <= 0:
+        raise ValueError(f"horizons_s must be positive seconds, got {horizons_s!r}")
+    report["closed_loop"] = closed_loop_bench(batch, n_samples, seed, grad_batch, memory_periods, horizons_s, progress)
+    if out is not None:
+        write_json_atomic(Path(out) / "bench.json", report)
+    return report
+
+
+def _loop_batch_fn(spec, config):
+    from lae_jax.control.loop import EstimatorGains, closed_loop
+    from lae_jax.plant.rig import paper_controller, paper_rig
+
+    def run(v_ref, a_ref, Ka):
+        est = EstimatorGains(lae_gains(50.0, 0.707, spec.Ts), SwitchParams(jnp.asarray(0.0012), jnp.asarray(0.05)))
+        one = lambda vr, ar: closed_loop(vr, ar, paper_rig(), paper_controller(Ka), est, spec, config=config).v  # noqa: E731
+        return jax.vmap(one, in_axes=(1, 1), out_axes=1)(v_ref, a_ref)
+
+    return run
+
+
+def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_periods=10_000,
+                      horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0), progress=True) -> dict:
+    """Closed-loop throughput, gradient cost and gradient memory.
+
+    Parameters
+    ----------
+    batch : int
+        References in the forward batch.
+    n_periods : int
+        Controller periods per reference.
+    seed : int
+        PRNG seed of the reference family.
+    grad_batch : int
+        References in the batch whose gradient is timed against its forward run.
+    memory_periods : int
+        Horizon of the gradient whose compiled memory is measured with and without
+        ``jax.checkpoint``.
+    horizons_s : sequence of float
+        Horizons of the gradient-norm study.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    dict
+        Periods per second (JAX and reference), gradient/forward time ratio, temporary memory of
+        the gradient in MiB, and the gradient norm against horizon.
+    """
+    from tqdm import tqdm
+
+    from lae_jax.control.loop import LoopConfig
+    from lae_jax.encoder.quantizer import quantizer
+
+    from tuning.perf.gradients import gradient_vs_horizon, tracking_loss
+
+    spec = encoder_spec()
+    bar = tqdm(total=6, desc="bench closed loop", disable=not progress)
+    t = jnp.arange(n_periods) * spec.Ts
+    fam = jax.jit(profiles.random_family, static_argnums=(1,))(jax.random.PRNGKey(seed + 1), batch, t, 0.05)
+    forward = jax.jit(_loop_batch_fn(spec, LoopConfig()))
+    jax.block_until_ready(forward(fam.v, fam.a, 25.0))
+    start = time.perf_counter()
+    jax.block_until_ready(forward(fam.v, fam.a, 25.0))
+    fwd_s = time.perf_counter() - start
+    bar.update()
+
+    # gradient cost relative to the forward run, on the same (smaller) batch and surrogate model
+    config = LoopConfig(quantizer=quantizer("smooth", 0.3), checkpoint=True)
+    run = _loop_batch_fn(spec, config)
+    vr, ar = fam.v[:, :grad_batch], fam.a[:, :grad_batch]
+    loss = lambda Ka: jnp.mean((vr - run(vr, ar, Ka)) ** 2)  # noqa: E731
+    f_small = jax.jit(loss)
+    g_small = jax.jit(jax.value_and_grad(loss))
+    timings = {}
+    for name, fn in (("forward", f_small), ("value_and_grad", g_small)):
+        jax.block_until_ready(fn(25.0))
+        start = time.perf_counter()
+        jax.block_until_ready(fn(25.0))
+        timings[name] = time.perf_counter() - start
+    bar.update()
+
+    # temporary memory of the gradient over a long horizon, with and without rematerialisation
+    p = jnp.log(jnp.asarray((60.0, 2000.0, 25.0, 50.0, 0.707)))
+    memory = {}
+    for ckpt in (True, False):
+        compiled = jax.jit(jax.grad(tracking_loss), static_argnums=(1, 2, 3, 4)).lower(p, memory_periods, spec, 0, ckpt).compile()
+        analysis = compiled.memory_analysis()
+        memory["checkpoint" if ckpt else "no_checkpoint"] = (
+            None if analysis is None else analysis.temp_size_in_bytes / 2**20
+        )
+        bar.update()
+
+    # the NumPy reference loop on one reference, scaled
+    ref_periods = min(n_periods, 500)
+    rig_kwargs = _reference_rig_kwargs(spec)
+    start = time.perf_counter()
+    reference.closed_loop(np.asarray(fam.v[:ref_periods, 0]), np.asarray(fam.a[:ref_periods, 0]), spec, **rig_kwargs)
+    ref_s = time.perf_counter() - start
+    bar.update()
+    horizon = gradient_vs_horizon(spec, horizons_s)
+    bar.update()
+    bar.close()
+    jax_rate = batch * n_periods / fwd_s
+    ref_rate = ref_periods / ref_s
+    return {
+        "loop": "paper-like rig, PI + Ka = 25 through the 50 Hz LAE, 10 sub-steps per period, float64",
+        "batch": batch,
+        "periods_per_reference": n_periods,
+        "jax_seconds": fwd_s,
+        "jax_periods_per_s": jax_rate,
+        "reference_periods": ref_periods,
+        "reference_seconds": ref_s,
+        "reference_periods_per_s": ref_rate,
+        "speedup_vs_reference": jax_rate / ref_rate,
+        "gradient": {
+            "batch": grad_batch,
+            "periods": n_periods,
+            "forward_s": timings["forward"],
+            "value_and_grad_s": timings["value_and_grad"],
+            "cost_ratio": timings["value_and_grad"] / timings["forward"],
+            "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body",
+        },
+        "gradient_memory_mib": {"periods": memory_periods, **memory},
+        "gradient_vs_horizon": horizon,
+    }
+
+
+def _reference_rig_kwargs(spec):
+    from lae_jax.plant.rig import paper_controller, paper_rig
+
+    rig, ctrl = paper_rig(), paper_controller(25.0)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    f = rig.friction
+    return dict(
+        mass=rig.mass, force_constant=rig.force_constant, back_emf=rig.back_emf, coulomb=f.coulomb,
+        viscous=f.viscous, static=f.static, stribeck_velocity=f.stribeck_velocity,
+        amplifier_hz=rig.amplifier_hz, Kp=ctrl.Kp, Ki=ctrl.Ki, Ka=ctrl.Ka, u_max=ctrl.u_max,
+        KD1=float(g.KD1), KD2=float(g.KD2),
+    )
