@@ -1,4 +1,4 @@
-"""Error metrics of DESIGN.md section 4: regions, RMS, lag-compensated RMS, M/T window length.
+"""Error metrics of docs/design.md section 4: regions, RMS, lag-compensated RMS, M/T window length.
 
 All functions take time-major arrays at the sampling instants; the first ``skip_s`` seconds
 (50 ms by default) are left out, so start-up transients of the estimators do not count.
@@ -242,7 +242,7 @@ def _slow_intervals(speed, threshold, Ts, merge_s):
 
 
 def stop_regions(v_true, v_ref, Ts: float, resolution: float, skip_s: float = SKIP_S) -> list:
-    """Stop region at every reversal of the reference (DESIGN.md section 4).
+    """Stop region at every reversal of the reference (docs/design.md section 4).
 
     The stop region is the contiguous interval containing the reversal (or, when the mover
     lags, the nearest one within 0.2 s) during which the mover's true speed stays below 0.1

@@ -34,7 +34,7 @@ from lae_jax.plant import effects as ef
 #: Defaults of the residual computation.
 CUTOFF_HZ = 40.0  # low-pass of the velocity/acceleration estimates and of every term
 FILTER_ORDER = 4
-TRAIN_FRACTION = 0.7  # DESIGN.md: the held-out block is the last 30 % of the log, contiguous
+TRAIN_FRACTION = 0.7  # docs/design.md section 5: the held-out block is the last 30 % of the log, contiguous
 GUARD_S = 0.1  # samples this close to either end or to the split are left out (filter transients)
 #: A sample enters the force residual when the estimated speed exceeds this fraction of the
 #: 99th percentile of |v|: around v = 0 the friction force is whatever stiction holds, not a

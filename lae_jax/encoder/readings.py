@@ -1,6 +1,6 @@
 """Result types of the encoder and M/T stages (time-major NamedTuples).
 
-Conventions (DESIGN.md section 4, made exact here):
+Conventions (docs/design.md section 4, made exact here):
 
 * Sampling instant ``k`` is at ``t_k = k*Ts``, clock tick ``k*N`` with ``N = Ts/clock_period``.
 * The motion is known on a sub-step grid, ``substeps`` points per period, and interpolated

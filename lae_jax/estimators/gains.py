@@ -1,6 +1,6 @@
 """LAE gain mappings from bandwidth and damping, and the Jury stability check.
 
-The discrete LAE (DESIGN.md section 4) has closed-loop matrix
+The discrete LAE (docs/design.md section 4) has closed-loop matrix
 ``A = [[1 - KD1*Ts^2/2, Ts - KD2*Ts^2/2], [-KD1*Ts, 1 - KD2*Ts]]`` whose characteristic
 polynomial is ``z^2 - (2 - KD1*Ts^2/2 - KD2*Ts) z + (1 - KD2*Ts + KD1*Ts^2/2)``.
 

@@ -1,4 +1,4 @@
-"""Measured logs: reading ``.npz``, ``.csv`` and EMPS-layout ``.mat`` files (DESIGN.md section 5).
+"""Measured logs: reading ``.npz``, ``.csv`` and EMPS-layout ``.mat`` files (docs/design.md section 5).
 
 A log holds ``t`` (s, uniform within 0.1 % of its mean step), ``x`` (m, the encoder position),
 ``u`` (the controller output) and optionally ``v_ref`` or ``x_ref``.  Every problem is a

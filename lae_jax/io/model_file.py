@@ -1,4 +1,4 @@
-"""The nominal model of a rig as a TOML file (DESIGN.md section 5), read and checked.
+"""The nominal model of a rig as a TOML file (docs/design.md section 5), read and checked.
 
 ``[plant]`` mass, force_constant (N per unit of u), viscous (N s/m, back-EMF included), coulomb,
 offset; ``[friction]`` static, stribeck_velocity (optional); ``[encoder]`` resolution;

@@ -1,6 +1,6 @@
 """Plain-numpy reference implementation (the oracle the JAX kernels are tested against).
 
-Everything here is float64, written as per-sample Python loops from the contract in DESIGN.md
+Everything here is float64, written as per-sample Python loops from the contract in docs/design.md
 section 4 and the conventions of :mod:`lae_jax.encoder.readings`.  It is slow on purpose: each step is
 meant to be checked by eye against Lee & Song, "Acceleration Estimator for Low-Velocity and
 Low-Acceleration Regions Based on Encoder Position Data", IEEE/ASME Trans. Mechatronics 6(1):58-64,
@@ -338,7 +338,7 @@ def nd(mt, spec, use_window=False):
 
 
 def lae(counts, KD1, KD2, spec):
-    """Discrete low-acceleration estimator, the contract form of DESIGN.md section 4.
+    """Discrete low-acceleration estimator, the contract form of docs/design.md section 4.
 
     Parameters
     ----------

@@ -71,7 +71,7 @@ def test_near_reversal_nd_errs_by_several_peaks_while_lae_stays_small():
 
 
 def test_literal_combined_rule_routes_most_samples_to_the_lae(paper_out):
-    """DESIGN.md: with the paper's thresholds most eq. (12) samples satisfy a condition."""
+    """docs/design.md section 4: with the paper's thresholds most eq. (12) samples satisfy a condition."""
     eq12 = json.loads((paper_out / "results.json").read_text())["open_loop"]["eq12"]
     assert eq12["combined"]["lae_fraction"] > 0.8
 

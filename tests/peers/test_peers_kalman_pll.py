@@ -22,7 +22,7 @@ ref_pll = importlib.import_module("lae_jax.reference.pll")
 jax.config.update("jax_enable_x64", True)
 
 SPEC = encoder_spec()
-SKIP = 125  # the first 50 ms, left out of every metric (DESIGN.md section 4)
+SKIP = 125  # the first 50 ms, left out of every metric (docs/design.md section 4)
 
 
 def _motion(seed, K, spec=SPEC):

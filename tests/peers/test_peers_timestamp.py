@@ -21,7 +21,7 @@ ts_mod = importlib.import_module("lae_jax.peers.timestamp")
 ref_ts = importlib.import_module("lae_jax.reference.timestamp")
 
 SPEC = encoder_spec()
-SKIP = 125  # the first 50 ms, left out of every metric (DESIGN.md section 4)
+SKIP = 125  # the first 50 ms, left out of every metric (docs/design.md section 4)
 OFFSET = 0.21e-6
 
 

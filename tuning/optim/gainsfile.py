@@ -1,4 +1,4 @@
-"""``gains.json`` (schema version 1, DESIGN.md section 5): writing, reading and checking.
+"""``gains.json`` (schema version 1, docs/design.md section 5): writing, reading and checking.
 
 ``KD1`` and ``KD2`` are authoritative; ``wb_hz`` and ``zeta`` must agree with them through
 ``mapping`` to 1e-9 relative, and the gains must lie in the Jury region, else the file is refused.
