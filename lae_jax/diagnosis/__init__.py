@@ -1,1 +1,21 @@
-"""Diagnosis from measured data: the force residual of a rig model and the fit of every effect (identify)."""
+"""Diagnosis from measured data: what a rig model gets wrong on a log, why, and the gain of fixing it.
+
+Modules: :mod:`~lae_jax.diagnosis.identify` (force residual and the fit of every effect),
+:mod:`~lae_jax.diagnosis.checks` (log against model), :mod:`~lae_jax.diagnosis.significance`
+(block bootstrap), :mod:`~lae_jax.diagnosis.search` (greedy effect search),
+:mod:`~lae_jax.diagnosis.resimulate` (re-simulation with the model's controller),
+:mod:`~lae_jax.diagnosis.recovery` (recovered parameters against a known truth),
+:mod:`~lae_jax.diagnosis.summary` and :mod:`~lae_jax.diagnosis.api` (:func:`diagnose`).
+"""
+from lae_jax.diagnosis.api import Diagnosis, diagnose, plant_summary, run_diagnosis
+from lae_jax.diagnosis.checks import check_log_against_model
+from lae_jax.diagnosis.recovery import TOLERANCE, parameter_errors
+from lae_jax.diagnosis.resimulate import controller_of, controller_output, reference_of, resimulate
+from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, candidates, effect_params, refit_name, search
+from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP, bootstrap_ratio, held_out_blocks
+from lae_jax.diagnosis.summary import summary_text
+
+__all__ = ["Diagnosis", "diagnose", "run_diagnosis", "plant_summary", "check_log_against_model", "TOLERANCE",
+           "parameter_errors", "controller_of", "controller_output", "reference_of", "resimulate", "EFFECT_PARAMS",
+           "MAX_EFFECTS", "MIN_GAIN", "candidates", "effect_params", "refit_name", "search", "BLOCK_S", "BOOTSTRAP",
+           "bootstrap_ratio", "held_out_blocks", "summary_text"]

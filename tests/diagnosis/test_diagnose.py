@@ -11,8 +11,10 @@ import pytest
 
 from lae_jax.io.logs import Log, emps_model_path, emps_path, read_log
 from lae_jax.io.model_file import check_model, read_model
-from tuning.diagnose import run as dg
-from tuning.diagnose.bench import TOLERANCE, parameter_errors, summarise
+from lae_jax import diagnosis as dg
+from lae_jax.diagnosis import TOLERANCE, parameter_errors
+from tuning.diagnose.bench import summarise
+from tuning.diagnose.run import diagnose as diagnose_to_files
 from tuning.diagnose.hidden import EFFECTS, hidden_case
 
 SEED = 0
@@ -24,7 +26,7 @@ LOOK_ALIKE = {"cogging": "encoder_cyclic", "encoder_cyclic": "cogging", "offset"
 @cache
 def _case(effect):
     case = hidden_case(SEED, effect)
-    return case, dg.diagnose(case.log, check_model(case.model), None, seed=SEED)
+    return case, dg.diagnose(case.log, check_model(case.model), seed=SEED)
 
 
 @pytest.mark.parametrize("effect", [e for e in EFFECTS if e != "none"])
@@ -74,7 +76,7 @@ def emps(tmp_path_factory):
     out = tmp_path_factory.mktemp("emps")
     model = read_model(emps_model_path())
     log = read_log(emps_path(), resolution=model["encoder"]["resolution"])
-    return out, dg.diagnose(log, model, out, cutoff_hz=20.0, max_effects=2)
+    return out, diagnose_to_files(log, model, out, cutoff_hz=20.0, max_effects=2)
 
 
 def test_emps_names_coulomb_then_offset_and_recovers_the_reference_model(emps):

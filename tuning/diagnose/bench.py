@@ -8,55 +8,19 @@ among ``none`` logs, and the errors of the recovered parameters against their st
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 from lae_jax.io.atomic import write_json_atomic, write_text_atomic
+from lae_jax.diagnosis import diagnose
+from lae_jax.diagnosis.recovery import TOLERANCE, parameter_errors
 from lae_jax.io.model_file import check_model
 
-from tuning.diagnose.run import diagnose
 from tuning.diagnose.hidden import EFFECTS, hidden_case
 
-#: Tolerance of each recovered parameter: relative, or absolute in rad for phases.  Strengths and
-#: periods are identified from the force they make; the Stribeck curve is seen over the few slow
-#: samples only, so it gets a wider band, and so does the delay, whose force is small beside the
-#: quantisation jitter of u.
-TOLERANCE = {
-    "coulomb": {"coulomb": 0.05}, "viscous": {"viscous": 0.02}, "mass": {"mass": 0.02}, "offset": {"offset": 0.05},
-    "stribeck": {"static": 0.10, "velocity": 0.15},
-    "cogging": {"amplitude": 0.05, "period": 0.01, "phase": 0.1},
-    "encoder_cyclic": {"amplitude": 0.05, "period": 0.01, "phase": 0.1},
-    "input_delay": {"delay": 0.25},
-    "input_disturbance": {"bias": 0.05, "amplitude": 0.05, "frequency": 0.01, "phase": 0.1},
-}
 TARGET_CORRECT = 0.90
 TARGET_FALSE_ALARM = 0.05
-
-
-def parameter_errors(effect: str, truth: dict, fitted: dict) -> dict:
-    """Error of each recovered parameter (relative; absolute wrapped error in rad for phases).
-
-    Parameters
-    ----------
-    effect : str
-    truth, fitted : dict
-        Parameters by name.
-
-    Returns
-    -------
-    dict
-        ``{name: error}``.
-    """
-    out = {}
-    for key in TOLERANCE[effect]:
-        t, f = float(truth[key]), float(fitted[key])
-        if key == "phase":
-            out[key] = abs(math.remainder(f - t, 2 * math.pi))
-        else:
-            out[key] = abs(f - t) / max(abs(t), 1e-300)
-    return out
 
 
 def run_case(seed: int, effect: str, duration_s: float = 8.0) -> dict:
@@ -76,7 +40,7 @@ def run_case(seed: int, effect: str, duration_s: float = 8.0) -> dict:
         ``seed``, ``effect``, ``fraction``, ``named``, ``correct``, ``errors``, ``within_tolerance``.
     """
     case = hidden_case(seed, effect, duration_s)
-    report = diagnose(case.log, check_model(case.model), None, seed=seed)
+    report = diagnose(case.log, check_model(case.model), seed=seed)
     named = report["cause"]
     row = {"seed": seed, "effect": effect, "fraction": case.fraction, "named": named, "correct": named == effect,
            "all_named": [e["name"] for e in report["effects"] if e["significant"]], "gain": report["gain"]}

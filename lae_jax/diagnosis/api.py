@@ -1,0 +1,156 @@
+"""``diagnose``: what a rig model gets wrong on a measured log, why, and the gain of fixing it.
+
+1. The log is checked against the model (:mod:`lae_jax.diagnosis.checks`).
+2. The nominal model's force residual is computed from zero-phase velocity and acceleration
+   estimates (:mod:`lae_jax.diagnosis.identify`); for a closed-loop log the controller law gives a
+   second residual, ``Kf (u_logged - u_law)``.
+3. The greedy search (:mod:`lae_jax.diagnosis.search`) adds the effects whose held-out residual
+   reduction is significant (:mod:`lae_jax.diagnosis.significance`); the first kept effect is the
+   ``cause`` (``none`` if nothing was kept).
+4. Both models are re-simulated (:mod:`lae_jax.diagnosis.resimulate`) and the gain reported.
+
+Nothing is written here; ``lae-tune diagnose`` writes the report files.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from lae_jax.diagnosis import identify as idf
+from lae_jax.diagnosis.checks import check_log_against_model
+from lae_jax.diagnosis.resimulate import controller_output, resimulate
+from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, search
+from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP
+from lae_jax.diagnosis.summary import summary_text
+from lae_jax.io.model_file import model_tables, rig_model
+from lae_jax.plant import effects as ef
+
+
+class Diagnosis(NamedTuple):
+    """A diagnosis with what its report files and plots are made of.
+
+    Attributes
+    ----------
+    report : dict
+        Content of ``diagnosis.json`` (see :func:`diagnose`).
+    prep : Prepared
+        Estimates and sample masks of the log.
+    before, after : Fit
+        The nominal and the extended model's fits.
+    x_before, x_after : numpy.ndarray [T]
+        Their re-simulated measured positions.
+    extended : dict
+        Model-file tables of the extended model (the kept effects added).
+    """
+
+    report: dict
+    prep: idf.Prepared
+    before: idf.Fit
+    after: idf.Fit
+    x_before: np.ndarray
+    x_after: np.ndarray
+    extended: dict
+
+
+def plant_summary(rig: ef.RigModel) -> dict:
+    """The nominal parameters of a rig model as floats (``model_before`` / ``model_after``).
+
+    Parameters
+    ----------
+    rig : RigModel
+
+    Returns
+    -------
+    dict
+        ``mass``, ``viscous``, ``coulomb``, ``offset``.
+    """
+    return {"mass": float(rig.mass), "viscous": float(rig.viscous), "coulomb": float(rig.coulomb),
+            "offset": float(rig.offset)}
+
+
+def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
+                  max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None) -> Diagnosis:
+    """Diagnose a log against a model, keeping the fits and re-simulations.
+
+    Parameters
+    ----------
+    log, model, cutoff_hz, min_gain, max_effects, seed, progress
+        As in :func:`diagnose`.
+
+    Returns
+    -------
+    Diagnosis
+    """
+    check_log_against_model(log, model)
+    rig = rig_model(model)
+    u_law = controller_output(log, model)
+    u_max = model["controller"]["u_max"] if model.get("controller") is not None else math.inf
+    prep = idf.prepare(log.t, log.x, log.u, log.Ts, u_law=u_law, cutoff_hz=cutoff_hz, u_max=u_max)
+    found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress)
+    before, final = found["before"], found["final"]
+    kept = [e["name"] for e in found["effects"] if e["significant"]]
+    # each step's model refitted on every usable sample (to compare with a published model)
+    everything = prep._replace(train=prep.train | prep.held, train_u=prep.train_u | prep.held_u)
+    whole = []
+    for e in found["effects"]:
+        if e["significant"]:
+            f = idf.fit(everything, e["rig"])
+            whole.append({"effects": [w["name"] for w in found["effects"][:len(whole) + 1]], **plant_summary(f.rig),
+                          **EFFECT_PARAMS[e["name"]](f.rig)})
+    x_before, mode = resimulate(log, model, rig, prep)
+    x_after, _ = resimulate(log, model, final.rig, prep)
+    held = np.arange(log.t.shape[0]) >= int(round(idf.TRAIN_FRACTION * log.t.shape[0]))
+    pos = lambda xs: float(np.sqrt(np.mean((xs - log.x)[held] ** 2)))  # noqa: E731
+    report = {
+        "cause": kept[0] if kept else "none",
+        "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
+        "rmse_before": before.rmse_held,
+        "rmse_after": final.rmse_held,
+        "gain": 1.0 - final.rmse_held / before.rmse_held,
+        "position_rmse_before": pos(x_before),
+        "position_rmse_after": pos(x_after),
+        "simulation": mode,
+        "model_before": plant_summary(rig),
+        "model_after": plant_summary(final.rig),
+        "whole_record_fits": whole,
+        "settings": {"cutoff_hz": cutoff_hz, "min_gain": min_gain, "train_fraction": idf.TRAIN_FRACTION,
+                     "bootstrap": BOOTSTRAP, "block_s": BLOCK_S, "moving_fraction": idf.MOVING_FRACTION,
+                     "controller_residual": u_law is not None},
+        "rounds": found["rounds"],
+        "units": {"rmse": "N (held-out block, the last 30 % of the log)", "position_rmse": "m"},
+    }
+    report["summary"] = summary_text(report)
+    return Diagnosis(report, prep, before, final, x_before, x_after, model_tables(final.rig, model, kept))
+
+
+def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
+             max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None) -> dict:
+    """Diagnose a log against a model: the report, without writing files.
+
+    Parameters
+    ----------
+    log : lae_jax.io.logs.Log
+        Measured record.
+    model : dict
+        Checked model tables (:func:`lae_jax.io.model_file.read_model`).
+    cutoff_hz : float
+        Low-pass cut-off of the estimates.
+    min_gain : float
+        Significance threshold (see :func:`lae_jax.diagnosis.search.search`).
+    max_effects : int
+        Most effects added.
+    seed : int
+        Bootstrap seed.
+    progress : callable, optional
+        Called with a short text after each fit.
+
+    Returns
+    -------
+    dict
+        Content of ``diagnosis.json``: ``cause``, ``effects``, ``rmse_before/after``, ``gain``,
+        ``position_rmse_before/after``, ``simulation``, ``model_before/after``,
+        ``whole_record_fits``, ``settings``, ``rounds``, ``units``, ``summary``.
+    """
+    return run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress).report
