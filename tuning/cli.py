@@ -1,6 +1,7 @@
 """``lae-tune``: the command line of lae_jax.
 
-Subcommands (each with ``--help``, ``--out DIR`` and ``--seed``):
+Subcommands (each with ``--help`` and ``--out DIR``; ``--seed`` wherever something is drawn at
+random, that is everywhere but ``paper``, whose reproduction has no random draw):
 
 * ``tune``: tune the estimator and Ka, evaluate on held-out work, export ``gains.json`` and
   ``lae_gains.h`` (the main job);
@@ -16,6 +17,31 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+
+
+#: ``tune`` options that only the closed-loop (Ka) stage uses: a peer estimator is tuned open loop.
+LOOP_OPTIONS = ("--target", "--plants", "--ka-grid", "--ka-steps", "--eval-plants")
+#: Estimators ``tune`` runs through the closed-loop stage (see :mod:`tuning.optim.tune`).
+LOOP_ESTIMATORS = ("combined", "lae")
+
+
+class _Given(argparse.Action):
+    """Store the value and record the flag as given on the command line (``args.given``)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        namespace.given = (*getattr(namespace, "given", ()), option_string)
+
+
+def _check_tune(parser, args) -> None:
+    """Refuse loop options given with a peer estimator, which ``tune`` would silently ignore."""
+    if args.estimator in LOOP_ESTIMATORS:
+        return
+    given = [f for f in LOOP_OPTIONS if f in getattr(args, "given", ())]
+    if given:
+        parser.error(f"{given[0]} does not apply to --estimator {args.estimator}: only {' and '.join(LOOP_ESTIMATORS)} "
+                     f"are tuned in the closed loop with Ka; a peer is tuned open loop only (leave out "
+                     f"{', '.join(given)})")
 
 
 def _enable_x64() -> None:
@@ -205,9 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    def common(p, out_default):
+    def common(p, out_default, seed=True):
         p.add_argument("--out", default=out_default, help=f"output folder (default: {out_default})")
-        p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
+        if seed:
+            p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = sub.add_parser("tune", help="tune the estimator and Ka on the embedded rig and profile family, export gains")
@@ -215,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="combined",
                    help="estimator to tune: combined (default), lae, or a peer (nd, kalman, kalman_edges, pll, "
                         "levant, foaw, timestamp, lae_edge); peers export their params only")
-    p.add_argument("--target", choices=("estimation", "loop", "both"), default="both",
+    p.add_argument("--target", action=_Given, choices=("estimation", "loop", "both"), default="both",
                    help="what the exported gains serve: both (default): two LAEs on the same counts, one tuned "
                         "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "
                         "gives the best closed loop; estimation: one LAE, the best estimate, and the Ka it allows; "
@@ -224,12 +251,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")
     p.add_argument("--grad-steps", type=int, default=60, help="gradient steps (default: 60)")
-    p.add_argument("--plants", type=int, default=8, help="training plant draws for Ka (default: 8)")
-    p.add_argument("--ka-grid", type=int, default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
-    p.add_argument("--ka-steps", type=int, default=8, help="gradient steps refining Ka (default: 8)")
+    p.add_argument("--plants", action=_Given, type=int, default=8, help="training plant draws for Ka (default: 8)")
+    p.add_argument("--ka-grid", action=_Given, type=int, default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
+    p.add_argument("--ka-steps", action=_Given, type=int, default=8, help="gradient steps refining Ka (default: 8)")
     p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
-    p.add_argument("--eval-plants", type=int, default=32, help="held-out plant draws (default: 32)")
-    p.set_defaults(func=_cmd_tune)
+    p.add_argument("--eval-plants", action=_Given, type=int, default=32, help="held-out plant draws (default: 32)")
+    p.set_defaults(func=_cmd_tune, check=lambda args, p=p: _check_tune(p, args))
 
     p = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a gains file beside the paper's gains")
     common(p, "out/evaluate")
@@ -252,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")
-    common(p, "out/paper")
+    common(p, "out/paper", seed=False)  # the reproduction draws nothing at random
     p.add_argument(
         "--mapping", choices=("continuous", "pole_matched"), default="continuous",
         help="LAE gain mapping (default: continuous, what the paper most likely ran)",
@@ -308,6 +335,8 @@ def main(argv=None) -> int:
         Exit status.
     """
     args = build_parser().parse_args(argv)
+    if hasattr(args, "check"):
+        args.check(args)  # refusals argparse cannot express (exit 2 with usage, like any bad argument)
     _enable_x64()
     try:
         return args.func(args)

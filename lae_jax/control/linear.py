@@ -12,6 +12,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lae_jax.control.loop import ControllerGains
+from lae_jax.estimators.gains import lae_gains
+from lae_jax.plant.rig import paper_rig
+
 
 class Margins(NamedTuple):
     """Classical margins of the loop transfer ``L(z)`` broken at the controller output.
@@ -54,7 +58,7 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
     ----------
     z : complex array
         Points of the z-plane (``exp(1j*w*Ts)`` for a frequency response).
-    plant : PlantParams
+    plant : lae_jax.plant.effects.RigModel
         Mass, force constant, back-EMF and viscous friction are used; friction nonlinearities,
         cogging and the amplifier lag are left out.
     ctrl : ControllerGains
@@ -76,8 +80,7 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
     z = np.asarray(z, dtype=complex)
     m = float(plant.mass)
     ku = float(plant.force_constant)
-    static_map = getattr(plant.friction, "friction", plant.friction)  # LuGre carries its static map
-    damping = float(plant.back_emf) + float(static_map.viscous)
+    damping = float(plant.back_emf) + float(plant.viscous)
     alpha = damping / m
     # ZOH on m dv/dt = Ku u - damping v; expm1 forms stay finite as the damping goes to 0
     decay = -np.expm1(-alpha * Ts)  # 1 - p
@@ -105,7 +108,7 @@ def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay
 
     Parameters
     ----------
-    plant : PlantParams
+    plant : lae_jax.plant.effects.RigModel
         The axis.
     ctrl : ControllerGains
         Controller gains.
@@ -138,3 +141,28 @@ def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay
         gm = min(gm, -20.0 * np.log10(mag[i]))
     # the open loop has no pole outside the unit circle, so positive margins mean stability
     return Margins(float(gm), float(pm), fc, bool(gm > 0 and pm > 0))
+
+
+def lae_margins(wb_hz, zeta, Ka, spec, plant=None, mapping: str = "pole_matched") -> Margins:
+    """Margins of the linearised paper loop (PI 60 / 2000, u_max 10 V) with Ka on an LAE design.
+
+    Parameters
+    ----------
+    wb_hz, zeta : float
+        Bandwidth and damping of the LAE that Ka multiplies.
+    Ka : float
+        Acceleration feedback gain in V s^2/m.
+    spec : EncoderSpec
+        Sampling.
+    plant : lae_jax.plant.effects.RigModel, optional
+        Plant (default: the paper-like rig).
+    mapping : str
+        LAE gain mapping (:func:`lae_jax.estimators.gains.lae_gains`).
+
+    Returns
+    -------
+    Margins
+    """
+    g = lae_gains(float(wb_hz), float(zeta), spec.Ts, mapping)
+    ctrl = ControllerGains(60.0, 2000.0, float(Ka), 10.0)
+    return margins(plant or paper_rig(), ctrl, float(g.KD1), float(g.KD2), spec.Ts)

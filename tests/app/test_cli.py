@@ -6,13 +6,45 @@ import pytest
 from tuning.cli import build_parser, main
 
 
-def test_every_subcommand_has_help_out_and_seed():
+def test_every_subcommand_has_help_out_and_seed_where_something_is_random():
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
     assert {"paper", "bench"} <= set(sub.choices)
     for name, p in sub.choices.items():
         help_text = p.format_help()
-        assert "--out" in help_text and "--seed" in help_text, name
+        assert "--out" in help_text, name
+        # the paper reproduction draws nothing at random: a seed there would do nothing
+        assert ("--seed" in help_text) == (name != "paper"), name
+
+
+def test_paper_refuses_a_seed(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["paper", "--seed", "1", "--quiet"])
+    assert exc.value.code == 2
+    assert "--seed" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag", [["--target", "loop"], ["--plants", "4"], ["--ka-grid", "5"], ["--ka-steps", "2"],
+                                  ["--eval-plants", "4"]])
+def test_tune_refuses_loop_options_for_a_peer(flag, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", "--estimator", "kalman", *flag, "--quiet"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert flag[0] in err and "--estimator kalman" in err and "open loop only" in err
+
+
+def test_tune_takes_loop_options_for_the_lae_and_peers_without_them():
+    from tuning.cli import _check_tune
+
+    parser = build_parser()
+    for argv in (["tune", "--estimator", "lae", "--plants", "4", "--target", "loop"], ["tune", "--plants", "4"],
+                 ["tune", "--estimator", "kalman", "--profiles", "4", "--budget", "8"]):
+        args = parser.parse_args(argv)
+        args.check(args)  # no SystemExit
+    args = parser.parse_args(["tune", "--estimator", "pll"])
+    assert args.target == "both" and args.plants == 8 and not getattr(args, "given", ())
+    _check_tune(parser, args)
 
 
 def test_help_runs_as_a_program():

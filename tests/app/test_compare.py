@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from lae_jax.params import encoder_spec
+from lae_jax.estimation_set import estimation_set
 from tuning.optim import objectives as obj
 from tuning.optim import registry
 from tuning.optim.gainsfile import validate
@@ -17,7 +18,7 @@ ROW_KEYS = {"estimator", "rms_all", "rms_low_velocity", "rms_low_acceleration", 
 
 @pytest.fixture(scope="module")
 def tiny():
-    return obj.estimation_set(jax.random.PRNGKey(7), 2, 400, SPEC)
+    return estimation_set(jax.random.PRNGKey(7), 2, 400, SPEC)
 
 
 @pytest.mark.parametrize("name", sorted(registry.REGISTRY))

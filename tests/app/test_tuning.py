@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from lae_jax.params import encoder_spec
+from lae_jax.estimation_set import estimation_set
 from tuning.optim import objectives as obj
 from tuning.optim.gainsfile import make_gains, read_gains, validate, write_gains
 from tuning.optim.gradient import gradient_tune
@@ -71,7 +72,7 @@ def test_gradient_tune_converges_skips_nan_updates_and_compiles_once():
 
 @pytest.fixture(scope="module")
 def small_set():
-    return obj.estimation_set(jax.random.PRNGKey(3), 4, 500, SPEC)
+    return estimation_set(jax.random.PRNGKey(3), 4, 500, SPEC)
 
 
 def test_smooth_objective_tends_to_hard_objective(small_set):
@@ -94,9 +95,9 @@ def test_open_loop_objective_gradient_matches_finite_differences(small_set):
 
 def test_zero_profiles_and_plants_are_refused():
     with pytest.raises(ValueError, match="n_profiles must be an integer >= 1"):
-        obj.estimation_set(jax.random.PRNGKey(0), 0, 500, SPEC)
+        estimation_set(jax.random.PRNGKey(0), 0, 500, SPEC)
     with pytest.raises(ValueError, match="n_periods"):
-        obj.estimation_set(jax.random.PRNGKey(0), 2, 10, SPEC)
+        estimation_set(jax.random.PRNGKey(0), 2, 10, SPEC)
     with pytest.raises(ValueError, match="plant draws"):
         obj.draw_plants(jax.random.PRNGKey(0), 0, SPEC)
 

@@ -21,7 +21,10 @@ from lae_jax import metrics
 from lae_jax import profiles
 from lae_jax.encoder.edges import substep_times
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
+from lae_jax.control.scores import loop_scores
+from lae_jax.estimation_set import estimation_set, estimation_set_from_motion, pooled_errors
 from lae_jax.params import encoder_spec
+from lae_jax.sweeps import bode, sine_projection
 
 from tuning.optim import objectives as obj
 from tuning.optim import registry
@@ -56,7 +59,7 @@ NOISE_SPEEDS = (0.002, 0.01, 0.05)  # m/s, constant-speed motions
 def _objective(entry, data, spec, temperature=None):
     def f(theta):
         a = entry.estimate(registry.to_values(entry, theta), data, spec, temperature)
-        rms_all, rms_lv, rms_la = obj.pooled_errors(a, data)
+        rms_all, rms_lv, rms_la = pooled_errors(a, data)
         return rms_all + rms_lv + rms_la
 
     return f
@@ -91,7 +94,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         scored = []
         for choice in entry.choices[:budget]:
             a = entry.estimate(choice, data, spec, None)
-            rms_all, rms_lv, rms_la = obj.pooled_errors(a, data)
+            rms_all, rms_lv, rms_la = pooled_errors(a, data)
             scored.append((float(rms_all + rms_lv + rms_la), choice))
             if progress is not None:
                 progress.update(1)
@@ -128,7 +131,7 @@ def _sine_set(spec, n_periods):
     x = amp * jnp.sin(w * t[:, None]) + 1e-3
     v = SWEEP_SPEED * jnp.cos(w * t[:, None])
     a = -SWEEP_SPEED * w * jnp.sin(w * t[:, None])
-    return obj.estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(len(SWEEP_HZ), 0.13e-6), spec)
+    return estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(len(SWEEP_HZ), 0.13e-6), spec)
 
 
 def _ramp_set(spec, n_periods):
@@ -136,8 +139,8 @@ def _ramp_set(spec, n_periods):
     speeds = jnp.asarray(NOISE_SPEEDS)
     x = 1e-3 + speeds * t[:, None]
     v = jnp.broadcast_to(speeds, x.shape)
-    return obj.estimation_set_from_motion(profiles.Trajectory(t, x, v, jnp.zeros_like(x)),
-                                          jnp.full(len(NOISE_SPEEDS), 0.21e-6), spec)
+    return estimation_set_from_motion(profiles.Trajectory(t, x, v, jnp.zeros_like(x)),
+                                      jnp.full(len(NOISE_SPEEDS), 0.21e-6), spec)
 
 
 def frequency_response(a, data, spec) -> dict:
@@ -157,18 +160,10 @@ def frequency_response(a, data, spec) -> dict:
     dict
         ``freq_hz``, ``magnitude_db``, ``phase_deg``.
     """
-    K = a.shape[0]
-    t = jnp.arange(K) * spec.Ts
-    w = 2 * jnp.pi * jnp.asarray(SWEEP_HZ)
-    tail = slice(K // 2, K)
-
-    def project(sig):
-        s, c = jnp.sin(w * t[:, None])[tail], jnp.cos(w * t[:, None])[tail]
-        return jnp.mean(sig[tail] * s, 0) + 1j * jnp.mean(sig[tail] * c, 0)
-
-    resp = np.asarray(project(a)) / np.asarray(project(data.a_true))
-    return {"freq_hz": list(SWEEP_HZ), "magnitude_db": (20 * np.log10(np.abs(resp))).tolist(),
-            "phase_deg": np.degrees(np.angle(resp)).tolist()}
+    t = jnp.arange(a.shape[0]) * spec.Ts
+    resp = np.asarray(sine_projection(a, t, SWEEP_HZ)) / np.asarray(sine_projection(data.a_true, t, SWEEP_HZ))
+    magnitude_db, phase_deg = bode(resp)
+    return {"freq_hz": list(SWEEP_HZ), "magnitude_db": magnitude_db.tolist(), "phase_deg": phase_deg.tolist()}
 
 
 def _delay(a, data, spec, max_shift=40):
@@ -206,7 +201,7 @@ def _loop(name, values, spec, draws, ka_grid=None) -> dict:
     for ka in ka_grid or LOOP_KA_GRID:
         g = PAPER._replace(Ka=ka, **lae_values)
         res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer)
-        scores = obj.loop_scores(res, ref.v, spec)
+        scores = loop_scores(res, ref.v, spec)
         row = {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)), "loop_Ka": float(ka),
                "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)),
                "loop_saturation": float(np.percentile(scores["saturation_fraction"], 95))}
@@ -258,9 +253,9 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     entries = [registry.get(n) for n in names]
     spec = encoder_spec()
     n_periods = int(round(duration_s / spec.Ts))
-    train = obj.estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec)
+    train = estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec)
     k_prof, k_plant = jax.random.split(held_out_key(seed))
-    held = obj.estimation_set(k_prof, eval_profiles, n_periods, spec)
+    held = estimation_set(k_prof, eval_profiles, n_periods, spec)
     sweep, ramps = _sine_set(spec, 5000), _ramp_set(spec, 2500)
     draws = obj.draw_plants(k_plant, n_plants, spec)
     rows, extras = [], {}
@@ -273,7 +268,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             label, tuned = entry.name, tune_entry(entry, train, spec, seed, budget, grad_steps)
         vals = tuned["values"] if entry.choices else jnp.asarray([tuned["values"][n] for n in entry.params])
         a = entry.estimate(vals, held, spec, None)
-        rms_all, rms_lv, rms_la = (float(x) for x in obj.pooled_errors(a, held))
+        rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held))
         err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
         rows.append({
             "estimator": label,

@@ -17,6 +17,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from lae_jax import metrics
+from lae_jax.control.linear import lae_margins
+from lae_jax.control.scores import loop_scores
+from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.params import encoder_spec
 
 from tuning.optim import objectives as obj
@@ -78,7 +81,7 @@ def open_loop_report(gains: TunableGains, data, spec, estimator: str, mapping="p
     """
     a, use = obj.estimate(gains, data, spec, estimator, "hard", mapping=mapping)
     err = metrics.region_errors(a, data.a_true, data.v_true, spec.Ts)
-    pooled = obj.pooled_errors(a, data)
+    pooled = pooled_errors(a, data)
     out = {name: summarise(getattr(err, name)) for name in err._fields}
     out["pooled"] = dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"), map(float, pooled)))
     out["lae_fraction"] = float(jnp.mean(jnp.where(data.keep, use, 0)) / jnp.mean(data.keep))
@@ -110,8 +113,8 @@ def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping
     ref = obj.calibration(spec)
     config = obj.LoopConfig(estimator=obj.LOOP_ESTIMATOR)
     res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, config, mapping)
-    scores = obj.loop_scores(res, ref.v, spec)
-    margin = obj.loop_margins(gains, spec, mapping=mapping)
+    scores = loop_scores(res, ref.v, spec)
+    margin = lae_margins(gains.wb_hz, gains.zeta, gains.Ka, spec, mapping=mapping)
     score, violations = obj.closed_loop_score(scores, margin)
     out = {name: summarise(v) for name, v in scores.items()}
     out["margins"] = {"gain_margin_db": margin.gain_margin_db, "phase_margin_deg": margin.phase_margin_deg,
@@ -184,7 +187,7 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     spec = spec or encoder_spec()
     k_prof, k_plant = jax.random.split(held_out_key(seed))
     bar = tqdm(total=5, desc="evaluate", disable=not progress)
-    data = obj.estimation_set(k_prof, n_profiles, n_periods, spec)
+    data = estimation_set(k_prof, n_profiles, n_periods, spec)
     bar.update()
     draws = obj.draw_plants(k_plant, n_plants, spec)
     out = {"setup": {"seed": seed, "held_out_key": f"PRNGKey(seed + {HELD_OUT_SALT})", "n_profiles": n_profiles,

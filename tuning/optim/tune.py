@@ -30,6 +30,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from lae_jax import metrics
+from lae_jax.control.linear import lae_margins
+from lae_jax.control.scores import loop_scores, ripple
+from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
 from lae_jax.control.loop import LoopConfig
 from lae_jax.params import encoder_spec
@@ -112,7 +115,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
         base = from_unconstrained(jnp.asarray(theta))
         for ka in grid:
             g = base._replace(Ka=float(ka))
-            margin = obj.loop_margins(g, spec, mapping=MAPPING)
+            margin = lae_margins(g.wb_hz, g.zeta, g.Ka, spec, mapping=MAPPING)
             row = {"candidate": rank, "wb_hz": float(base.wb_hz), "zeta": float(base.zeta), "Ka": float(ka),
                    "open_loop_objective": ol_value, "gain_margin_db": margin.gain_margin_db,
                    "phase_margin_deg": margin.phase_margin_deg}
@@ -120,7 +123,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
                 rows.append({**row, "objective": None, "feasible": False, "simulated": False})
                 bar.update()
                 continue  # the linearised loop already fails its margins: no need to simulate
-            scores = obj.loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
+            scores = loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
             value, violations = obj.closed_loop_score(scores, margin)
             rows.append({**row, "objective": value, "feasible": not any(violations.values()), "simulated": True,
                          "stop_region_p95_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)),
@@ -143,15 +146,15 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
         res = obj.loop_batch(g, draws, ref.v, ref.a, spec, soft_config, MAPPING)
         stop_ms = 1e3 * metrics.soft_stop_time(res.v, spec.Ts, spec.resolution, 0.25, window)
         err = jnp.sqrt(jnp.mean(jnp.where(window, (ref.v[:, None] - res.v) ** 2, 0.0)) / jnp.mean(window))
-        rip = jnp.sqrt(jnp.mean(jnp.where(window, obj.ripple(res.u) ** 2, 0.0), axis=0) / jnp.mean(window))
+        rip = jnp.sqrt(jnp.mean(jnp.where(window, ripple(res.u) ** 2, 0.0), axis=0) / jnp.mean(window))
         penalty = jnp.mean(jax.nn.relu(rip / obj.LIMITS["ripple_rms_v"] - 1.0))
         del temperature  # the Ka stage has no switching temperature of its own
         return jnp.mean(stop_ms) + 1e3 * err + 100.0 * penalty
 
     def hard_value(th):
         g = from_unconstrained(jnp.asarray(th))
-        scores = obj.loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
-        return obj.closed_loop_score(scores, obj.loop_margins(g, spec, mapping=MAPPING))[0]
+        scores = loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
+        return obj.closed_loop_score(scores, lae_margins(g.wb_hz, g.zeta, g.Ka, spec, mapping=MAPPING))[0]
 
     start = np.asarray(theta).copy()
     ka_frac = min(max((best_row["Ka"] - lo) / (hi - lo), 1e-4), 1 - 1e-4)
@@ -223,7 +226,7 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     # estimates on one held-out profile
     from tuning.optim.evaluate import held_out_key
 
-    data = obj.estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500, spec)
+    data = estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500, spec)
     t = np.arange(data.a_true.shape[0]) * spec.Ts
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, g in (("paper gains", PAPER), ("tuned gains", tuned)):
@@ -317,15 +320,15 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     n_periods = int(round(duration_s / spec.Ts))
     started = time.perf_counter()
     k_data, _ = jax.random.split(jax.random.PRNGKey(seed))
-    data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
+    data = estimation_set(k_data, n_profiles, n_periods, spec)
     tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
-    held = obj.estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods, spec)
+    held = estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods, spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
         a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
         err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
         out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
-                                                         map(float, obj.pooled_errors(a, held)))),
+                                                         map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
     report = {"estimator": name, "tuning": tuned, "held_out": out, "seconds": time.perf_counter() - started}
     gains = {"schema_version": 1, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
@@ -375,7 +378,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         block of ``gains.json``, the LAE design (from the estimation shortlist or the loop
         designs) and Ka with the best closed loop.  ``"estimation"``: one LAE, the best open-loop
         estimate, then the best Ka it allows in the loop.  ``"loop"``: one LAE, the design and Ka
-        with the best closed loop (the two optima conflict, see the README).
+        with the best closed loop (the two optima conflict, see docs/tuning.md).
     progress : bool
         Show a progress bar.
 
@@ -407,7 +410,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     total = 2 * budget + 2 * grad_steps + ka_grid + ka_steps
     bar = tqdm(total=total, desc=f"tune {estimator}", disable=not progress)
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
-    data = obj.estimation_set(k_data, n_profiles, n_periods, spec)
+    data = estimation_set(k_data, n_profiles, n_periods, spec)
     best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar)
     n_estimation = len(shortlist)
     if target == "loop":

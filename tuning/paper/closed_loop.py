@@ -18,8 +18,10 @@ import numpy as np
 from lae_jax import metrics
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.control.loop import EstimatorGains, LoopConfig, LoopResult, closed_loop
+from lae_jax.control.scores import ripple
 from lae_jax.params import EncoderSpec, SwitchParams
 from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
+from lae_jax.sweeps import sine_projection
 
 DURATION_S = 8.0  # reversals at 1.25, 3.75 and 6.25 s
 SETTLE_S = 2.0  # start-up transient left out of every closed-loop metric
@@ -114,9 +116,8 @@ def loop_metrics(runs: LoopRuns, spec: EncoderSpec, settle_s: float = SETTLE_S) 
         out["rms_velocity_error"][name] = float(np.sqrt(np.mean(err[keep] ** 2)))
         u = np.asarray(res.u)
         out["max_abs_u"][name] = float(np.abs(u[keep]).max())
-        # ripple: what is left of u after a 2.5 ms moving average (the Ka*a_e noise)
-        smooth = np.convolve(u, np.ones(6) / 6, mode="same")
-        out["rms_u_ripple"][name] = float(np.sqrt(np.mean((u - smooth)[keep] ** 2)))
+        # ripple: what is left of u after a 2.4 ms moving average (the Ka*a_e noise)
+        out["rms_u_ripple"][name] = float(np.sqrt(np.mean(np.asarray(ripple(u[:, None]))[keep, 0] ** 2)))
     return out
 
 
@@ -152,9 +153,7 @@ def frequency_response(spec: EncoderSpec, freqs_hz=SWEEP_HZ, amplitude=SWEEP_AMP
     out = {"freq_hz": [float(f) for f in freqs_hz], "amplitude": amplitude}
     for name, Ka in (("pi", 0.0), ("pi_ka", PAPER_KA)):
         res = jax.vmap(lambda vr, ar: _run(vr, ar, Ka, spec, config))(v_ref, a_ref)
-        s, c = jnp.sin(w * t)[:, tail], jnp.cos(w * t)[:, tail]
-        v = res.v[:, tail]
-        resp = (jnp.mean(v * s, axis=1) + 1j * jnp.mean(v * c, axis=1)) * 2 / amplitude
+        resp = sine_projection(res.v, t, freqs_hz, axis=1) * 2 / amplitude
         out[name] = {
             "magnitude_db": [float(x) for x in 20 * np.log10(np.abs(np.asarray(resp)))],
             "phase_deg": [float(x) for x in np.degrees(np.angle(np.asarray(resp)))],

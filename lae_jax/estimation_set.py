@@ -1,0 +1,146 @@
+"""The estimation set: open-loop encoder and M/T readings of a batch of profiles, with the truth.
+
+The encoder and the M/T method do not depend on any estimator's gains, so a batch is read once
+(hard quantiser) and every estimator or gain setting is scored on the same readings.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from lae_jax import metrics
+from lae_jax import profiles
+from lae_jax.encoder.edges import read_encoder, substep_times
+from lae_jax.encoder.mt import mt_velocity
+from lae_jax.estimators.paper import nd
+from lae_jax.params import EncoderSpec
+
+
+class EstimationSet(NamedTuple):
+    """Encoder readings and truth of a batch of profiles, time-major ``[K, B]``.
+
+    Attributes
+    ----------
+    counts, v, dv, a_nd : array [K, B]
+        Counts, M/T velocity and its change, ND (fixed by the encoder).
+    a_true, v_true : array [K, B]
+        Truth at the sampling instants.
+    keep, low_acc, low_vel : bool array [K, B]
+        Samples after 50 ms, and the low-acceleration and low-velocity regions
+        (:func:`lae_jax.metrics.region_masks`).
+    readings : EncoderReadings
+        The hard encoder readings ([K, B] fields), for estimators that use edges.
+    path_x, path_v : array [K*substeps + 1, B]
+        The true motion on the sub-step grid (for estimators that need every edge).
+    offsets : array [B]
+        Encoder phases in metres.
+    """
+
+    counts: object
+    v: object
+    dv: object
+    a_nd: object
+    a_true: object
+    v_true: object
+    keep: object
+    low_acc: object
+    low_vel: object
+    readings: object = None
+    path_x: object = None
+    path_v: object = None
+    offsets: object = None
+
+
+def estimation_set(key, n_profiles: int, n_periods: int, spec: EncoderSpec, vmax: float = 0.1,
+                   stale_bound: bool = True) -> EstimationSet:
+    """Draw profiles of the default family and read them with the hard encoder.
+
+    Parameters
+    ----------
+    key : jax.Array
+        PRNG key (profiles and encoder phases are drawn from it).
+    n_profiles : int
+        Profiles in the batch, >= 1.
+    n_periods : int
+        Sampling periods per profile, >= 200.
+    spec : EncoderSpec
+        Encoder and sampling.
+    vmax : float
+        Peak speed bound of the family in m/s.
+    stale_bound : bool
+        M/T stale bound (on, as deployed in the loop).
+
+    Returns
+    -------
+    EstimationSet
+    """
+    if not isinstance(n_profiles, (int, np.integer)) or n_profiles < 1:
+        raise ValueError(f"n_profiles must be an integer >= 1, got {n_profiles!r}")
+    if not isinstance(n_periods, (int, np.integer)) or n_periods < 200:
+        raise ValueError(f"n_periods must be an integer >= 200 (80 ms at the paper's Ts), got {n_periods!r}")
+    return _estimation_set(key, int(n_profiles), int(n_periods), spec, float(vmax), bool(stale_bound))
+
+
+@partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
+def _estimation_set(key, n_profiles, n_periods, spec, vmax, stale_bound):
+    k_prof, k_phase = jax.random.split(key)
+    t = substep_times(n_periods, spec)
+    fam = profiles.random_family(k_prof, n_profiles, t, vmax)
+    offsets = jax.random.uniform(k_phase, (n_profiles,), maxval=spec.resolution)
+    return estimation_set_from_motion(fam, offsets, spec, stale_bound)
+
+
+def estimation_set_from_motion(motion, offsets, spec: EncoderSpec, stale_bound: bool = True) -> EstimationSet:
+    """Read a batch of motions with the hard encoder.
+
+    Parameters
+    ----------
+    motion : lae_jax.profiles.Trajectory
+        True motions on the sub-step grid, ``x``, ``v``, ``a`` of shape [K*substeps + 1, B].
+    offsets : array [B]
+        Encoder phases in metres.
+    spec : EncoderSpec
+        Encoder and sampling.
+    stale_bound : bool
+        M/T stale bound.
+
+    Returns
+    -------
+    EstimationSet
+    """
+
+    def one(x, v, offset):
+        r = read_encoder(x, v, spec, offset=offset)
+        mt = mt_velocity(r, spec, stale_bound=stale_bound)
+        return r, mt.v, mt.dv, nd(mt, spec)
+
+    readings, v, dv, a_nd = jax.vmap(one, in_axes=(1, 1, 0), out_axes=1)(motion.x, motion.v, offsets)
+    S = spec.substeps
+    n_periods = (motion.x.shape[0] - 1) // S
+    a_true = motion.a[: n_periods * S : S]
+    v_true = motion.v[: n_periods * S : S]
+    keep, low_acc, low_vel = metrics.region_masks(v_true, a_true, spec.Ts)
+    return EstimationSet(readings.counts, v, dv, a_nd, a_true, v_true, keep, low_acc, low_vel, readings,
+                         motion.x, motion.v, offsets)
+
+
+def pooled_errors(a, data: EstimationSet):
+    """RMS errors pooled over every sample of the batch: all, low velocity, low acceleration.
+
+    Parameters
+    ----------
+    a : array [K, B]
+        Estimates.
+    data : EstimationSet
+        Truth and masks.
+
+    Returns
+    -------
+    tuple of arrays
+        ``(rms_all, rms_low_velocity, rms_low_acceleration)`` in m/s^2.
+    """
+    err = a - data.a_true
+    return tuple(metrics.masked_rms(err, m, axis=None) for m in (data.keep, data.low_vel, data.low_acc))
