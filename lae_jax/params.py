@@ -13,15 +13,14 @@ from typing import NamedTuple
 
 from lae_jax.validation import check_positive
 
-#: Paper setup (Lee & Song 2001, Sec. II-A): 0.5 um per count, Ts = 400 us, 1 us auxiliary clock.
-PAPER_RESOLUTION = 0.5e-6
-PAPER_TS = 400e-6
-PAPER_CLOCK_PERIOD = 1e-6
-#: Sub-steps per sampling period used to integrate the motion and find edges (40 us each).
-PAPER_SUBSTEPS = 10
-#: Combined-estimator thresholds of the paper (Sec. III-B).
-PAPER_VMIN = 0.0012
-PAPER_C = 0.05
+from lae_jax.constants import (  # noqa: F401  (re-exported: the paper setup)
+    PAPER_C,
+    PAPER_CLOCK_PERIOD,
+    PAPER_RESOLUTION,
+    PAPER_SUBSTEPS,
+    PAPER_TS,
+    PAPER_VMIN,
+)
 
 
 class EncoderSpec(NamedTuple):
@@ -109,7 +108,7 @@ def encoder_spec(
 
 
 class LAEGains(NamedTuple):
-    """Discrete LAE gains (DESIGN.md section 4): ``a_e = KD1*(x - x1) - KD2*x2``.
+    """Discrete LAE gains (docs/design.md section 4): ``a_e = KD1*(x - x1) - KD2*x2``.
 
     Parameters
     ----------

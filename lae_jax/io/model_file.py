@@ -1,13 +1,28 @@
-"""The nominal model of a rig as a TOML file (docs/design.md section 5), read and checked.
+"""The rig model as a TOML model file: one versioned schema to and from :class:`RigModel`.
 
-``[plant]`` mass, force_constant (N per unit of u), viscous (N s/m, back-EMF included), coulomb,
-offset; ``[friction]`` static, stribeck_velocity (optional); ``[encoder]`` resolution;
-``[sampling]`` Ts; ``[controller]`` (when the log is closed-loop) with ``kind = "pi_velocity"``
-(Kp, Ki, Ka) or ``kind = "pd_position"`` (kp, kv), and u_max; ``[effects.NAME]`` tables for
-fitted extensions.
+The schema (docs/rig_model.md) is :data:`SCHEMA`: per table, its keys and what each holds.
+``schema_version`` (top level, an integer) names the version; a file without it is version 1 (the
+key set before the version key: no back-EMF, amplifier, friction law, count or controller
+velocity keys), read with the later keys at their defaults.  Version 2 (:data:`SCHEMA_VERSION`)::
+
+    schema_version = 2
+    [plant]      mass, force_constant (N per unit of u), viscous (N s/m), coulomb, offset (N);
+                 back_emf (N s/m), amplifier_hz (Hz), back_emf_law ("explicit" | "lumped"),
+                 input_law ("lag" | "delay")
+    [friction]   static, stribeck_velocity; law ("static" | "lugre"), sigma0, sigma1
+    [encoder]    resolution (m); count ("floor" | "round")
+    [sampling]   Ts (s)
+    [controller] kind ("pi_velocity": Kp, Ki, Ka | "pd_position": kp, kv, Ka), u_max;
+                 velocity ("mt" | "central" | "backward"), ka ("reference" | "measured")
+    [effects.NAME] one table per effect of lae_jax.plant.effects.VOCABULARY
+
+A key the schema does not know is refused, naming the nearest known key.  A file of the diagnosis
+lumps the back-EMF into ``viscous`` (its defaults: ``back_emf_law = "lumped"``, ``input_law =
+"delay"``, ``count = "round"``, the :data:`lae_jax.plant.axis.DIAGNOSIS_OPTIONS`).
 """
 from __future__ import annotations
 
+import difflib
 import math
 import sys
 from pathlib import Path
@@ -17,10 +32,69 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+#: The version :func:`model_tables` writes.
+SCHEMA_VERSION = 2
 PLANT_KEYS = ("mass", "force_constant", "viscous", "coulomb", "offset")
 CONTROLLERS = {"pi_velocity": ("Kp", "Ki", "Ka"), "pd_position": ("kp", "kv")}
-POSITIVE = {("plant", "mass"), ("plant", "force_constant"), ("encoder", "resolution"), ("sampling", "Ts")}
-NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"), ("friction", "stribeck_velocity")}
+#: Choice keys: ``(table, key) -> (allowed values, default)`` (the first of a RigOptions/ControllerLaw field).
+CHOICES = {
+    ("plant", "back_emf_law"): (("explicit", "lumped"), "lumped"),
+    ("plant", "input_law"): (("lag", "delay"), "delay"),
+    ("friction", "law"): (("static", "lugre"), "static"),
+    ("encoder", "count"): (("floor", "round"), "round"),
+    ("controller", "velocity"): (("mt", "central", "backward"), None),
+    ("controller", "ka"): (("reference", "measured"), "measured"),
+}
+#: Keys per table and version; ``effects`` tables are checked per effect (:data:`EFFECT_TABLES`).
+SCHEMA = {
+    1: {
+        "plant": PLANT_KEYS,
+        "friction": ("static", "stribeck_velocity"),
+        "encoder": ("resolution",),
+        "sampling": ("Ts",),
+        "controller": ("kind", "u_max", "Kp", "Ki", "Ka", "kp", "kv"),
+    },
+}
+SCHEMA[2] = {
+    "plant": SCHEMA[1]["plant"] + ("back_emf", "amplifier_hz", "back_emf_law", "input_law"),
+    "friction": SCHEMA[1]["friction"] + ("law", "sigma0", "sigma1"),
+    "encoder": SCHEMA[1]["encoder"] + ("count",),
+    "sampling": SCHEMA[1]["sampling"],
+    "controller": SCHEMA[1]["controller"] + ("velocity", "ka"),
+}
+POSITIVE = {("plant", "mass"), ("plant", "force_constant"), ("encoder", "resolution"), ("sampling", "Ts"),
+            ("friction", "sigma0")}
+NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"), ("friction", "stribeck_velocity"),
+               ("plant", "back_emf"), ("plant", "amplifier_hz"), ("friction", "sigma1")}
+
+
+def _refuse_unknown(where: str, keys, known, name: str) -> None:
+    """Refuse the first key not in ``known``, naming the nearest known one."""
+    for key in keys:
+        if key not in known:
+            near = difflib.get_close_matches(str(key), [str(k) for k in known], n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else f"; known: {sorted(known)}"
+            raise ValueError(f"{name}: unknown key {key!r} in {where}{hint}")
+
+
+def schema_version(model: dict, name: str = "model") -> int:
+    """The schema version of parsed model tables (1 when ``schema_version`` is absent).
+
+    Parameters
+    ----------
+    model : dict
+        Parsed TOML.
+    name : str
+        Used in messages.
+
+    Returns
+    -------
+    int
+    """
+    version = model.get("schema_version", 1)
+    if isinstance(version, bool) or not isinstance(version, int) or version not in SCHEMA:
+        raise ValueError(f"{name}: schema_version must be one of {sorted(SCHEMA)}, got {version!r}")
+    return version
 
 
 def _number(section, key, value):
@@ -69,9 +143,20 @@ def check_model(model: dict, name: str = "model") -> dict:
     dict
         The model, numbers as floats.
     """
+    version = schema_version(model, name)
+    schema = SCHEMA[version]
+    _refuse_unknown("the top level", model, ("schema_version", "effects", *schema), name)
     for section in ("plant", "encoder", "sampling"):
         if not isinstance(model.get(section), dict):
             raise ValueError(f"{name}: missing table [{section}]")
+    for section, known in schema.items():
+        table = model.get(section, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{name}: [{section}] must be a table")
+        _refuse_unknown(f"[{section}]", table, known, name)
+        for key in list(table):
+            if (section, key) in CHOICES and section != "controller":
+                table[key] = _choice(section, key, table[key], name)
     missing = [k for k in PLANT_KEYS if k not in model["plant"]]
     if missing:
         raise ValueError(f"{name}: [plant] is missing {missing}")
@@ -80,6 +165,8 @@ def check_model(model: dict, name: str = "model") -> dict:
             raise ValueError(f"{name}: [{section}] is missing {key!r}")
     for section in ("plant", "friction", "encoder", "sampling"):
         for key, value in model.get(section, {}).items():
+            if (section, key) in CHOICES:
+                continue
             model[section][key] = val = _number(section, key, value)
             if (section, key) in POSITIVE and not val > 0:
                 raise ValueError(f"{name}: [{section}] {key} must be > 0, got {val!r}")
@@ -98,7 +185,19 @@ def check_model(model: dict, name: str = "model") -> dict:
             if key not in ctrl:
                 raise ValueError(f"{name}: [controller] {kind} needs {key!r}")
             ctrl[key] = _number("controller", key, ctrl[key])
+        for key in ("Ka",) if kind == "pd_position" and "Ka" in ctrl else ():
+            ctrl[key] = _number("controller", key, ctrl[key])
+        for key in ("velocity", "ka"):
+            if key in ctrl:
+                ctrl[key] = _choice("controller", key, ctrl[key], name)
     return model
+
+
+def _choice(section, key, value, name):
+    allowed = CHOICES[(section, key)][0]
+    if value not in allowed:
+        raise ValueError(f"{name}: [{section}] {key} must be one of {allowed}, got {value!r}")
+    return value
 
 
 #: ``[effects.NAME]`` tables that define an effect (the others only record what a diagnosis added:
@@ -109,6 +208,9 @@ EFFECT_TABLES = {
     "input_delay": ("delay",),
     "input_disturbance": ("bias", "amplitude", "frequency", "phase"),
 }
+#: ``[effects.NAME]`` tables that only record a fitted value, and their keys.
+RECORDS = {"coulomb": ("coulomb",), "viscous": ("viscous",), "offset": ("offset",), "mass": ("mass",),
+           "stribeck": ("static", "velocity")}
 
 
 def _effect_table(model: dict, name: str, name_of_file: str) -> dict:
@@ -118,6 +220,7 @@ def _effect_table(model: dict, name: str, name_of_file: str) -> dict:
     if not isinstance(table, dict):
         raise ValueError(f"{name_of_file}: [effects.{name}] must be a table")
     keys = EFFECT_TABLES[name]
+    _refuse_unknown(f"[effects.{name}]", table, keys, name_of_file)
     missing = [k for k in keys if k not in table]
     if missing:
         raise ValueError(f"{name_of_file}: [effects.{name}] is missing {missing}")
@@ -148,7 +251,13 @@ def rig_model(model: dict, name: str = "model"):
 
     unknown = sorted(set(model.get("effects", {})) - set(ef.VOCABULARY))
     if unknown:
-        raise ValueError(f"{name}: unknown effect table(s) {unknown}; the vocabulary is {ef.VOCABULARY}")
+        near = difflib.get_close_matches(unknown[0], ef.VOCABULARY, n=1)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise ValueError(f"{name}: unknown effect table(s) {unknown}; the vocabulary is {ef.VOCABULARY}{hint}")
+    for record, keys in RECORDS.items():
+        table = model.get("effects", {}).get(record)
+        if isinstance(table, dict):
+            _refuse_unknown(f"[effects.{record}]", table, keys, name)
     plant, friction = model["plant"], model.get("friction", {})
     parts = {k: _effect_table(model, k, name) for k in EFFECT_TABLES}
     return ef.RigModel(
@@ -159,7 +268,62 @@ def rig_model(model: dict, name: str = "model"):
         encoder_cyclic=ef.Periodic(**parts["encoder_cyclic"]) if parts["encoder_cyclic"] else ef.Periodic(),
         input_delay=parts["input_delay"].get("delay", 0.0),
         input_disturbance=ef.Disturbance(**parts["input_disturbance"]) if parts["input_disturbance"] else ef.Disturbance(),
+        back_emf=plant.get("back_emf", 0.0), amplifier_hz=plant.get("amplifier_hz", 0.0),
+        lugre=ef.LuGre(friction.get("sigma0", ef.LuGre().sigma0), friction.get("sigma1", ef.LuGre().sigma1)),
     )
+
+
+def _choice_of(model: dict, section: str, key: str):
+    return model.get(section, {}).get(key, CHOICES[(section, key)][1])
+
+
+def rig_options(model: dict):
+    """The static plant and count choices of a checked model file.
+
+    Parameters
+    ----------
+    model : dict
+        Output of :func:`read_model` or :func:`check_model`.
+
+    Returns
+    -------
+    lae_jax.plant.axis.RigOptions
+        The file's choices; absent keys take the diagnosis's defaults.
+    """
+    from lae_jax.plant.axis import RigOptions
+
+    return RigOptions(friction_law=_choice_of(model, "friction", "law"),
+                      back_emf_law=_choice_of(model, "plant", "back_emf_law"),
+                      input_law=_choice_of(model, "plant", "input_law"), count=_choice_of(model, "encoder", "count"))
+
+
+def controller(model: dict):
+    """The controller gains and law of a checked model file's ``[controller]``, or None.
+
+    Parameters
+    ----------
+    model : dict
+        Output of :func:`read_model` or :func:`check_model`.
+
+    Returns
+    -------
+    tuple or None
+        ``(gains, law)``: :class:`lae_jax.control.law.PIVelocity` or
+        :class:`lae_jax.control.law.PDPosition` with ``u_max``, and its
+        :class:`lae_jax.control.law.ControllerLaw` (absent keys: the rig simulation's default,
+        :func:`lae_jax.control.law.default_law`).
+    """
+    from lae_jax.control import law as cl
+
+    ctrl = model.get("controller")
+    if ctrl is None:
+        return None
+    if ctrl["kind"] == "pd_position":
+        gains = cl.PDPosition(ctrl["kp"], ctrl["kv"], ctrl.get("Ka", 0.0), ctrl["u_max"])
+    else:
+        gains = cl.PIVelocity(ctrl["Kp"], ctrl["Ki"], ctrl["Ka"], ctrl["u_max"])
+    default = cl.default_law(gains)
+    return gains, cl.ControllerLaw(ctrl.get("velocity", default.velocity), ctrl.get("ka", default.ka))
 
 
 def model_tables(rig, base: dict, added=()) -> dict:
@@ -170,7 +334,8 @@ def model_tables(rig, base: dict, added=()) -> dict:
     rig : lae_jax.plant.effects.RigModel
         Model to write.
     base : dict
-        The nominal model file it extends.
+        The nominal model file it extends (its choice keys are kept; the tables are written at
+        :data:`SCHEMA_VERSION`).
     added : sequence of str
         Effects a diagnosis added, each written as an ``[effects.NAME]`` table (the defining
         table for cogging, encoder_cyclic, input_delay, input_disturbance; a record of the
@@ -181,13 +346,21 @@ def model_tables(rig, base: dict, added=()) -> dict:
     dict
         Tables ready for :func:`write_model`.
     """
+    from lae_jax.plant import effects as ef
+
     f = lambda v: float(v)  # noqa: E731  (numpy and JAX scalars to plain floats)
     out = {k: dict(v) for k, v in base.items() if isinstance(v, dict) and k != "effects"}
+    out = {"schema_version": SCHEMA_VERSION, **out}
     out["plant"] = {**out["plant"], "mass": f(rig.mass), "force_constant": f(rig.force_constant),
                     "viscous": f(rig.viscous), "coulomb": f(rig.coulomb), "offset": f(rig.offset)}
+    for key in ("back_emf", "amplifier_hz"):  # written when present, so version-1 bases stay lean
+        if f(getattr(rig, key)) != 0.0 or key in out["plant"]:
+            out["plant"][key] = f(getattr(rig, key))
     if f(rig.stribeck.static) > f(rig.coulomb) or "friction" in out:
-        out["friction"] = {"static": max(f(rig.stribeck.static), f(rig.coulomb)),
+        out["friction"] = {**out.get("friction", {}), "static": max(f(rig.stribeck.static), f(rig.coulomb)),
                            "stribeck_velocity": f(rig.stribeck.velocity)}
+    if tuple(map(f, rig.lugre)) != tuple(ef.LuGre()) or "sigma0" in out.get("friction", {}):
+        out.setdefault("friction", {}).update(sigma0=f(rig.lugre.sigma0), sigma1=f(rig.lugre.sigma1))
     effects = {}
     for name in list(base.get("effects", {})) + [n for n in added if n not in base.get("effects", {})]:
         if name in EFFECT_TABLES:

@@ -1,11 +1,14 @@
-"""The rig model used for diagnosis and its effect vocabulary (DESIGN.md section 5).
+"""The rig model, the one parameter type of every simulated axis, and its effect vocabulary.
 
 A :class:`RigModel` is the nominal model of a model file (``[plant]``, ``[friction]``) plus one
-small parameter type per effect; an absent effect has its strength at zero, so every model has
-the same pytree shape and one compiled kernel serves them all.  Sign conventions (the inverse
+small parameter type per effect, the back-EMF, the amplifier bandwidth and the LuGre bristles; an
+absent effect has its strength at zero, so every model has the same pytree shape and one compiled
+kernel serves them all (the paper loop, tuning, the diagnosis).  Which friction law, back-EMF form,
+input path and count rounding a simulation uses is a static choice,
+:class:`lae_jax.plant.axis.RigOptions` (docs/rig_model.md).  Sign conventions (the inverse
 dynamics of the EMPS reference model)::
 
-    force_constant * u_plant(t) = mass * a + viscous * v + friction(v) + offset - cogging(x) + w(t)
+    force_constant * u_plant(t) = mass * a + (viscous + back_emf) * v + friction(v) + offset - cogging(x) + w(t)
     friction(v) = sign(v) * (coulomb + (static - coulomb) * exp(-(v / stribeck_velocity)^2))
     cogging(x) = amplitude * sin(2 pi x / period + phase)                    (a force on the mover)
     x_measured = x + amplitude * sin(2 pi x / period + phase)                 (encoder cyclic error)
@@ -22,6 +25,9 @@ import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
+
+from lae_jax.plant import friction as fr
+from lae_jax.validation import check_finite_array, check_nonnegative, check_positive
 
 #: Effects a diagnosis can name (besides ``"none"``), in the order they are tried.
 VOCABULARY = ("coulomb", "viscous", "stribeck", "offset", "cogging", "encoder_cyclic", "input_delay",
@@ -84,6 +90,21 @@ class Disturbance(NamedTuple):
     phase: object = 0.0
 
 
+class LuGre(NamedTuple):
+    """Bristles of the LuGre friction law (used only when ``RigOptions.friction_law = "lugre"``).
+
+    Parameters
+    ----------
+    sigma0 : array
+        Bristle stiffness in N/m, > 0.
+    sigma1 : array
+        Bristle damping in N s/m, >= 0.
+    """
+
+    sigma0: object = 1e5
+    sigma1: object = 0.0
+
+
 class RigModel(NamedTuple):
     """Nominal rig model with every effect of the vocabulary (a pytree).
 
@@ -94,7 +115,8 @@ class RigModel(NamedTuple):
     force_constant : array
         N per unit of u.
     viscous : array
-        N s/m (back-EMF included).
+        Viscous friction in N s/m (the back-EMF too when it is lumped into it, as in a
+        model file of the diagnosis).
     coulomb : array
         N.
     offset : array
@@ -107,6 +129,13 @@ class RigModel(NamedTuple):
     input_delay : array
         s, >= 0.
     input_disturbance : Disturbance
+    back_emf : array
+        Back-EMF damping Kb in N s/m (voltage drive: ``Kt*Ke/R_coil``); 0 when it is lumped into
+        ``viscous``.
+    amplifier_hz : array
+        Amplifier bandwidth in Hz; 0 for an ideal amplifier.
+    lugre : LuGre
+        Bristles of the LuGre law (ignored by the static friction law).
     """
 
     mass: object
@@ -119,6 +148,51 @@ class RigModel(NamedTuple):
     encoder_cyclic: Periodic = Periodic()
     input_delay: object = 0.0
     input_disturbance: Disturbance = Disturbance()
+    back_emf: object = 0.0
+    amplifier_hz: object = 0.0
+    lugre: LuGre = LuGre()
+
+
+def cogging_params(amplitude=0.0, period=1e-3, phase=0.0) -> Periodic:
+    """Build a validated :class:`Periodic` (a cogging force or an encoder cyclic error).
+
+    Parameters
+    ----------
+    amplitude : float or array
+        Peak value (N or m), >= 0.
+    period : float or array
+        Spatial period in m, > 0.
+    phase : float or array
+        Phase in rad, finite.
+
+    Returns
+    -------
+    Periodic
+    """
+    fr._each(check_nonnegative, "amplitude", amplitude, "N")
+    fr._each(check_positive, "period", period, "m")
+    check_finite_array("phase", phase)
+    return Periodic(amplitude, period, phase)
+
+
+def rig_friction(model: RigModel, lumped_back_emf: bool = False) -> fr.FrictionParams:
+    """The friction map of ``model`` as :class:`lae_jax.plant.friction.FrictionParams`.
+
+    Parameters
+    ----------
+    model : RigModel
+    lumped_back_emf : bool
+        Add ``back_emf`` to the viscous coefficient (the back-EMF then acts through the implicit
+        viscous term of the friction step).
+
+    Returns
+    -------
+    FrictionParams
+        ``static`` stored as ``max(static, coulomb)`` (a low ``static`` means no hump).
+    """
+    viscous = model.viscous + model.back_emf if lumped_back_emf else model.viscous
+    return fr.FrictionParams(model.coulomb, viscous, jnp.maximum(model.stribeck.static, model.coulomb),
+                             model.stribeck.velocity)
 
 
 def periodic(x, p: Periodic):
@@ -129,12 +203,16 @@ def periodic(x, p: Periodic):
     x : array
         Position in m.
     p : Periodic
+        Cast to the floating dtype of ``x``.
 
     Returns
     -------
     array
+        Periodic in ``x`` with ``p.period``, of zero mean over a period.
     """
-    return p.amplitude * jnp.sin(2 * math.pi * x / p.period + p.phase)
+    x = jnp.asarray(x, fr._float_dtype(x))
+    p = fr._cast(p, x.dtype)
+    return p.amplitude * jnp.sin((2 * math.pi) * x / p.period + p.phase)
 
 
 def friction_force(v, model: RigModel):
@@ -151,8 +229,8 @@ def friction_force(v, model: RigModel):
     array
         N; 0 at ``v = 0``.
     """
-    hump = jnp.maximum(model.stribeck.static - model.coulomb, 0.0)
-    return jnp.sign(v) * (model.coulomb + hump * jnp.exp(-jnp.square(v / model.stribeck.velocity)))
+    v = jnp.asarray(v, fr._float_dtype(v))
+    return jnp.sign(v) * fr.stribeck_magnitude(v, rig_friction(model))
 
 
 def disturbance(t, p: Disturbance):

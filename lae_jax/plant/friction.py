@@ -1,4 +1,4 @@
-"""Friction of a linear axis: Coulomb, viscous and Stribeck maps, a stick-slip step, LuGre, cogging.
+"""Friction of a linear axis: Coulomb, viscous and Stribeck maps, a stick-slip step, LuGre.
 
 Static maps (:func:`sliding_friction`, :func:`smooth_friction`) give the force opposing a
 velocity.  A mass under a set-valued Coulomb law must not be integrated through the hard map
@@ -17,13 +17,12 @@ default of a bare :class:`FrictionParams`) means ``Fs = Fc``: no Stribeck hump.
 """
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
-from lae_jax.validation import check_finite_array, check_nonnegative, check_positive, is_concrete
+from lae_jax.validation import check_nonnegative, check_positive, is_concrete
 
 Array = object
 
@@ -72,26 +71,6 @@ class LuGreParams(NamedTuple):
     sigma0: Array
     sigma1: Array
     friction: FrictionParams
-
-
-class CoggingParams(NamedTuple):
-    """Position-periodic cogging force of a linear motor.
-
-    Parameters
-    ----------
-    amplitude : array
-        Peak force in N.
-    period : array
-        Spatial period in m (magnet pitch or a fraction of it).
-    phase : array
-        Phase at x = 0 in rad.
-
-    Use :func:`cogging_params` to build a validated instance.
-    """
-
-    amplitude: Array = 0.0
-    period: Array = 1e-3
-    phase: Array = 0.0
 
 
 # -- validation -------------------------------------------------------------------------------
@@ -176,28 +155,6 @@ def lugre_params(sigma0, sigma1, friction: FrictionParams) -> LuGreParams:
         raise ValueError(f"friction must be a FrictionParams, got {type(friction).__name__}")
     _check_friction(friction)
     return LuGreParams(sigma0, sigma1, friction)
-
-
-def cogging_params(amplitude=0.0, period=1e-3, phase=0.0) -> CoggingParams:
-    """Build validated :class:`CoggingParams`.
-
-    Parameters
-    ----------
-    amplitude : float or array
-        Peak force in N, >= 0.
-    period : float or array
-        Spatial period in m, > 0.
-    phase : float or array
-        Phase in rad, finite.
-
-    Returns
-    -------
-    CoggingParams
-    """
-    _each(check_nonnegative, "amplitude", amplitude, "N")
-    _each(check_positive, "period", period, "m")
-    check_finite_array("phase", phase)
-    return CoggingParams(amplitude, period, phase)
 
 
 # -- static maps ------------------------------------------------------------------------------
@@ -471,26 +428,3 @@ def lugre_steady_state(v, p: LuGreParams):
     s0 = jnp.asarray(p.sigma0, v.dtype)
     z_ss = _stribeck(v, fp) * jnp.sign(v) / s0
     return s0 * z_ss + fp.viscous * v
-
-
-# -- cogging ----------------------------------------------------------------------------------
-
-
-def cogging_force(x, p: CoggingParams):
-    """Cogging force ``amplitude * sin(2 pi x / period + phase)``.
-
-    Parameters
-    ----------
-    x : array
-        Position in m.
-    p : CoggingParams
-        Cogging parameters.
-
-    Returns
-    -------
-    array
-        Force in N, periodic in ``x`` with ``p.period`` and of zero mean over a period.
-    """
-    x = jnp.asarray(x, _float_dtype(x))
-    p = _cast(p, x.dtype)
-    return p.amplitude * jnp.sin((2 * math.pi) * x / p.period + p.phase)

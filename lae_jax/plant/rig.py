@@ -34,31 +34,43 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from lae_jax.constants import PAPER_AMPLIFIER_HZ, PAPER_KI, PAPER_KP
+from lae_jax.control.law import PIVelocity
+from lae_jax.plant.axis import plant_params
+from lae_jax.plant.effects import RigModel
 from lae_jax.plant.friction import friction_params
-from lae_jax.control.loop import ControllerGains, PAPER_KI, PAPER_KP
-from lae_jax.plant.axis import PlantParams, plant_params
 
 CALIBRATION_FREQ_HZ = 0.2
 CALIBRATION_AMPLITUDE = 0.04  # m/s
+#: The values of the table above.
+MASS = 5.0  # kg
+FORCE_CONSTANT = 2.0  # N/V
+BACK_EMF = 20.0  # N s/m
+VISCOUS = 0.5  # N s/m
+COULOMB = 0.18  # N
+STATIC = 0.234  # N
+STRIBECK_VELOCITY = 1e-3  # m/s
+U_MAX = 10.0  # V
 
 
-def paper_rig() -> PlantParams:
+def paper_rig() -> RigModel:
     """The paper-like linear-motor axis (see the module docstring for every value's reason).
 
     Returns
     -------
-    PlantParams
+    lae_jax.plant.effects.RigModel
+        Back-EMF explicit (simulate it with the default :class:`lae_jax.plant.axis.RigOptions`).
     """
     return plant_params(
-        mass=5.0,
-        force_constant=2.0,
-        back_emf=20.0,
-        friction=friction_params(coulomb=0.18, viscous=0.5, static=0.234, stribeck_velocity=1e-3),
-        amplifier_hz=2500.0,
+        mass=MASS,
+        force_constant=FORCE_CONSTANT,
+        back_emf=BACK_EMF,
+        friction=friction_params(coulomb=COULOMB, viscous=VISCOUS, static=STATIC, stribeck_velocity=STRIBECK_VELOCITY),
+        amplifier_hz=PAPER_AMPLIFIER_HZ,
     )
 
 
-def paper_controller(Ka: float = 0.0) -> ControllerGains:
+def paper_controller(Ka: float = 0.0) -> PIVelocity:
     """The paper's PI gains (Kp = 60, Ki = 2000) with acceleration gain ``Ka`` and u_max = 10 V.
 
     Parameters
@@ -68,9 +80,9 @@ def paper_controller(Ka: float = 0.0) -> ControllerGains:
 
     Returns
     -------
-    ControllerGains
+    lae_jax.control.law.PIVelocity
     """
-    return ControllerGains(Kp=PAPER_KP, Ki=PAPER_KI, Ka=Ka, u_max=10.0)
+    return PIVelocity(Kp=PAPER_KP, Ki=PAPER_KI, Ka=Ka, u_max=U_MAX)
 
 
 class Reference(NamedTuple):

@@ -4,17 +4,18 @@ Sample ``k`` is taken at ``t_k = t0 + k*Ts``.  Per period, following the sign co
 :mod:`lae_jax.plant.effects`:
 
 1. measurement ``x_m[k] = round((x(t_k) + encoder_cyclic(x(t_k))) / R) * R`` on the encoder grid;
-2. controller law ``u_law[k]`` from the measured positions (:class:`PDPosition`,
-   :class:`PIVelocity`, see :func:`controller_law`), saturated at ``+-u_max``;
+2. controller law ``u_law[k]`` from the measured positions (:class:`PDPosition` on the "central"
+   velocity, :class:`PIVelocity` on the "backward" one, both with ``-Ka a_m``, see
+   :mod:`lae_jax.control.law` and :func:`controller_law`), saturated at ``+-u_max``;
 3. logged input ``u[k] = clip(u_law[k] + disturbance(t_k), -u_max, u_max)``;
 4. the plant over ``[t_k, t_k+1)`` in ``substeps`` sub-steps of ``h = Ts/substeps``.  It receives
    the logged input delayed by ``input_delay`` (continuous, zero-order hold): at time ``tau`` it
    sees ``u[floor((tau - t0 - delay)/Ts)]``, and ``u[0]`` before the log starts.  Each sub-step
    applies the mean of that signal over the sub-step (its exact impulse), so the result is
-   continuous in the delay.  The sub-step is the project's implicit Moreau step
-   (:func:`lae_jax.plant.friction.step_mass`, which sticks exactly) under the force
-   ``force_constant*u_plant + cogging(x) - offset - w`` with Coulomb/Stribeck friction and the
-   viscous term implicit, followed by the trapezoidal position update of :mod:`lae_jax.plant.axis`.
+   continuous in the delay.  The period is the one plant kernel,
+   :func:`lae_jax.plant.axis.plant_period`, with the options ``SimSpec.options`` (default
+   :data:`lae_jax.plant.axis.DIAGNOSIS_OPTIONS`: back-EMF lumped into viscous, delayed input,
+   ``round`` count).
 
 Open loop (:func:`simulate_open_loop`, :func:`open_loop_windows`) skips steps 2-3: the logged
 ``u`` drives the plant (the disturbance is already in it).  Every public function checks concrete
@@ -32,8 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lae_jax.control import law as cl
+from lae_jax.control.law import PDPosition, PIVelocity  # noqa: F401  (the rig's controllers)
+from lae_jax.plant import axis
 from lae_jax.plant import effects as ef
-from lae_jax.plant import friction as fr
 from lae_jax.validation import (
     check_finite_array,
     check_nonnegative,
@@ -59,7 +62,10 @@ class SimSpec(NamedTuple):
     substeps : int
         Plant sub-steps per period.
     u_max : float
-        Saturation of the controller output and of the logged input (``inf``: none).
+        Saturation of the controller output and of the logged input (``inf``: none); the
+        controller's own ``u_max`` saturates it further.
+    options : lae_jax.plant.axis.RigOptions
+        Plant and count choices (default: the diagnosis's).
 
     Use :func:`sim_spec` to build a validated instance.
     """
@@ -68,42 +74,7 @@ class SimSpec(NamedTuple):
     resolution: float
     substeps: int = 4
     u_max: float = math.inf
-
-
-class PDPosition(NamedTuple):
-    """EMPS position loop ``u = kp*kv*(x_ref - x_m) - kv*v_m``, ``v_m[k] = (x_m[k] - x_m[k-2])/(2 Ts)``.
-
-    Parameters
-    ----------
-    kp : array
-        Position gain in 1/s.
-    kv : array
-        Velocity gain in units of u per m/s.
-    """
-
-    kp: object
-    kv: object
-
-
-class PIVelocity(NamedTuple):
-    """Velocity loop ``u = Kp*e + Ki*I - Ka*a_m``, ``e = v_ref - v_m``, with clamping anti-windup.
-
-    ``v_m[k] = (x_m[k] - x_m[k-1])/Ts``, ``a_m[k] = (v_m[k] - v_m[k-1])/Ts``; ``I`` is the
-    forward-Euler integral of ``e`` (``I += Ts*e`` after sample ``k`` unless ``|u_raw| > u_max``).
-
-    Parameters
-    ----------
-    Kp : array
-        Proportional gain in units of u per m/s.
-    Ki : array
-        Integral gain in units of u per m.
-    Ka : array
-        Acceleration feedback in units of u per m/s^2.
-    """
-
-    Kp: object
-    Ki: object
-    Ka: object
+    options: axis.RigOptions = axis.DIAGNOSIS_OPTIONS
 
 
 class RigTrace(NamedTuple):
@@ -137,7 +108,7 @@ class RigTrace(NamedTuple):
     u_plant: object
 
 
-def sim_spec(Ts, resolution, substeps=4, u_max=math.inf) -> SimSpec:
+def sim_spec(Ts, resolution, substeps=4, u_max=math.inf, options=axis.DIAGNOSIS_OPTIONS) -> SimSpec:
     """Build a validated :class:`SimSpec`.
 
     Parameters
@@ -150,6 +121,8 @@ def sim_spec(Ts, resolution, substeps=4, u_max=math.inf) -> SimSpec:
         Sub-steps per period, an integer >= 1.
     u_max : float
         Saturation, > 0 (``inf`` allowed).
+    options : lae_jax.plant.axis.RigOptions
+        Plant and count choices.
 
     Returns
     -------
@@ -162,7 +135,8 @@ def sim_spec(Ts, resolution, substeps=4, u_max=math.inf) -> SimSpec:
     u_max = float(u_max)
     if not u_max > 0:  # also refuses NaN
         raise ValueError(f"u_max must be > 0 (inf for no saturation), got {u_max!r}")
-    return SimSpec(float(Ts), float(resolution), int(substeps), u_max)
+    axis.check_options(options)
+    return SimSpec(float(Ts), float(resolution), int(substeps), u_max, options)
 
 
 # -- validation -------------------------------------------------------------------------------
@@ -204,6 +178,8 @@ def _check_model(model, spec, max_delay_periods):
             raise ValueError(f"model.encoder_cyclic: 2 pi amplitude / period = {slope:.3g} must be < 1 "
                              "(else the measured position is not monotonic in the true one)")
     check_nonnegative("model.input_delay", model.input_delay, "s")
+    check_nonnegative("model.back_emf", model.back_emf, "N s/m")
+    check_nonnegative("model.amplifier_hz", model.amplifier_hz, "Hz")
     if not isinstance(max_delay_periods, int) or max_delay_periods < 1:
         raise ValueError(f"max_delay_periods must be an integer >= 1, got {max_delay_periods!r}")
     if is_concrete(model.input_delay) and float(model.input_delay) > max_delay_periods * spec.Ts * (1 + 1e-12):
@@ -211,10 +187,11 @@ def _check_model(model, spec, max_delay_periods):
                          f"{max_delay_periods} * {spec.Ts!r} s; raise max_delay_periods")
 
 
-def _check_controller(controller):
-    if not isinstance(controller, (PDPosition, PIVelocity)):
-        raise ValueError(f"controller must be PDPosition or PIVelocity, got {type(controller).__name__}")  # noqa: TRY004 (the project's bad inputs are ValueErrors)
-    _scalar_leaves("controller", controller)
+def _check_controller(controller, law):
+    cl.check_controller(controller, "controller.", scalar=True)
+    law = cl.default_law(controller) if law is None else law
+    cl.check_law(law, ("central", "backward"))
+    return law
 
 
 def _signal(name, value, length=None):
@@ -251,82 +228,67 @@ def _scalar(name, value, dtype):
 # -- kernel pieces ----------------------------------------------------------------------------
 
 
-def _measure(x, model, R):
-    return jnp.round((x + ef.periodic(x, model.encoder_cyclic)) / R) * R
+def _measure(x, model, spec):
+    count = jnp.round if spec.options.count == "round" else jnp.floor
+    return count((x + ef.periodic(x, model.encoder_cyclic)) / spec.resolution) * spec.resolution
 
 
-def _law_step(controller, Ts, u_max):
+def _law_step(controller, law, Ts, u_max):
     """Scan body of the controller: carry ``(x_m[k-1], x_m[k-2], I)``, input ``(x_m[k], ref[k])``."""
+    u_max = jnp.minimum(controller.u_max, u_max)
 
     def step(carry, inputs):
         xm1, xm2, integ = carry
         xm, ref = inputs
+        v, a = cl.differences(xm, xm1, xm2, Ts, law.velocity)
         if isinstance(controller, PDPosition):
-            raw = controller.kp * controller.kv * (ref - xm) - controller.kv * ((xm - xm2) / (2 * Ts))
+            u = cl.pd_position(controller, ref, xm, v, 0.0, a, law, u_max)
         else:
-            v, v1 = (xm - xm1) / Ts, (xm1 - xm2) / Ts
-            e = ref - v
-            raw = controller.Kp * e + controller.Ki * integ - controller.Ka * ((v - v1) / Ts)
-            integ = jnp.where(jnp.abs(raw) <= u_max, integ + Ts * e, integ)
-        return (xm, xm1, integ), jnp.clip(raw, -u_max, u_max)
+            u, _, integ = cl.pi_velocity(controller, ref, v, 0.0, a, integ, Ts, law, u_max)
+        return (xm, xm1, integ), u
 
     return step
 
 
-def _substep_inputs(buf, n, S):
-    """Mean delayed input over each sub-step; ``buf[-1] = u[k]``, ``buf[-1-i] = u[k-i]``; ``n = delay/Ts``."""
-    a = jnp.arange(S, dtype=buf.dtype) / S - n  # sub-step starts, in periods after t_k
-    # The sub-step [a, a + 1/S) overlaps periods i0 and i0 + 1.  ceil - 1 (not floor) puts a start
-    # on a period boundary in the later period with weight 0 on i0: the same value, but the
-    # gradient in the delay is then its right derivative (nonzero at delay 0).
-    i0 = jnp.ceil(a) - 1
-    share = (i0 + 1 - a) * S
-    w0 = jnp.where(share < 1, share, 1.0)  # share of the sub-step inside period k + i0
-    last = buf.shape[0] - 1
-    idx0 = jnp.clip(last + i0.astype(jnp.int32), 0, last)
-    idx1 = jnp.minimum(idx0 + 1, last)
-    return w0 * buf[idx0] + (1 - w0) * buf[idx1]
+def _plant_input(buf, delay_periods, spec):
+    """What the plant receives over period ``k``: the delayed sub-step means, or the held ``u[k]``."""
+    if spec.options.input_law == "delay":
+        return axis.delayed_inputs(buf, delay_periods, spec.substeps)
+    return buf[-1]
 
 
-def _plant_period(x, v, u_sub, w, model, spec):
-    h = spec.Ts / spec.substeps
-    fp = fr.FrictionParams(model.coulomb, model.viscous, jnp.maximum(model.stribeck.static, model.coulomb),
-                           model.stribeck.velocity)
-    for j in range(spec.substeps):
-        force = model.force_constant * u_sub[j] + ef.periodic(x, model.cogging) - model.offset - w
-        v_new, _ = fr.step_mass(v, force, fp, model.mass, h)
-        x = x + 0.5 * h * (v + v_new)
-        v = v_new
-    return x, v
+def _period(state, u_in, w, model, spec):
+    end, _ = axis.plant_period(state, u_in, model, spec, noise=w, options=spec.options, unroll=True)
+    return end
 
 
 def _buffer_push(buf, u):
     return jnp.concatenate([buf[1:], u[None]])
 
 
-@partial(jax.jit, static_argnames=("spec", "max_delay_periods"))
-def _closed_core(model, controller, ref, noise, x0, t0, *, spec, max_delay_periods):
+@partial(jax.jit, static_argnames=("spec", "law", "max_delay_periods"))
+def _closed_core(model, controller, ref, noise, x0, t0, *, spec, law, max_delay_periods):
     dtype = ref.dtype
     Ts, n = spec.Ts, model.input_delay / spec.Ts
-    law = _law_step(controller, Ts, spec.u_max)
-    xm0 = _measure(x0, model, spec.resolution)
+    control = _law_step(controller, law, Ts, spec.u_max)
+    xm0 = _measure(x0, model, spec)
     zero = jnp.zeros((), dtype)
 
     def step(carry, inputs):
-        x, v, ctrl, buf = carry
+        plant, ctrl, buf = carry
         k, r, w = inputs
         t = t0 + k * Ts
-        xm = _measure(x, model, spec.resolution)
-        ctrl, u_law = law(ctrl, (xm, r))
+        xm = _measure(plant.x, model, spec)
+        ctrl, u_law = control(ctrl, (xm, r))
         u = jnp.clip(u_law + ef.disturbance(t, model.input_disturbance), -spec.u_max, spec.u_max)
         buf = jnp.where(k == 0, jnp.full_like(buf, u), _buffer_push(buf, u))
-        u_sub = _substep_inputs(buf, n, spec.substeps)
-        x1, v1 = _plant_period(x, v, u_sub, w, model, spec)
-        out = RigTrace(t, x, v, (v1 - v) / Ts, xm, u_law, u, jnp.mean(u_sub))
-        return (x1, v1, ctrl, buf), out
+        u_in = _plant_input(buf, n, spec)
+        nxt = _period(plant, u_in, w, model, spec)
+        out = RigTrace(t, plant.x, plant.v, (nxt.v - plant.v) / Ts, xm, u_law, u, jnp.mean(u_in))
+        return (nxt, ctrl, buf), out
 
     buf0 = jnp.zeros(max_delay_periods + 2, dtype)
-    carry = (x0, zero, (xm0, xm0, zero), buf0)
+    carry = (axis.PlantState(x0, zero, zero, zero), (xm0, xm0, zero), buf0)
     ks = jnp.arange(ref.shape[0]).astype(dtype)
     _, trace = jax.lax.scan(step, carry, (ks, ref, noise))
     return trace
@@ -336,17 +298,18 @@ def _open_scan(model, u, x0, v0, t0, buf0, noise, spec):
     Ts, n = spec.Ts, model.input_delay / spec.Ts
 
     def step(carry, inputs):
-        x, v, buf = carry
+        plant, buf = carry
         k, uk, w = inputs
         buf = _buffer_push(buf, uk)
-        u_sub = _substep_inputs(buf, n, spec.substeps)
-        x1, v1 = _plant_period(x, v, u_sub, w, model, spec)
-        xm = _measure(x, model, spec.resolution)
-        out = RigTrace(t0 + k * Ts, x, v, (v1 - v) / Ts, xm, uk, uk, jnp.mean(u_sub))
-        return (x1, v1, buf), out
+        u_in = _plant_input(buf, n, spec)
+        nxt = _period(plant, u_in, w, model, spec)
+        xm = _measure(plant.x, model, spec)
+        out = RigTrace(t0 + k * Ts, plant.x, plant.v, (nxt.v - plant.v) / Ts, xm, uk, uk, jnp.mean(u_in))
+        return (nxt, buf), out
 
     ks = jnp.arange(u.shape[0]).astype(u.dtype)
-    _, trace = jax.lax.scan(step, (x0, v0, buf0), (ks, u, noise))
+    zero = jnp.zeros_like(x0)
+    _, trace = jax.lax.scan(step, (axis.PlantState(x0, v0, zero, zero), buf0), (ks, u, noise))
     return trace
 
 
@@ -387,13 +350,13 @@ def _windows_core(model, u, x_start, v_start, *, spec, window, max_delay_periods
     tr = jax.vmap(one, in_axes=(1, 0, 0, 0, 1, 1), out_axes=1)(u_w, x0, v0, t0, buf0, zeros)
     x = tr.x.T.reshape(-1)[:T]
     xs = x + ef.periodic(x, model.encoder_cyclic)
-    return jnp.round(xs / spec.resolution) * spec.resolution if quantize else xs
+    return _measure(x, model, spec) if quantize else xs
 
 
 # -- public API -------------------------------------------------------------------------------
 
 
-def controller_law(controller, x_m, ref, Ts, u_max=math.inf):
+def controller_law(controller, x_m, ref, Ts, u_max=math.inf, law=None):
     """The controller law's output for a whole measured record (what the log's u should be).
 
     Parameters
@@ -408,33 +371,37 @@ def controller_law(controller, x_m, ref, Ts, u_max=math.inf):
         Sampling period in s, > 0.
     u_max : float
         Saturation, > 0 (``inf``: none); also the anti-windup limit of the PI integral.
+    law : lae_jax.control.law.ControllerLaw, optional
+        Velocity and Ka convention (default: :func:`lae_jax.control.law.default_law`).
 
     Returns
     -------
     array [T]
         ``u_law`` (saturated), in the floating dtype of ``x_m`` and ``ref``.
     """
-    _check_controller(controller)
+    law = _check_controller(controller, law)
     sim_spec(Ts, 1.0, 1, u_max)
     x_m = _signal("x_m", x_m)
     ref = _signal("ref", ref, x_m.shape[0])
     dtype = _dtype(x_m, ref)
-    return _law_core(_cast(controller, dtype), x_m.astype(dtype), ref.astype(dtype), float(Ts), float(u_max))
+    return _law_core(_cast(controller, dtype), x_m.astype(dtype), ref.astype(dtype), float(Ts), float(u_max), law)
 
 
-@partial(jax.jit, static_argnames=("Ts", "u_max"))
-def _law_core(controller, x_m, ref, Ts, u_max):
+@partial(jax.jit, static_argnames=("Ts", "u_max", "law"))
+def _law_core(controller, x_m, ref, Ts, u_max, law):
     zero = jnp.zeros((), x_m.dtype)
+    step = _law_step(controller, law, Ts, u_max)
     if isinstance(controller, PDPosition):  # vectorised: no state beyond x_m[k-2]
+        xm1 = jnp.concatenate([x_m[:1], x_m[:-1]])
         xm2 = jnp.concatenate([jnp.full(2, x_m[0]), x_m[:-2]])[: x_m.shape[0]]
-        _, u = _law_step(controller, Ts, u_max)((x_m, xm2, zero), (x_m, ref))
+        _, u = step((xm1, xm2, zero), (x_m, ref))
         return u
-    _, u = jax.lax.scan(_law_step(controller, Ts, u_max), (x_m[0], x_m[0], zero), (x_m, ref))
+    _, u = jax.lax.scan(step, (x_m[0], x_m[0], zero), (x_m, ref))
     return u
 
 
 def simulate_closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0,
-                         max_delay_periods=MAX_DELAY_PERIODS) -> RigTrace:
+                         max_delay_periods=MAX_DELAY_PERIODS, law=None) -> RigTrace:
     """Run the rig in closed loop from a reference with the model's controller.
 
     Parameters
@@ -456,6 +423,8 @@ def simulate_closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0
         Time of sample 0 in s (the disturbance is evaluated at ``t_k``).
     max_delay_periods : int
         Logged inputs kept for the input delay (static).
+    law : lae_jax.control.law.ControllerLaw, optional
+        Velocity and Ka convention (default: :func:`lae_jax.control.law.default_law`).
 
     Returns
     -------
@@ -463,7 +432,7 @@ def simulate_closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0
     """
     _check_spec(spec)
     _check_model(model, spec, max_delay_periods)
-    _check_controller(controller)
+    law = _check_controller(controller, law)
     ref = _signal("ref", ref)
     T = ref.shape[0]
     noise = jnp.zeros(T, ref.dtype) if noise is None else _signal("noise", noise, T)
@@ -471,7 +440,7 @@ def simulate_closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0
     if x0 is None:
         x0 = ref[0] if isinstance(controller, PDPosition) else 0.0
     return _closed_core(_cast(model, dtype), _cast(controller, dtype), ref.astype(dtype), noise.astype(dtype),
-                        _scalar("x0", x0, dtype), _scalar("t0", t0, dtype), spec=spec,
+                        _scalar("x0", x0, dtype), _scalar("t0", t0, dtype), spec=spec, law=law,
                         max_delay_periods=max_delay_periods)
 
 

@@ -6,11 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from lae_jax.plant.effects import Periodic as CoggingParams
+from lae_jax.plant.effects import cogging_params
+from lae_jax.plant.effects import periodic as cogging_force
 from lae_jax.plant.friction import (
-    CoggingParams,
     FrictionParams,
-    cogging_force,
-    cogging_params,
     friction_params,
     lugre_params,
     lugre_step,

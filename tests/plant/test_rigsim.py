@@ -212,7 +212,7 @@ def test_saturation():
         (lambda: rs.simulate_closed_loop(ALL, PD, SPEC, X_REF, NOISE[:-1]), r"noise must have shape \(1500,\)"),
         (lambda: rs.simulate_closed_loop(ALL, PD, (TS, R, 4, 10.0), X_REF), "spec must be a SimSpec"),
         (lambda: rs.simulate_closed_loop(ALL, (30.0, 215.0), SPEC, X_REF), "controller must be PDPosition"),
-        (lambda: rs.simulate_closed_loop(ALL, rs.PDPosition(np.nan, 1.0), SPEC, X_REF), "controller.kp must be finite"),
+        (lambda: rs.simulate_closed_loop(ALL, rs.PDPosition(np.nan, 1.0), SPEC, X_REF), "controller.kp must be a number, got NaN"),
         (lambda: rs.simulate_closed_loop(ALL._replace(mass=-1.0), PD, SPEC, X_REF), "model.mass must be finite and > 0"),
         (lambda: rs.simulate_closed_loop(ALL._replace(input_delay=17 * TS), PD, SPEC, X_REF), "exceeds max_delay_periods"),
         (lambda: rs.simulate_closed_loop(ALL._replace(input_delay=-TS), PD, SPEC, X_REF), "input_delay must be finite and >= 0"),

@@ -1,6 +1,7 @@
 """Synthetic rigs with one hidden effect: the test bed of ``lae-tune diagnose``.
 
-:func:`hidden_case` simulates the paper-like axis in its PD position loop
+:func:`hidden_case` simulates the paper-like axis (:func:`lae_jax.plant.rig.paper_rig`, its
+back-EMF lumped into the viscous friction as a model file holds it) in a PD position loop
 (:func:`lae_jax.plant.rigsim.simulate_closed_loop`) with one effect of
 :data:`lae_jax.plant.effects.VOCABULARY` added to the truth, and returns the measured log together
 with the nominal model file that lacks that effect (everything else equal to the truth).  The
@@ -23,17 +24,20 @@ from lae_jax.plant import effects as ef
 from lae_jax.plant import rigsim as rs
 from lae_jax.io.logs import Log
 from lae_jax.io.model_file import check_model, rig_model, write_model
-from lae_jax.params import PAPER_RESOLUTION, PAPER_TS
+from lae_jax.constants import PAPER_RESOLUTION, PAPER_TS
+from lae_jax.plant.rig import U_MAX as PAPER_U_MAX
+from lae_jax.plant.rig import paper_rig
 
 #: Effects :func:`hidden_case` can hide.
 EFFECTS = ("none", *ef.VOCABULARY)
 
-# -- the rig (paper-like axis, paper encoder) ---------------------------------------------------
-MASS = 5.0  # kg
-FORCE_CONSTANT = 2.0  # N/V
-VISCOUS = 20.5  # N s/m: back-EMF 20 + viscous friction 0.5
-COULOMB = 0.18  # N
-U_MAX = 10.0  # V, never reached by the references below
+# -- the rig: the paper-like axis (lae_jax.plant.rig), paper encoder ------------------------------
+_RIG = paper_rig()
+MASS = float(_RIG.mass)  # kg
+FORCE_CONSTANT = float(_RIG.force_constant)  # N/V
+VISCOUS = float(_RIG.back_emf) + float(_RIG.viscous)  # N s/m: the back-EMF lumped into viscous friction
+COULOMB = float(_RIG.coulomb)  # N
+U_MAX = PAPER_U_MAX  # V, never reached by the references below
 SUBSTEPS = 4  # plant sub-steps per Ts (100 us each)
 # PD position loop u = kp*kv*(x_ref - x) - kv*v.  Closed-loop characteristic polynomial
 # m s^2 + (Fv + Kf kv) s + Kf kv kp: natural frequency 8 Hz, damping 0.9.  Its crossover is
