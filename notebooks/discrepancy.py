@@ -14,7 +14,7 @@
 # # What does the model get wrong? Diagnosing a rig model against a measured log
 #
 # A rig model (mass, viscous friction, drive gain, controller) is only as good as the force it
-# predicts.  `tuning.diagnose.run` answers three questions about a measured closed-loop log:
+# predicts.  `lae_jax.diagnosis.diagnose` answers three questions about a measured closed-loop log:
 #
 # 1. **What is missing?**  It computes the *force residual* of the model: the drive force
 #    ``Kf u`` minus the force the model says the motion needs (``m a + Fv v + ...``), with the
@@ -39,21 +39,15 @@ import jax
 jax.config.update("jax_enable_x64", True)  # positions are sub-micrometre differences of metres
 
 import math
-import tempfile
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
-from lae_jax.diagnosis import identify as idf
+from lae_jax.diagnosis import TOLERANCE, identify as idf, parameter_errors, resimulate, run_diagnosis
 from lae_jax.io.logs import emps_model_path, emps_path, read_log
 from lae_jax.io.model_file import check_model, read_model, rig_model
 from lae_jax.plant.rigsim import PDPosition, controller_law
-from tuning.diagnose.run import diagnose, resimulate
-from tuning.diagnose.bench import TOLERANCE, parameter_errors
 from tuning.diagnose.hidden import NOISE_SIGMA, hidden_case
-
-work = tempfile.TemporaryDirectory(prefix="discrepancy-")  # the report files of each diagnosis
 
 
 def prepared(log, model, cutoff_hz):
@@ -157,8 +151,8 @@ print(f"-> a step of {up - down:.2f} N at v = 0: a Coulomb level of about {(up -
 # refits the model's own mass and viscous friction together with the candidate.
 
 # %%
-emps_dir = Path(work.name) / "emps"
-report = diagnose(log, model, emps_dir, cutoff_hz=CUTOFF_HZ, max_effects=EMPS_MAX_EFFECTS, plots=False)
+emps = run_diagnosis(log, model, cutoff_hz=CUTOFF_HZ, max_effects=EMPS_MAX_EFFECTS)
+report = emps.report  # what `lae-tune diagnose` writes as diagnosis.json
 print(report["summary"])
 kept = [e for e in report["effects"] if e["significant"]]
 for e in kept:
@@ -205,12 +199,12 @@ for f in fits:
 # %% [markdown]
 # ### Re-simulation in closed loop
 # The force residual is one test; the other is whether the extended model reproduces the motion.
-# The nominal model, the extended model of the diagnosis (read back from the model file it
-# wrote) and the published reference model are each run in closed loop from the record's
+# The nominal model, the extended model of the diagnosis (its model-file tables, as
+# `lae-tune diagnose` writes them to extended_model.toml) and the published reference model are each run in closed loop from the record's
 # reference position with the record's controller, and compared with the measured position.
 
 # %%
-extended = rig_model(read_model(emps_dir / "extended_model.toml"))
+extended = rig_model(check_model(emps.extended))
 published = rig._replace(**PUBLISHED)
 sims = {"nominal": resimulate(log, model, rig, prep)[0],
         "extended (" + " + ".join(e["name"] for e in kept) + ")": resimulate(log, model, extended, prep)[0],
@@ -333,8 +327,8 @@ for name, (v2c, rms_b) in trend.items():
 # largest at full speed.
 
 # %%
-hidden_dir = Path(work.name) / "hidden"
-hreport = diagnose(case.log, hmodel, hidden_dir, max_effects=HIDDEN_MAX_EFFECTS, seed=SEED, plots=False)
+hidden = run_diagnosis(case.log, hmodel, max_effects=HIDDEN_MAX_EFFECTS, seed=SEED)
+hreport = hidden.report
 print(hreport["summary"])
 print_round(hreport, 0)
 cands = {c["name"]: c for c in hreport["rounds"][0]}
@@ -358,7 +352,7 @@ _ = ax.legend(fontsize=8)
 # %% [markdown]
 # ### Recovered parameters against the truth
 # Amplitude (m) and period (m) as relative errors, phase as a wrapped error in rad; the
-# tolerances are those of the project's diagnosis bench (`tuning.diagnose.bench.TOLERANCE`).
+# tolerances are those of the project's diagnosis bench (`lae_jax.diagnosis.TOLERANCE`).
 
 # %%
 found = next((e for e in hreport["effects"] if e["name"] == case.effect), None)
@@ -386,7 +380,7 @@ else:
 # at half the encoder's period).
 
 # %%
-h_ext = rig_model(read_model(hidden_dir / "extended_model.toml"))
+h_ext = rig_model(check_model(hidden.extended))
 h_after = idf.evaluate(hprep, h_ext)
 m = used_mask(hprep)
 fig, ax = plt.subplots(figsize=(8, 3.4))
@@ -420,4 +414,3 @@ print(f"- EMPS re-simulation: held-out RMS position error {1e6 * held_position_r
 print(f"- hidden {case.effect}: named {hreport['cause']}; its look-alike cogging leaves "
       f"{cands['cogging']['rmse_held'] / cands['encoder_cyclic']['rmse_held']:.1f}x the residual and is "
       f"{'kept (wrong)' if 'cogging' in named else 'not kept'}.")
-work.cleanup()

@@ -18,7 +18,8 @@
 #
 # The paper fixes its gains by hand: a 50 Hz LAE at damping 0.707, the switching thresholds
 # Vmin = 1.2 mm/s and C = 0.05, and Ka = 25 V s^2/m.  This notebook maps what happens around
-# those choices, with the tuning objectives of `tuning.optim.objectives` evaluated over batches
+# those choices, with the library's estimation set and closed-loop scores and the tuning
+# objectives, evaluated over batches
 # (vmapped over the gains where the functions allow):
 #
 # 1. open loop: the LAE's RMS error against its bandwidth and damping (lag against quantisation);
@@ -41,8 +42,11 @@ from matplotlib.colors import LogNorm
 from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from lae_jax import metrics
+from lae_jax.control.linear import lae_margins
+from lae_jax.control.scores import loop_scores
+from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.params import encoder_spec
-from lae_jax.plant.rig import paper_rig
+from lae_jax.plant.rig import calibration_reference, paper_rig
 from tuning.optim import objectives as obj
 from tuning.optim.space import PAPER
 
@@ -74,7 +78,7 @@ N_GRID = 9
 # (|v| < 5 mm/s) and low-acceleration (|a| < 10 % of the peak) regions.
 
 # %%
-data = obj.estimation_set(jax.random.PRNGKey(0), N_PROFILES, N_PERIODS, spec)
+data = estimation_set(jax.random.PRNGKey(0), N_PROFILES, N_PERIODS, spec)
 print(f"batch: {N_PROFILES} profiles x {N_PERIODS} periods ({N_PERIODS * spec.Ts:.2f} s each), "
       f"{int(data.low_vel.sum())} low-velocity and {int(data.low_acc.sum())} low-acceleration samples")
 
@@ -86,12 +90,12 @@ W, Z = np.meshgrid(bandwidths, dampings)  # [damping, bandwidth]
 @jax.jit
 def lae_grid(w, z):
     """Pooled (all, low velocity, low acceleration) RMS of the LAE at each (w, z)."""
-    one = lambda w, z: jnp.stack(obj.pooled_errors(obj.estimate(PAPER._replace(wb_hz=w, zeta=z), data, spec, "lae")[0], data))  # noqa: E731
+    one = lambda w, z: jnp.stack(pooled_errors(obj.estimate(PAPER._replace(wb_hz=w, zeta=z), data, spec, "lae")[0], data))  # noqa: E731
     return jax.vmap(one)(w, z)
 
 
 rms = np.asarray(lae_grid(jnp.asarray(W.ravel()), jnp.asarray(Z.ravel()))).reshape(len(dampings), N_GRID, 3)
-nd_rms = [float(e) for e in obj.pooled_errors(data.a_nd, data)]
+nd_rms = [float(e) for e in pooled_errors(data.a_nd, data)]
 region_names = ("all samples", "low velocity", "low acceleration")
 
 fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharex=True)
@@ -199,7 +203,7 @@ def combined_grid(wb, vm, c):
     """Pooled RMS (all samples) and share of samples on the LAE at each (Vmin, C)."""
     def one(vm, c):
         a, use = obj.estimate(PAPER._replace(wb_hz=wb, vmin=vm, C=c), data, spec, "combined")
-        return obj.pooled_errors(a, data)[0], jnp.sum(jnp.where(data.keep, use, False)) / jnp.sum(data.keep)
+        return pooled_errors(a, data)[0], jnp.sum(jnp.where(data.keep, use, False)) / jnp.sum(data.keep)
     return jax.vmap(one)(vm, c)
 
 
@@ -254,15 +258,15 @@ for wb, (err, share, e_p, s_p, e_lae) in maps.items():
 # vmapped over Ka as well as over the draws.
 
 # %%
-ref = obj.calibration(spec)
+ref = calibration_reference(4.0, spec.Ts)  # reversals at 1.25 s and 3.75 s
 draws = obj.draw_plants(jax.random.PRNGKey(1), N_PLANTS, spec)
 kas = np.linspace(0.0, 50.0, N_GRID)
 loop_gains = PAPER._replace(wb_hz=50.0, zeta=0.707)
 print(f"estimator in the loop: {obj.LOOP_ESTIMATOR}; Ka grid {np.round(kas, 1).tolist()} V s^2/m")
 
 res_ka = jax.vmap(lambda ka: obj.loop_batch(loop_gains._replace(Ka=ka), draws, ref.v, ref.a, spec))(jnp.asarray(kas))
-scores = [obj.loop_scores(jax.tree_util.tree_map(lambda x, i=i: x[i], res_ka), ref.v, spec) for i in range(N_GRID)]
-marg = [obj.loop_margins(loop_gains._replace(Ka=float(ka)), spec) for ka in kas]
+scores = [loop_scores(jax.tree_util.tree_map(lambda x, i=i: x[i], res_ka), ref.v, spec) for i in range(N_GRID)]
+marg = [lae_margins(loop_gains.wb_hz, loop_gains.zeta, float(ka), spec) for ka in kas]
 
 stop_p95 = np.array([np.nanpercentile(s["stop_region_ms"], 95) for s in scores])
 stop_mean = np.array([np.nanmean(s["stop_region_ms"]) for s in scores])
@@ -343,29 +347,29 @@ scales = np.geomspace(0.5, 2.0, N_GRID)
 D = N_GRID * N_PLANTS
 scale_d = jnp.asarray(np.repeat(scales, N_PLANTS))  # [D]: N_PLANTS phases per scale
 plants = jax.tree_util.tree_map(lambda x: jnp.full((D,), x, dtype=float), rig)
-plants = plants._replace(friction=plants.friction._replace(coulomb=plants.friction.coulomb * scale_d,
-                                                           static=plants.friction.static * scale_d))
+plants = plants._replace(coulomb=plants.coulomb * scale_d,
+                          stribeck=plants.stribeck._replace(static=plants.stribeck.static * scale_d))
 phases = jax.random.uniform(jax.random.PRNGKey(2), (N_PLANTS,), maxval=spec.resolution)
 fric_draws = obj.PlantDraws(plants, jnp.tile(phases, N_GRID))
 
 robust = {}
 for ka in (0.0, PAPER.Ka):
     res = obj.loop_batch(loop_gains._replace(Ka=ka), fric_draws, ref.v, ref.a, spec)
-    robust[ka] = obj.loop_scores(res, ref.v, spec)["stop_region_ms"].reshape(N_GRID, N_PLANTS)
+    robust[ka] = loop_scores(res, ref.v, spec)["stop_region_ms"].reshape(N_GRID, N_PLANTS)
 
 fig, ax = plt.subplots(figsize=(6.5, 3.6))
 for ka, stops in robust.items():
-    line, = ax.plot(scales * rig.friction.coulomb, np.nanmean(stops, axis=1), "o-", label=f"Ka = {ka:g} (mean)")
-    ax.fill_between(scales * rig.friction.coulomb, np.nanmin(stops, axis=1), np.nanmax(stops, axis=1),
+    line, = ax.plot(scales * rig.coulomb, np.nanmean(stops, axis=1), "o-", label=f"Ka = {ka:g} (mean)")
+    ax.fill_between(scales * rig.coulomb, np.nanmin(stops, axis=1), np.nanmax(stops, axis=1),
                     color=line.get_color(), alpha=0.2)
-ax.axvline(rig.friction.coulomb, color="k", lw=0.6, ls="--")
+ax.axvline(rig.coulomb, color="k", lw=0.6, ls="--")
 ax.set(xlabel="Coulomb friction Fc (N)", ylabel="stop region (ms)", title="band: min-max over encoder phases")
 ax.legend(fontsize=8)
 fig.tight_layout()
 
 m0, m25 = np.nanmean(robust[0.0], axis=1), np.nanmean(robust[PAPER.Ka], axis=1)
 for s, a, b in zip(scales, m0, m25):
-    print(f"Fc x{s:4.2f} ({s * rig.friction.coulomb:.3f} N): stop {a:5.1f} ms with PI alone, "
+    print(f"Fc x{s:4.2f} ({s * rig.coulomb:.3f} N): stop {a:5.1f} ms with PI alone, "
           f"{b:5.1f} ms with Ka = {PAPER.Ka:g} ({1 - b / a:.0%} shorter)")
 slope = lambda m: np.polyfit(np.log(scales), np.log(m), 1)[0]  # noqa: E731
 print(f"over this range the stop region grows like Fc^{slope(m0):.2f} with PI alone and "
