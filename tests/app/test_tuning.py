@@ -107,7 +107,7 @@ def test_plant_draws_stay_in_their_ranges():
     nominal = obj.paper_rig()
     ratio = np.asarray(d.plants.mass) / nominal.mass
     assert ratio.min() >= 0.8 and ratio.max() <= 1.2
-    fs_fc = np.asarray(d.plants.friction.static) / np.asarray(d.plants.friction.coulomb)
+    fs_fc = np.asarray(d.plants.stribeck.static) / np.asarray(d.plants.coulomb)
     assert fs_fc.min() >= 1.1 and fs_fc.max() <= 1.5
     assert np.all((np.asarray(d.offsets) >= 0) & (np.asarray(d.offsets) < SPEC.resolution))
 

@@ -184,11 +184,10 @@ def test_bad_plant_raises(kwargs, match):
 
 
 def _reference_kwargs(plant, ctrl, est, config, **extra):
-    f = plant.friction
     return dict(
         mass=float(plant.mass), force_constant=float(plant.force_constant), back_emf=float(plant.back_emf),
-        coulomb=float(f.coulomb), viscous=float(f.viscous), static=float(f.static),
-        stribeck_velocity=float(f.stribeck_velocity), amplifier_hz=float(plant.amplifier_hz),
+        coulomb=float(plant.coulomb), viscous=float(plant.viscous), static=float(plant.stribeck.static),
+        stribeck_velocity=float(plant.stribeck.velocity), amplifier_hz=float(plant.amplifier_hz),
         cogging_amplitude=float(plant.cogging.amplitude), cogging_period=float(plant.cogging.period),
         cogging_phase=float(plant.cogging.phase),
         Kp=float(ctrl.Kp), Ki=float(ctrl.Ki), Ka=float(ctrl.Ka), u_max=float(ctrl.u_max),
@@ -204,7 +203,7 @@ def _reference_kwargs(plant, ctrl, est, config, **extra):
 )
 def test_closed_loop_matches_numpy_reference(estimator, Ka, delay, cogging, C, spec):
     from lae_jax import reference
-    from lae_jax.plant.friction import cogging_params
+    from lae_jax.plant.effects import cogging_params
 
     t = 1.1 + jnp.arange(500) * spec.Ts  # through the reversal at 1.25 s
     w = 2 * np.pi * 0.2
@@ -229,13 +228,16 @@ def test_closed_loop_matches_numpy_reference(estimator, Ka, delay, cogging, C, s
 
 
 def test_lugre_plant_sticks_at_reversal_in_the_loop(spec):
-    from lae_jax.plant.friction import lugre_params
+    from lae_jax.plant.axis import RigOptions
+    from lae_jax.plant.effects import LuGre
 
     rig = paper_rig()
-    plant = rig._replace(friction=lugre_params(1e7, 1000.0, rig.friction))  # stiff bristles: 0.04 um
+    plant = rig._replace(lugre=LuGre(1e7, 1000.0))  # stiff bristles: 0.04 um
+    lugre = LoopConfig(plant=RigOptions(friction_law="lugre"))
     t = 1.1 + jnp.arange(600) * spec.Ts
     w = 2 * np.pi * 0.2
-    r = closed_loop(0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t), plant, paper_controller(), _est(), spec)
+    r = closed_loop(0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t), plant, paper_controller(), _est(), spec,
+                    config=lugre)
     v = np.asarray(r.v)
     assert np.all(np.isfinite(v))
     stops = metrics.stop_regions(v, 0.04 * np.cos(w * np.asarray(t)), spec.Ts, spec.resolution, skip_s=0.0)

@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lae_jax.constants import PAPER_C, PAPER_KA, PAPER_VMIN, PAPER_WB_HZ, PAPER_ZETA
+
 
 class TunableGains(NamedTuple):
     """The gains ``lae-tune tune`` searches.
@@ -39,7 +41,7 @@ class TunableGains(NamedTuple):
 
 
 #: The paper's gains (Lee & Song 2001: Figs. 12, 13, 15).
-PAPER = TunableGains(wb_hz=50.0, zeta=0.707, vmin=0.0012, C=0.05, Ka=25.0)
+PAPER = TunableGains(wb_hz=PAPER_WB_HZ, zeta=PAPER_ZETA, vmin=PAPER_VMIN, C=PAPER_C, Ka=PAPER_KA)
 #: Search bounds; ``log`` marks parameters searched on a log scale.
 BOUNDS = {
     "wb_hz": (5.0, 400.0, True),

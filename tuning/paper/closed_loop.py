@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lae_jax import metrics
+from lae_jax.constants import PAPER_KA
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.control.loop import EstimatorGains, LoopConfig, LoopResult, closed_loop
 from lae_jax.control.scores import ripple
@@ -25,7 +26,6 @@ from lae_jax.sweeps import sine_projection
 
 DURATION_S = 8.0  # reversals at 1.25, 3.75 and 6.25 s
 SETTLE_S = 2.0  # start-up transient left out of every closed-loop metric
-PAPER_KA = 25.0
 SWEEP_HZ = (0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0)
 SWEEP_AMPLITUDE = 0.02  # m/s
 SWEEP_DURATION_S = 4.0

@@ -19,6 +19,7 @@ import numpy as np
 
 from lae_jax import metrics
 from lae_jax import profiles
+from lae_jax.constants import PAPER_KA, PAPER_KI, PAPER_KP
 from lae_jax.encoder.edges import substep_times
 from lae_jax.estimators.paper import lae
 from lae_jax.estimators.gains import lae_gains
@@ -397,7 +398,7 @@ def reproduce(out_dir, spec: EncoderSpec | None = None, mapping: str = "continuo
         "reference": "eq. (3), 0.2 Hz, V = 0.04 m/s",
         "duration_s": paper_loop.DURATION_S,
         "settle_s": paper_loop.SETTLE_S,
-        "Kp": 60.0, "Ki": 2000.0, "Ka": paper_loop.PAPER_KA, "estimator": "lae 50 Hz, pole matched",
+        "Kp": PAPER_KP, "Ki": PAPER_KI, "Ka": PAPER_KA, "estimator": "lae 50 Hz, pole matched",
     }
     steps.update()
     write_json_atomic(out_dir / "results.json", results)

@@ -251,10 +251,9 @@ def _reference_rig_kwargs(spec):
 
     rig, ctrl = paper_rig(), paper_controller(25.0)
     g = lae_gains(50.0, 0.707, spec.Ts)
-    f = rig.friction
     return dict(
-        mass=rig.mass, force_constant=rig.force_constant, back_emf=rig.back_emf, coulomb=f.coulomb,
-        viscous=f.viscous, static=f.static, stribeck_velocity=f.stribeck_velocity,
+        mass=rig.mass, force_constant=rig.force_constant, back_emf=rig.back_emf, coulomb=rig.coulomb,
+        viscous=rig.viscous, static=rig.stribeck.static, stribeck_velocity=rig.stribeck.velocity,
         amplifier_hz=rig.amplifier_hz, Kp=ctrl.Kp, Ki=ctrl.Ki, Ka=ctrl.Ka, u_max=ctrl.u_max,
         KD1=float(g.KD1), KD2=float(g.KD2),
     )
