@@ -1,13 +1,16 @@
-"""The open-loop chain: motion -> encoder -> M/T velocity -> ND, LAE, combined estimator."""
+"""The open-loop chain: motion -> encoder -> M/T velocity -> ND, LAE, combined estimator (one scan of
+:class:`lae_jax.estimators.paper.Combined`, :mod:`lae_jax.estimators.interface`)."""
 from __future__ import annotations
 
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from lae_jax.encoder import quantizer as qz
 from lae_jax.encoder.edges import read_encoder
-from lae_jax.estimators.paper import CombinedResult, LAEResult, combined, lae, nd
+from lae_jax.estimators.interface import readings_of, run_jit
+from lae_jax.estimators.paper import Combined, CombinedGains, CombinedResult, LAEResult, check_switch
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.params import EncoderSpec, LAEGains, SwitchParams
 from lae_jax.encoder.readings import EncoderReadings, MTVelocity
@@ -105,13 +108,15 @@ def open_loop(
         x, v, spec, offset=offset, quantizer=options.quantizer, noise_std=noise_std, key=key
     )
     mt = mt_velocity(readings, spec, stale_bound=options.stale_bound)
-    a_nd = nd(mt, spec, use_window=options.nd_use_window)
-    est = lae(readings.counts, gains, spec)
-    comb = combined(
-        mt, a_nd, est.a, switch, rule=options.rule, hysteresis=options.hysteresis,
-        temperature=options.temperature,
-    )
-    return OpenLoopResult(readings, mt, a_nd, est, comb)
+    check_switch(switch)
+    # one scan of the combined estimator gives ND and the LAE as its internals
+    estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, temperature=options.temperature,
+                         nd_use_window=options.nd_use_window)
+    dtype = readings.counts.dtype
+    gains = LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype))
+    out = run_jit(estimator, CombinedGains(gains, switch), readings_of(readings, mt))
+    est = LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v)
+    return OpenLoopResult(readings, mt, out.aux.a_nd, est, CombinedResult(out.a, out.aux.use_lae))
 
 
 def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, options=EstimatorOptions()):

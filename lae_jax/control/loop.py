@@ -5,6 +5,8 @@ chosen estimator, both read at ``t_k``; ``I`` is the forward-Euler integral of `
 frozen while ``u`` saturates (clamping anti-windup); ``u`` is held over ``[t_k, t_k+1)``, or one
 period later with a computation delay.  Each period the plant is integrated in sub-steps and the
 encoder reads its path, so the loop sees exactly what a DSP would: counts and latched edges.
+The estimators run through :mod:`lae_jax.estimators.interface`: the one that feeds Ka, and the
+paper's pair (ND, LAE, rule) that the loop records whatever feeds Ka.
 """
 from __future__ import annotations
 
@@ -16,20 +18,20 @@ import jax.numpy as jnp
 
 from lae_jax.encoder import quantizer as qz
 from lae_jax.encoder.edges import period_readings
-from lae_jax.estimators.paper import LAEState, lae_init, lae_step, select_lae
+from lae_jax.estimators.interface import Reading, check_estimator
+from lae_jax.estimators.paper import LAE, ND, Combined, CombinedGains
 from lae_jax.encoder.mt import MTState, mt_init, mt_output, mt_update
 from lae_jax.params import EncoderSpec, LAEGains, SwitchParams
 from lae_jax.encoder.readings import EncoderReadings
-from lae_jax.peers.lae_edge import crossed_boundary, interpolated_position
-from lae_jax.peers.pll import pll_init, pll_step
-from lae_jax.peers.timestamp import TimestampParams, _edge_stream, timestamp_init, timestamp_output, timestamp_update
+from lae_jax.peers.foaw import FOAW
+from lae_jax.peers.kalman import Kalman, KalmanEdges
+from lae_jax.peers.lae_edge import LAEEdge
+from lae_jax.peers.levant import Levant
+from lae_jax.peers.pll import PLL
+from lae_jax.peers.timestamp import EdgeStream, Timestamp, TimestampParams, edge_rows
 from lae_jax.plant.axis import PlantParams, PlantState, plant_init, plant_period
 from lae_jax.validation import check_finite_array, check_nonnegative, check_positive
 
-#: Peers with the step API ``<name>_init(count0, params, spec)``,
-#: ``<name>_step(state, count, previous_period_edge, params, spec) -> (state, (a, v))``.
-STEP_PEERS = ("kalman", "kalman_edges", "levant", "foaw")
-ESTIMATORS = ("nd", "lae", "combined", "lae_edge", "pll", "timestamp") + STEP_PEERS
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
 TIMESTAMP_SLOTS = 128
 #: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.
@@ -75,15 +77,101 @@ class EstimatorGains(NamedTuple):
     peer: object = None
 
 
+def _peer_params(gains: EstimatorGains, name: str):
+    if gains.peer is None:
+        raise ValueError(f"estimator {name!r} in the loop needs EstimatorGains(peer=...) parameters")
+    return gains.peer
+
+
+#: Loop estimators by name: ``name -> (configuration from (LoopConfig, spec), its params from
+#: EstimatorGains)``; the loop itself only sees the configuration (lae_jax.estimators.interface).
+_BY_NAME = {
+    "nd": (lambda c, s: ND(s), lambda g: None),
+    "lae": (lambda c, s: LAE(s), lambda g: g.lae),
+    "combined": (lambda c, s: Combined(s, hysteresis=c.hysteresis), lambda g: CombinedGains(g.lae, g.switch)),
+    "lae_edge": (lambda c, s: LAEEdge(s), lambda g: g.lae),
+    "pll": (lambda c, s: PLL(s), lambda g: _peer_params(g, "pll")),
+    "timestamp": (lambda c, s: Timestamp(s, TimestampParams(*c.timestamp), TIMESTAMP_SLOTS), lambda g: None),
+    "kalman": (lambda c, s: Kalman(s), lambda g: _peer_params(g, "kalman")),
+    "kalman_edges": (lambda c, s: KalmanEdges(s), lambda g: _peer_params(g, "kalman_edges")),
+    "levant": (lambda c, s: Levant(s), lambda g: _peer_params(g, "levant")),
+    "foaw": (lambda c, s: FOAW(s), lambda g: _peer_params(g, "foaw")),
+}
+ESTIMATORS = tuple(_BY_NAME)
+
+
+def loop_estimator(config, spec: EncoderSpec):
+    """The estimator configuration that feeds Ka, from ``config.estimator``.
+
+    Parameters
+    ----------
+    config : LoopConfig
+        ``estimator`` is a name of :data:`ESTIMATORS` or a configuration of
+        :mod:`lae_jax.estimators.interface` (used as it is).
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    configuration
+        Hashable estimator with ``init``/``step``.
+    """
+    if isinstance(config.estimator, str):
+        if config.estimator not in _BY_NAME:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {config.estimator!r}")
+        return _BY_NAME[config.estimator][0](config, spec)
+    check_estimator(config.estimator)
+    return config.estimator
+
+
+def loop_params(config, gains: EstimatorGains):
+    """The params of the estimator that feeds Ka, out of the loop's gains.
+
+    Parameters
+    ----------
+    config : LoopConfig
+        Names the estimator (a configuration object takes ``gains.peer``).
+    gains : EstimatorGains
+        LAE gains, thresholds and peer parameters.
+
+    Returns
+    -------
+    pytree
+        What the estimator's ``step`` takes as ``params``.
+    """
+    if isinstance(config.estimator, str):
+        return _BY_NAME[config.estimator][1](gains)
+    return gains.peer
+
+
+def paper_monitor(config, spec: EncoderSpec) -> Combined:
+    """The paper's pair the loop records whatever feeds Ka: ND, the LAE and the hard rule.
+
+    Parameters
+    ----------
+    config : LoopConfig
+        Gives the hysteresis.
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    Combined
+    """
+    return Combined(spec, hysteresis=config.hysteresis)
+
+
 class LoopConfig(NamedTuple):
     """Static choices of the loop.
 
     Parameters
     ----------
-    estimator : {"nd", "lae", "combined", "lae_edge", "pll"}
-        Which acceleration feeds the Ka term (``"lae_edge"``: the LAE on the edge-interpolated
-        position, :mod:`lae_jax.peers.lae_edge`; ``"pll"``: the third-order tracking loop,
-        :mod:`lae_jax.peers.pll`, with ``EstimatorGains.peer`` its parameters).
+    estimator : str or estimator configuration
+        Which acceleration feeds the Ka term: a name of :data:`ESTIMATORS` (``"lae_edge"``: the
+        LAE on the edge-interpolated position, :mod:`lae_jax.peers.lae_edge`; ``"pll"``, the
+        Kalman filters, ``"levant"`` and ``"foaw"`` take ``EstimatorGains.peer`` as their
+        parameters), or any configuration of :mod:`lae_jax.estimators.interface`, which then
+        takes ``EstimatorGains.peer``.
     stale_bound : bool
         M/T stale bound (on in the loop, so a stopped mover reads towards zero).
     computation_delay : bool
@@ -116,31 +204,75 @@ class LoopState(NamedTuple):
         Axis state at ``t_k``.
     mt : MTState
         M/T counter.
-    lae : LAEState
-        LAE state.
+    monitor : CombinedState
+        State of the paper's pair the loop records (:func:`paper_monitor`).
     integral : array
         Integral of the velocity error.
     u_prev : array
         Last command (for the computation delay).
-    on_lae : bool array
-        Last switching decision (for hysteresis).
-    boundary : array
-        Count boundary of the latest opening edge (for the edge-interpolated LAE).
-    peer : tuple
-        State of a peer estimator, empty otherwise.
+    estimator : pytree
+        State of the estimator that feeds Ka (:func:`loop_estimator`).
     last_edge : EncoderReadings
-        The previous period's readings row (what the step-API peers take in at ``t_k``).
+        The previous period's readings row (its first edge goes into the next :class:`Reading`).
+    last_slots : EdgeStream or None
+        Every edge of the previous period, for an estimator with ``needs_edge_slots > 0``.
     """
 
     plant: PlantState
     mt: MTState
-    lae: LAEState
+    monitor: object
     integral: object
     u_prev: object
-    on_lae: object
-    boundary: object
-    peer: object
+    estimator: object
     last_edge: object
+    last_slots: object
+
+
+class LoopEstimators(NamedTuple):
+    """The loop's estimators, resolved from :class:`LoopConfig` and :class:`EstimatorGains`.
+
+    Attributes
+    ----------
+    chosen : estimator configuration
+        Feeds the Ka term.
+    params : pytree
+        Its params.
+    monitor : Combined
+        The paper's pair the loop records (ND, LAE, the rule).
+    monitor_params : CombinedGains
+        Its params.
+    """
+
+    chosen: object
+    params: object
+    monitor: object
+    monitor_params: object
+
+
+def loop_estimators(config, spec: EncoderSpec, gains: EstimatorGains) -> LoopEstimators:
+    """Resolve the loop's estimators once, at the loop's boundary.
+
+    Parameters
+    ----------
+    config : LoopConfig
+        Names the estimator.
+    spec : EncoderSpec
+        Encoder and sampling.
+    gains : EstimatorGains
+        LAE gains, thresholds and peer parameters.
+
+    Returns
+    -------
+    LoopEstimators
+    """
+    return LoopEstimators(loop_estimator(config, spec), loop_params(config, gains), paper_monitor(config, spec),
+                          CombinedGains(gains.lae, gains.switch))
+
+
+def _reading(count, seen, last_edge: EncoderReadings, slots) -> Reading:
+    """What the estimators get at ``t_k``: the count, the M/T output and the previous period's edges."""
+    return Reading(count, seen.v, seen.dv, seen.published, seen.window_ticks, seen.pulses, seen.open_ticks,
+                   last_edge.has_edge, last_edge.edge_tick, last_edge.edge_count, slots)
 
 
 class LoopResult(NamedTuple):
@@ -206,31 +338,18 @@ def check_controller(gains: ControllerGains) -> None:
     check_positive("u_max", gains.u_max, "V")
 
 
-def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGains, est: EstimatorGains,
+def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGains, est: LoopEstimators,
                spec: EncoderSpec, config: LoopConfig, offset):
     v_ref, a_ref, disturbance = inputs
     R, Ts = spec.resolution, spec.Ts
     # -- measurement at t_k
     count = qz.apply(config.quantizer, (state.plant.x + offset) / R)
     seen = mt_output(state.mt, spec, config.stale_bound)
-    lae_input = count
-    if config.estimator == "lae_edge":
-        lae_input = interpolated_position(count, seen, state.boundary, state.mt.age >= 0, spec)
-    lae_state, (acc, _, _) = lae_step(state.lae, lae_input, est.lae, Ts)
-    a_lae = acc * R
-    a_nd = seen.dv / Ts
-    on_lae = select_lae(state.on_lae, seen.v, seen.dv, est.switch, config.hysteresis)
-    peer_state = state.peer
-    if config.estimator == "pll":
-        peer_state, (acc_pll, _) = pll_step(state.peer, count, est.peer, Ts)
-        a_e = acc_pll * (R / Ts**2)
-    elif config.estimator == "timestamp":
-        _, acc_ts = timestamp_output(state.peer, TimestampParams(*config.timestamp))
-        a_e = acc_ts * (R / spec.clock_period**2)
-    elif config.estimator in STEP_PEERS:
-        peer_state, (a_e, _) = _peer_step(config.estimator)(state.peer, count, state.last_edge, est.peer, spec)
-    else:
-        a_e = {"nd": a_nd, "lae": a_lae, "lae_edge": a_lae, "combined": jnp.where(on_lae, a_lae, a_nd)}[config.estimator]
+    now = _reading(count, seen, state.last_edge, state.last_slots)
+    monitor_state, paper = est.monitor.step(state.monitor, now, est.monitor_params)
+    a_nd, a_lae, on_lae = paper.aux.a_nd, paper.aux.a_lae, paper.aux.use_lae
+    chosen_state, chosen = est.chosen.step(state.estimator, now, est.params)
+    a_e = chosen.a
     # -- controller
     err = v_ref - seen.v
     u_raw = ctrl.Kp * err + ctrl.Ki * state.integral + ctrl.Ka * (a_ref - a_e)
@@ -243,12 +362,10 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     scale = spec.substep_period / R
     reading = period_readings((path.x + offset) / R, path.v * scale, spec, config.quantizer)
     mt_next = mt_update(state.mt, seen, reading, spec)
-    if config.estimator == "timestamp":  # every edge of the period, not only the first
-        stream, _ = _edge_stream(path.x, path.v, offset, spec, TIMESTAMP_SLOTS)
-        row = (stream.tick[0], stream.boundary[0], stream.valid[0])
-        peer_state = timestamp_update(peer_state, row, TimestampParams(*config.timestamp), spec)
-    crossed = jax.lax.stop_gradient(crossed_boundary(count, reading.edge_count))
-    boundary = jnp.where(reading.has_edge, crossed, state.boundary)
+    slots = state.last_slots
+    if est.chosen.needs_edge_slots:  # every edge of the period, not only the first
+        stream, _ = edge_rows(path.x, path.v, offset, spec, est.chosen.needs_edge_slots)
+        slots = jax.tree_util.tree_map(lambda f: f[0], stream)
     out = LoopResult(
         x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
         window_ticks=seen.window_ticks, pulses=seen.pulses,
@@ -257,25 +374,11 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
         integral=state.integral,
     )
     last_edge = EncoderReadings(count, reading.has_edge, reading.edge_tick, reading.edge_count)
-    return LoopState(plant_next, mt_next, lae_state, integral, u, on_lae, boundary, peer_state, last_edge), out
-
-
-def _peer_init(name):
-    from lae_jax.peers import foaw, kalman, levant
-
-    return {"kalman": kalman.kalman_init, "kalman_edges": kalman.kalman_edges_init,
-            "levant": levant.levant_init, "foaw": foaw.foaw_init}[name]
-
-
-def _peer_step(name):
-    from lae_jax.peers import foaw, kalman, levant
-
-    return {"kalman": kalman.kalman_step, "kalman_edges": kalman.kalman_edges_step,
-            "levant": levant.levant_step, "foaw": foaw.foaw_step}[name]
+    return LoopState(plant_next, mt_next, monitor_state, integral, u, chosen_state, last_edge, slots), out
 
 
 def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None,
-              peer_params=None) -> LoopState:
+              peer_params=None, gains: EstimatorGains | None = None) -> LoopState:
     """Loop at rest at ``x0`` with empty estimator histories.
 
     Parameters
@@ -291,7 +394,9 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     dtype : dtype, optional
         Floating dtype.
     peer_params : NamedTuple, optional
-        Parameters of a step-API peer (``config.estimator`` in :data:`STEP_PEERS`).
+        Parameters of a peer estimator (``EstimatorGains.peer``), when ``gains`` is not given.
+    gains : EstimatorGains, optional
+        The loop's estimator gains (what the estimators' ``init`` may read).
 
     Returns
     -------
@@ -300,19 +405,17 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     plant = plant_init(x0, dtype)
     count0 = qz.apply(config.quantizer, (plant.x + offset) / spec.resolution)
     zero = jnp.zeros_like(plant.x)
-    # the edge-interpolated LAE starts in the middle of the first count, as its kernel does
-    lae0 = lae_init(count0 + 0.5) if config.estimator == "lae_edge" else lae_init(count0)
-    peer = ()
-    if config.estimator == "pll":
-        peer = pll_init(count0)
-    elif config.estimator == "timestamp":
-        peer = timestamp_init(TimestampParams(*config.timestamp), plant.x.dtype)
-    elif config.estimator in STEP_PEERS:
-        if peer_params is None:
-            raise ValueError(f"estimator {config.estimator!r} in the loop needs EstimatorGains(peer=...) parameters")
-        peer = _peer_init(config.estimator)(count0, peer_params, spec)
+    est = loop_estimators(config, spec, gains if gains is not None else EstimatorGains(None, SwitchParams(), peer_params))
+    mt0 = mt_init(plant.x.dtype)
     no_edge = EncoderReadings(count0, jnp.zeros((), bool), zero, count0)
-    return LoopState(plant, mt_init(plant.x.dtype), lae0, zero, zero, jnp.ones((), bool), count0, peer, no_edge)
+    P = est.chosen.needs_edge_slots
+    slots = None
+    if P:
+        empty = jnp.zeros((P,), plant.x.dtype)
+        slots = EdgeStream(empty, empty, jnp.zeros((P,), bool), jnp.zeros((), jnp.int32))
+    first = _reading(count0, mt_output(mt0, spec, config.stale_bound), no_edge, slots)
+    monitor = est.monitor.init(est.monitor_params, first)
+    return LoopState(plant, mt0, monitor, zero, zero, est.chosen.init(est.params, first), no_edge, slots)
 
 
 def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, controller: ControllerGains,
@@ -336,7 +439,8 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, con
     tuple
         ``(final_state, LoopResult)``.
     """
-    step = partial(_loop_step, plant=plant, ctrl=controller, est=estimator, spec=spec, config=config, offset=offset)
+    est = loop_estimators(config, spec, estimator)
+    step = partial(_loop_step, plant=plant, ctrl=controller, est=est, spec=spec, config=config, offset=offset)
     if config.checkpoint:
         step = jax.checkpoint(step)
     return jax.lax.scan(step, state, (v_ref, a_ref, disturbance))
@@ -344,7 +448,7 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, con
 
 @partial(jax.jit, static_argnames=("spec", "config"))
 def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset):
-    init = loop_init(x0, spec, config, offset, v_ref.dtype, estimator.peer)
+    init = loop_init(x0, spec, config, offset, v_ref.dtype, gains=estimator)
     return rollout(init, v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, offset)[1]
 
 
@@ -372,7 +476,8 @@ def closed_loop(
     controller : ControllerGains
         Kp, Ki, Ka and the saturation.
     estimator : EstimatorGains
-        LAE gains and switching thresholds.
+        LAE gains and switching thresholds, and the parameters of a peer estimator
+        (:func:`loop_params`).
     spec : EncoderSpec
         Encoder, sampling and sub-steps.
     config : LoopConfig
@@ -389,10 +494,7 @@ def closed_loop(
     LoopResult
         Time-major responses of length K.
     """
-    if config.estimator not in ESTIMATORS:
-        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {config.estimator!r}")
-    if config.estimator in ("pll",) + STEP_PEERS and estimator.peer is None:
-        raise ValueError(f"estimator {config.estimator!r} in the loop needs EstimatorGains(peer=...) parameters")
+    loop_estimators(config, spec, estimator)  # an unknown name or missing peer parameters raise here
     if jnp.ndim(v_ref) != 1 or jnp.shape(v_ref) != jnp.shape(a_ref):
         raise ValueError(f"v_ref and a_ref must be 1-D of equal length, got {jnp.shape(v_ref)} and {jnp.shape(a_ref)}")
     check_finite_array("v_ref", v_ref)

@@ -33,8 +33,8 @@ windows shrink where the velocity changes fast (1 or 2 periods at 10 m/s^2), wha
 
 Kernel: a ``lax.scan`` whose carry holds the last ``n_max + 1`` positions (counts relative to
 ``n(t_0)``, exact in float32) and velocities (counts per period), and the sample index; every
-candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.  It is a scan of
-:func:`foaw_step` (state from :func:`foaw_init`), ``foaw_step(state, count, edge, params, spec,
+candidate window is tested at once, as an ``[n_max, n_max + 1]`` array.  It is the open-loop scan
+of :class:`FOAW`, i.e. of :func:`foaw_step` (state from :func:`foaw_init`), ``foaw_step(state, count, edge, params, spec,
 n_max=16) -> (state, (a, v))`` (``edge`` ignored), which a closed loop runs one instant at a time.
 """
 from __future__ import annotations
@@ -50,7 +50,7 @@ from lae_jax.params import EncoderSpec
 from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.validation import check_positive
 from lae_jax.peers import PeerResult
-from lae_jax.peers.kalman import previous_rows
+from lae_jax.estimators.interface import EstimatorOutput, readings_of, run
 
 #: Relative slack of the band test: ``|deviation| <= d*(1 + SLACK)`` passes.
 SLACK = 1e-6
@@ -256,17 +256,77 @@ def foaw_step(state: FOAWState, count, edge, params: FOAWParams, spec: EncoderSp
     return new, (a * (R / Ts**2), v * (R / Ts))
 
 
+class FOAWAux(NamedTuple):
+    """Windows FOAW chose at an instant.
+
+    Attributes
+    ----------
+    n_v, n_a : int array
+        Velocity and acceleration windows in periods.
+    """
+
+    n_v: object
+    n_a: object
+
+
+class FOAW(NamedTuple):
+    """FOAW as an estimator of the interface (:mod:`lae_jax.estimators.interface`).
+
+    Reads ``count``; ``params`` is :class:`FOAWParams`.
+
+    Parameters
+    ----------
+    spec : EncoderSpec
+        Resolution and sampling period.
+    n_max : int
+        Longest window in periods, >= 1.
+    """
+
+    spec: EncoderSpec
+    n_max: int = 16
+    needs_edge_slots = 0
+
+    def init(self, params: FOAWParams, reading0) -> FOAWState:
+        """:func:`foaw_init` at the first count.
+
+        Parameters
+        ----------
+        params : FOAWParams
+            Unused by the state.
+        reading0 : Reading
+            First reading.
+
+        Returns
+        -------
+        FOAWState
+        """
+        return foaw_init(reading0.count, params, self.spec, n_max=self.n_max)
+
+    def step(self, state: FOAWState, reading, params: FOAWParams):
+        """:func:`foaw_step`; ``aux`` holds the windows.
+
+        Parameters
+        ----------
+        state : FOAWState
+            Previous state.
+        reading : Reading
+            Needs ``count``.
+        params : FOAWParams
+            Position band.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)`` with ``aux`` a :class:`FOAWAux`.
+        """
+        state, (a, v) = foaw_step(state, reading.count, None, params, self.spec, n_max=self.n_max)
+        return state, EstimatorOutput(a, v, FOAWAux(state.n_v, state.n_a))
+
+
 @partial(jax.jit, static_argnames=("spec", "n_max"))
 def _foaw(readings, params, spec, n_max):
-    counts = jnp.asarray(readings.counts)
-
-    def body(state, xs):
-        state, (a, v) = foaw_step(state, xs[0], xs[1], params, spec, n_max=n_max)
-        return state, (a, v, state.n_v, state.n_a)
-
-    init = foaw_init(counts[0], params, spec, n_max=n_max)
-    _, (a, v, nv, na) = jax.lax.scan(body, init, (counts, previous_rows(readings)))
-    return FOAWResult(a, v, nv, na)
+    out = run(FOAW(spec, n_max), params, readings_of(readings))
+    return FOAWResult(out.a, out.v, out.aux.n_v, out.aux.n_a)
 
 
 def _check_n_max(n_max, K):

@@ -29,9 +29,10 @@ acceleration zero with standard deviations :data:`V0_STD` and :data:`A0_STD`.  T
 One instant at a time (for a closed loop): :func:`kalman_init` / :func:`kalman_step` and
 :func:`kalman_edges_init` / :func:`kalman_edges_step`, ``step(state, count, edge, params, spec)
 -> (state, (a, v))`` with ``count = n(t_k)`` and ``edge`` the readings row of the previous period
-``[t_{k-1}, t_k)`` (:func:`empty_row` at ``k = 0``).  The state carries a ``started`` flag: the
+``[t_{k-1}, t_k)`` (:func:`~lae_jax.estimators.interface.empty_row` at ``k = 0``).  The state carries a ``started`` flag: the
 first step anchors the prior at ``n(t_0)`` and outputs its zeros.  The kernels are ``lax.scan``
-of these steps over ``(counts, previous_rows(readings))``.
+of these steps (:class:`Kalman`, :class:`KalmanEdges`) by the open-loop scan
+:func:`lae_jax.estimators.interface.run`.
 """
 from __future__ import annotations
 
@@ -44,6 +45,8 @@ import jax.numpy as jnp
 from lae_jax.params import EncoderSpec
 from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.validation import check_nonnegative, check_positive
+from lae_jax.estimators.interface import (EstimatorOutput, empty_row, previous_edge, previous_rows,  # noqa: F401
+                                          readings_of, run)
 from lae_jax.peers import PeerResult
 
 #: Prior standard deviation of the velocity at t_0 in m/s (the training family peaks at 0.1 m/s).
@@ -324,58 +327,116 @@ def kalman_edges_step(state: KalmanState, count, edge, params: KalmanParams, spe
     return _advance(state, u, P, n, spec)
 
 
-def empty_row(count) -> EncoderReadings:
-    """Readings row of a period without an edge (what a step gets as ``edge`` at ``k = 0``).
+class Kalman(NamedTuple):
+    """The count-based filter as an estimator of the interface (:mod:`lae_jax.estimators.interface`).
+
+    Reads ``count``; ``params`` is :class:`KalmanParams`.
 
     Parameters
     ----------
-    count : array
-        Count of the row (``counts`` and ``edge_count``).
-
-    Returns
-    -------
-    EncoderReadings
-        ``(count, False, 0, count)`` as scalars (or arrays shaped like ``count``).
+    spec : EncoderSpec
+        Resolution and sampling period.
     """
-    count = jnp.asarray(count)
-    return EncoderReadings(count, jnp.zeros(count.shape, bool), jnp.zeros_like(count), count)
+
+    spec: EncoderSpec
+    needs_edge_slots = 0
+
+    def init(self, params: KalmanParams, reading0) -> KalmanState:
+        """:func:`kalman_init` at the first count.
+
+        Parameters
+        ----------
+        params : KalmanParams
+            Noise model.
+        reading0 : Reading
+            First reading.
+
+        Returns
+        -------
+        KalmanState
+        """
+        return kalman_init(reading0.count, params, self.spec)
+
+    def step(self, state: KalmanState, reading, params: KalmanParams):
+        """:func:`kalman_step`.
+
+        Parameters
+        ----------
+        state : KalmanState
+            Previous state.
+        reading : Reading
+            Needs ``count``.
+        params : KalmanParams
+            Noise model.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)``.
+        """
+        state, (a, v) = kalman_step(state, reading.count, None, params, self.spec)
+        return state, EstimatorOutput(a, v)
 
 
-def previous_rows(readings: EncoderReadings) -> EncoderReadings:
-    """Readings shifted by one period: row ``k`` is the row of ``[t_{k-1}, t_k)``.
+class KalmanEdges(NamedTuple):
+    """The edge-time filter as an estimator of the interface.
 
-    Row 0 is :func:`empty_row` of ``counts[0]`` (no period before ``t_0``), so
-    ``(readings.counts[k], previous_rows(readings)[k])`` is what a step gets at ``t_k``.
+    Reads ``count`` and the previous period's first edge; ``params`` is :class:`KalmanParams`.
 
     Parameters
     ----------
-    readings : EncoderReadings
-        Time-major readings, ``[K]`` per field.
-
-    Returns
-    -------
-    EncoderReadings
-        Same shapes and dtypes as ``readings``.
+    spec : EncoderSpec
+        Resolution, sampling period and clock period.
     """
-    fields = [jnp.asarray(f) for f in readings]
-    first = empty_row(fields[0][0])
-    return EncoderReadings(*(jnp.concatenate([jnp.asarray(f0, f.dtype)[None], f[:-1]])
-                             for f, f0 in zip(fields, first)))
+
+    spec: EncoderSpec
+    needs_edge_slots = 0
+
+    def init(self, params: KalmanParams, reading0) -> KalmanState:
+        """:func:`kalman_edges_init` at the first count.
+
+        Parameters
+        ----------
+        params : KalmanParams
+            Noise model.
+        reading0 : Reading
+            First reading.
+
+        Returns
+        -------
+        KalmanState
+        """
+        return kalman_edges_init(reading0.count, params, self.spec)
+
+    def step(self, state: KalmanState, reading, params: KalmanParams):
+        """:func:`kalman_edges_step` with the previous period's first edge.
+
+        Parameters
+        ----------
+        state : KalmanState
+            Previous state.
+        reading : Reading
+            Needs ``count``, ``has_edge``, ``edge_tick`` and ``edge_count``.
+        params : KalmanParams
+            Noise model.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)``.
+        """
+        state, (a, v) = kalman_edges_step(state, reading.count, previous_edge(reading), params, self.spec)
+        return state, EstimatorOutput(a, v)
 
 
-def _scan(step, init, readings, params, spec):
-    counts = jnp.asarray(readings.counts)
-
-    def body(state, xs):
-        return step(state, xs[0], xs[1], params, spec)
-
-    _, (acc, vel) = jax.lax.scan(body, init(counts[0], params, spec), (counts, previous_rows(readings)))
-    return PeerResult(a=acc, v=vel)
+def _scan(estimator, readings, params):
+    out = run(estimator, params, readings_of(readings))
+    return PeerResult(a=out.a, v=out.v)
 
 
 @partial(jax.jit, static_argnames=("spec",))
 def _kalman(readings, params, spec):
-    return _scan(kalman_step, kalman_init, readings, params, spec)
+    return _scan(Kalman(spec), readings, params)
 
 
 def kalman(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec) -> PeerResult:
@@ -407,7 +468,7 @@ def kalman(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec) -
 
 @partial(jax.jit, static_argnames=("spec",))
 def _kalman_edges(readings, params, spec):
-    return _scan(kalman_edges_step, kalman_edges_init, readings, params, spec)
+    return _scan(KalmanEdges(spec), readings, params)
 
 
 def kalman_edges(readings: EncoderReadings, params: KalmanParams, spec: EncoderSpec) -> PeerResult:

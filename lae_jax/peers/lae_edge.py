@@ -20,30 +20,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from lae_jax.estimators.paper import lae_init, lae_step
-from lae_jax.encoder.mt import mt_init, mt_output, mt_update
+from lae_jax.estimators.interface import readings_of, run
+from lae_jax.estimators.paper import LAE, lae_init
+from lae_jax.encoder.mt import mt_velocity
 from lae_jax.params import EncoderSpec, LAEGains
 from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.peers import PeerResult
-
-
-class EdgeLAEState(NamedTuple):
-    """Carry of the edge-interpolated LAE.
-
-    Attributes
-    ----------
-    mt : MTState
-        M/T counter (its ``age`` is the time since the latest opening edge).
-    lae : LAEState
-        LAE on the interpolated position (in counts).
-    boundary : array
-        Count boundary crossed by the latest opening edge (in counts; valid once
-        ``mt.age >= 0``).
-    """
-
-    mt: object
-    lae: object
-    boundary: object
 
 
 def crossed_boundary(count, edge_count):
@@ -90,6 +72,88 @@ def interpolated_position(count, seen, boundary, has_edge, spec: EncoderSpec):
     return jnp.clip(x, count, count + 1.0)
 
 
+class EdgeLAEState(NamedTuple):
+    """State of :class:`LAEEdge` between two sampling instants.
+
+    Attributes
+    ----------
+    lae : LAEState
+        LAE on the interpolated position, in counts relative to ``base``.
+    boundary : array
+        Count boundary crossed by the latest opening edge (valid once ``any_edge``).
+    any_edge : bool array
+        Whether an edge has been latched before the instant (the M/T window is open).
+    last_count : array
+        Count at the previous instant, ``n(t_{k-1})``.
+    base : array
+        First count ``n(t_0)`` (positions are kept relative to it).
+    """
+
+    lae: object
+    boundary: object
+    any_edge: object
+    last_count: object
+    base: object
+
+
+class LAEEdge(NamedTuple):
+    """The edge-interpolated LAE as an estimator of the interface (:mod:`lae_jax.estimators.interface`).
+
+    Reads ``count``, the M/T ``v`` and ``open_ticks`` at ``t_k`` and the previous period's first
+    edge; ``params`` is :class:`~lae_jax.params.LAEGains`.
+
+    Parameters
+    ----------
+    spec : EncoderSpec
+        Encoder and sampling.
+    """
+
+    spec: EncoderSpec
+    needs_edge_slots = 0
+
+    def init(self, params: LAEGains, reading0) -> EdgeLAEState:
+        """The LAE in the middle of the first count, no edge seen.
+
+        Parameters
+        ----------
+        params : LAEGains
+            Unused by the state.
+        reading0 : Reading
+            First reading (its ``count``).
+
+        Returns
+        -------
+        EdgeLAEState
+        """
+        del params
+        c0 = jnp.asarray(reading0.count)
+        return EdgeLAEState(lae_init(jnp.asarray(0.5, c0.dtype)), c0, jnp.zeros((), bool), c0, c0)
+
+    def step(self, state: EdgeLAEState, reading, params: LAEGains):
+        """Take in the previous period's first edge, interpolate, update the LAE.
+
+        Parameters
+        ----------
+        state : EdgeLAEState
+            Previous state.
+        reading : Reading
+            Needs ``count``, ``v``, ``open_ticks``, ``has_edge`` and ``edge_count``.
+        params : LAEGains
+            LAE gains, cast to the state's dtype.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)``.
+        """
+        crossed = jax.lax.stop_gradient(crossed_boundary(state.last_count, reading.edge_count))
+        boundary = jnp.where(reading.has_edge, crossed, state.boundary)
+        any_edge = state.any_edge | reading.has_edge
+        x_hat = interpolated_position(reading.count, reading, boundary, any_edge, self.spec)
+        lae_state, out = LAE(self.spec).step(state.lae, reading._replace(count=x_hat - state.base), params)
+        return EdgeLAEState(lae_state, boundary, any_edge, reading.count, state.base), out._replace(aux=())
+
+
 @partial(jax.jit, static_argnames=("spec", "stale_bound"))
 def lae_edge(readings: EncoderReadings, gains: LAEGains, spec: EncoderSpec, stale_bound: bool = True) -> PeerResult:
     """Edge-interpolated LAE over recorded readings.
@@ -110,18 +174,6 @@ def lae_edge(readings: EncoderReadings, gains: LAEGains, spec: EncoderSpec, stal
     PeerResult
         Acceleration and velocity at each instant.
     """
-    dtype = readings.counts.dtype
-    gains = LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype))
-    c0 = readings.counts[0]
-
-    def step(state: EdgeLAEState, row):
-        seen = mt_output(state.mt, spec, stale_bound)
-        x_hat = interpolated_position(row.counts, seen, state.boundary, state.mt.age >= 0, spec)
-        lae_state, (acc, _, vel) = lae_step(state.lae, x_hat - c0, gains, spec.Ts)
-        mt_next = mt_update(state.mt, seen, row, spec)
-        boundary = jnp.where(row.has_edge, crossed_boundary(row.counts, row.edge_count), state.boundary)
-        return EdgeLAEState(mt_next, lae_state, boundary), (acc, vel)
-
-    init = EdgeLAEState(mt_init(dtype), lae_init(jnp.asarray(0.5, dtype)), c0)
-    _, (acc, vel) = jax.lax.scan(step, init, readings)
-    return PeerResult(a=acc * spec.resolution, v=vel * spec.resolution)
+    mt = mt_velocity(readings, spec, stale_bound=stale_bound)
+    out = run(LAEEdge(spec), gains, readings_of(readings, mt))
+    return PeerResult(a=out.a, v=out.v)

@@ -68,7 +68,7 @@ The kernel runs in scaled units so float32 keeps its digits: the tracking error 
 
 One instant at a time (for a closed loop): :func:`levant_init` / :func:`levant_step`,
 ``levant_step(state, count, edge, params, spec, n_sub=1) -> (state, (a, v))`` (``edge`` ignored);
-the kernel is a ``lax.scan`` of that step.
+the kernel is the open-loop scan of :class:`Levant`.
 """
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ from lae_jax.params import EncoderSpec
 from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.validation import check_positive
 from lae_jax.peers import PeerResult
-from lae_jax.peers.kalman import previous_rows
+from lae_jax.estimators.interface import EstimatorOutput, readings_of, run
 
 #: Levant's standard gains of the second-order differentiator (recursive form, Levant 2003).
 LAMBDAS = (3.0, 1.5, 1.1)
@@ -274,16 +274,65 @@ def levant_step(state: LevantState, count, edge, params: LevantParams, spec: Enc
     return LevantState(e, z1, z2, n), (z2 * (R / h**2), z1 * (R / h))
 
 
+class Levant(NamedTuple):
+    """The differentiator as an estimator of the interface (:mod:`lae_jax.estimators.interface`).
+
+    Reads ``count``; ``params`` is :class:`LevantParams`.
+
+    Parameters
+    ----------
+    spec : EncoderSpec
+        Resolution and sampling period.
+    n_sub : int
+        Implicit-Euler steps per sampling period, >= 1.
+    """
+
+    spec: EncoderSpec
+    n_sub: int = 1
+    needs_edge_slots = 0
+
+    def init(self, params: LevantParams, reading0) -> LevantState:
+        """:func:`levant_init` at the first count.
+
+        Parameters
+        ----------
+        params : LevantParams
+            Unused by the state.
+        reading0 : Reading
+            First reading.
+
+        Returns
+        -------
+        LevantState
+        """
+        _check_n_sub(self.n_sub)
+        return levant_init(reading0.count, params, self.spec)
+
+    def step(self, state: LevantState, reading, params: LevantParams):
+        """:func:`levant_step`.
+
+        Parameters
+        ----------
+        state : LevantState
+            Previous state.
+        reading : Reading
+            Needs ``count``.
+        params : LevantParams
+            Jerk bound.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)``.
+        """
+        state, (a, v) = levant_step(state, reading.count, None, params, self.spec, n_sub=self.n_sub)
+        return state, EstimatorOutput(a, v)
+
+
 @partial(jax.jit, static_argnames=("spec", "n_sub"))
 def _levant(readings, params, spec, n_sub):
-    counts = jnp.asarray(readings.counts)
-
-    def body(state, xs):
-        return levant_step(state, xs[0], xs[1], params, spec, n_sub=n_sub)
-
-    init = levant_init(counts[0], params, spec)
-    _, (acc, vel) = jax.lax.scan(body, init, (counts, previous_rows(readings)))
-    return PeerResult(a=acc, v=vel)
+    out = run(Levant(spec, n_sub), params, readings_of(readings))
+    return PeerResult(a=out.a, v=out.v)
 
 
 def levant(readings: EncoderReadings, params: LevantParams, spec: EncoderSpec, n_sub: int = 1) -> PeerResult:

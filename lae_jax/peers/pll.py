@@ -38,6 +38,7 @@ import numpy as np
 from lae_jax.params import EncoderSpec
 from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.validation import check_positive, is_concrete
+from lae_jax.estimators.interface import EstimatorOutput, Reading, run
 from lae_jax.peers import PeerResult
 
 
@@ -190,14 +191,63 @@ def pll_step(state, count, params: PLLParams, Ts: float):
     return (0.5 - e + vel, V + acc, A + g3 * e, count), (acc, vel)
 
 
+class PLL(NamedTuple):
+    """The tracking loop as an estimator of the interface (:mod:`lae_jax.estimators.interface`).
+
+    Reads ``count``; ``params`` is :class:`PLLParams`.
+
+    Parameters
+    ----------
+    spec : EncoderSpec
+        Resolution and sampling period.
+    """
+
+    spec: EncoderSpec
+    needs_edge_slots = 0
+
+    def init(self, params: PLLParams, reading0):
+        """:func:`pll_init` at the first count.
+
+        Parameters
+        ----------
+        params : PLLParams
+            Unused by the state.
+        reading0 : Reading
+            First reading.
+
+        Returns
+        -------
+        tuple
+        """
+        del params
+        return pll_init(reading0.count)
+
+    def step(self, state, reading, params: PLLParams):
+        """:func:`pll_step`, outputs in m/s^2 and m/s.
+
+        Parameters
+        ----------
+        state : tuple
+            Previous state.
+        reading : Reading
+            Needs ``count``.
+        params : PLLParams
+            Bandwidth.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)``.
+        """
+        Ts, R = self.spec.Ts, self.spec.resolution
+        state, (acc, vel) = pll_step(state, reading.count, params, Ts)
+        return state, EstimatorOutput(acc * (R / Ts**2), vel * (R / Ts))
+
+
 @partial(jax.jit, static_argnames=("spec",))
 def _pll(readings, params, spec):
-    counts = jnp.asarray(readings.counts)
-    Ts = spec.Ts
-    step = lambda state, n: pll_step(state, n, params, Ts)  # noqa: E731
-    _, (acc, vel) = jax.lax.scan(step, pll_init(counts[0]), counts)
-    R = spec.resolution
-    return PeerResult(a=acc * (R / Ts**2), v=vel * (R / Ts))
+    out = run(PLL(spec), params, Reading(jnp.asarray(readings.counts)))
+    return PeerResult(a=out.a, v=out.v)
 
 
 def pll(readings: EncoderReadings, params: PLLParams, spec: EncoderSpec) -> PeerResult:

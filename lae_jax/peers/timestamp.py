@@ -45,6 +45,7 @@ import numpy as np
 from lae_jax.encoder.edges import find_edges
 from lae_jax.params import EncoderSpec
 from lae_jax.validation import check_finite_array, is_concrete
+from lae_jax.estimators.interface import EstimatorOutput, Reading, previous_slots, run
 from lae_jax.peers import PeerResult
 
 #: Largest ``n_edges*skip`` accepted (the window is kept in the scan carry).
@@ -184,7 +185,7 @@ def edge_stream(x, v, spec: EncoderSpec, *, offset=0.0, max_per_period: int = 64
         raise ValueError(f"max_per_period must be an integer >= 1, got {max_per_period!r}")
     check_finite_array("x", x)
     check_finite_array("v", v)
-    stream, most = _edge_stream(x, v, offset, spec, int(max_per_period))
+    stream, most = edge_rows(x, v, offset, spec, int(max_per_period))
     if is_concrete(most) and int(jnp.max(most)) > max_per_period:
         k = int(jnp.argmax(most))
         raise ValueError(
@@ -196,7 +197,26 @@ def edge_stream(x, v, spec: EncoderSpec, *, offset=0.0, max_per_period: int = 64
 
 
 @partial(jax.jit, static_argnums=(3, 4))
-def _edge_stream(x, v, offset, spec, P):
+def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
+    """:func:`edge_stream` without its checks, with the edge counts for a size check (jittable).
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1]
+        Position (m) and velocity (m/s) on the sub-step grid.
+    offset : array
+        Encoder phase in metres.
+    spec : EncoderSpec
+        Encoder and sampling (static).
+    P : int
+        Slots per period (static).
+
+    Returns
+    -------
+    tuple
+        ``(EdgeStream, most)``: the stream (excess edges dropped) and, per period, the number of
+        edges it should hold (compare with ``P``).
+    """
     S, N, ts = spec.substeps, spec.ticks_per_period, spec.ticks_per_substep
     K = (jnp.shape(x)[0] - 1) // S
     x, v = jnp.asarray(x), jnp.asarray(v)
@@ -389,19 +409,93 @@ def timestamp_update(state: TimestampState, row, params: TimestampParams, spec: 
     return TimestampState(age, pos, latest, jnp.minimum(state.seen + count, B))
 
 
+class Timestamp(NamedTuple):
+    """The time-stamping estimator as an estimator of the interface (:mod:`lae_jax.estimators.interface`).
+
+    Reads the previous period's edge slots (``needs_edge_slots = slots``); its settings are
+    static, so ``params`` is unused (None).
+
+    Parameters
+    ----------
+    spec : EncoderSpec
+        Resolution, ticks per period and clock period.
+    settings : TimestampParams
+        Window length, order and stride (see :func:`timestamp_params`).
+    slots : int
+        Edge slots per period it asks for.
+    """
+
+    spec: EncoderSpec
+    settings: TimestampParams = TimestampParams()
+    slots: int = 128
+
+    @property
+    def needs_edge_slots(self) -> int:
+        """Edge slots per period in :attr:`Reading.edges`."""
+        return self.slots
+
+    def init(self, params, reading0) -> TimestampState:
+        """Empty window, in the dtype of the first reading's edge ticks.
+
+        Parameters
+        ----------
+        params : None
+            Unused.
+        reading0 : Reading
+            First reading (its ``edges``).
+
+        Returns
+        -------
+        TimestampState
+        """
+        del params
+        return timestamp_init(self.settings, jnp.asarray(reading0.edges.tick).dtype)
+
+    def step(self, state: TimestampState, reading, params):
+        """Take in the previous period's edges, then fit and extrapolate to the instant.
+
+        Parameters
+        ----------
+        state : TimestampState
+            Window at ``t_{k-1}``.
+        reading : Reading
+            Needs ``edges`` (``tick``, ``boundary``, ``valid``).
+        params : None
+            Unused.
+
+        Returns
+        -------
+        tuple
+            ``(state, EstimatorOutput)``.
+        """
+        del params
+        tick = jnp.asarray(reading.edges.tick)
+        row = (tick, jnp.asarray(reading.edges.boundary, tick.dtype), reading.edges.valid)
+        state = timestamp_update(state, row, self.settings, self.spec)
+        vel, acc = timestamp_output(state, self.settings)
+        R, dt = self.spec.resolution, self.spec.clock_period
+        return state, EstimatorOutput(acc * (R / (dt * dt)), vel * (R / dt))
+
+
 @partial(jax.jit, static_argnames=("spec", "params"))
-def _timestamp(stream: EdgeStream, spec: EncoderSpec, params: TimestampParams) -> PeerResult:
-    tick = jnp.asarray(stream.tick)
-    dtype = tick.dtype
-    boundary = jnp.asarray(stream.boundary, dtype)
+def timestamp_kernel(stream: EdgeStream, spec: EncoderSpec, params: TimestampParams) -> PeerResult:
+    """:func:`timestamp` on validated settings (jitted; the open-loop scan of :class:`Timestamp`).
 
-    def step(state, row):
-        out = timestamp_output(state, params)
-        return timestamp_update(state, row, params, spec), out
+    Parameters
+    ----------
+    stream : EdgeStream
+        Every latched edge per period.
+    spec : EncoderSpec
+        Encoder and sampling (static).
+    params : TimestampParams
+        Validated settings (static).
 
-    _, (vel, acc) = jax.lax.scan(step, timestamp_init(params, dtype), (tick, boundary, stream.valid))
-    R, dt = spec.resolution, spec.clock_period
-    return PeerResult(a=acc * (R / (dt * dt)), v=vel * (R / dt))
+    Returns
+    -------
+    PeerResult
+    """
+    out = run(Timestamp(spec, params, int(stream.tick.shape[-1])), None, Reading(None, edges=previous_slots(stream)))
+    return PeerResult(a=out.a, v=out.v)
 
 
 def timestamp(stream: EdgeStream, spec: EncoderSpec, *, n_edges: int = 8, order: int = 2,
@@ -439,4 +533,4 @@ def timestamp(stream: EdgeStream, spec: EncoderSpec, *, n_edges: int = 8, order:
         For orders outside 1..3, ``n_edges <= order``, ``skip < 1`` or a too large buffer.
     """
     params = timestamp_params(n_edges, order, skip)
-    return _timestamp(stream, spec, params)
+    return timestamp_kernel(stream, spec, params)

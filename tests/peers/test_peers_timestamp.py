@@ -145,11 +145,11 @@ def test_float32_stream_from_a_float32_path():
 def test_new_profile_does_not_recompile():
     _, s1 = _cached(21)
     a1 = timestamp(s1, SPEC).a
-    kernel, stream = ts_mod._timestamp._cache_size(), ts_mod._edge_stream._cache_size()
+    kernel, stream = ts_mod.timestamp_kernel._cache_size(), ts_mod.edge_rows._cache_size()
     m2 = _motion(22, K)
     s2 = _stream(m2)
     a2 = timestamp(s2, SPEC).a
-    assert ts_mod._timestamp._cache_size() == kernel and ts_mod._edge_stream._cache_size() == stream
+    assert ts_mod.timestamp_kernel._cache_size() == kernel and ts_mod.edge_rows._cache_size() == stream
     assert not np.allclose(np.asarray(a1), np.asarray(a2))
 
 

@@ -20,7 +20,8 @@ import numpy as np
 from lae_jax import metrics
 from lae_jax import profiles
 from lae_jax.encoder.edges import read_encoder, substep_times
-from lae_jax.estimators.paper import combined, lae, nd
+from lae_jax.estimators.interface import Reading, run_columns
+from lae_jax.estimators.paper import LAE, Combined, CombinedGains, check_switch, nd
 from lae_jax.plant.friction import FrictionParams
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.control.linear import margins
@@ -28,7 +29,6 @@ from lae_jax.control.loop import ControllerGains, EstimatorGains, LoopConfig, cl
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.params import EncoderSpec, SwitchParams
 from lae_jax.plant.axis import PlantParams
-from lae_jax.encoder.readings import MTVelocity
 from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
 
 from tuning.optim.space import TunableGains
@@ -188,12 +188,15 @@ def estimate(gains: TunableGains, data: EstimationSet, spec: EncoderSpec, estima
         ``(a, use_lae)`` arrays [K, B].
     """
     g = lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping)
-    a_lae = jax.vmap(lambda c: lae(c, g, spec).a, in_axes=1, out_axes=1)(data.counts)
+    reading = Reading(data.counts, v=data.v, dv=data.dv)
     if estimator == "lae":
-        return a_lae, jnp.ones(a_lae.shape, bool)
-    mt = MTVelocity(data.v, data.dv, None, None, None, None)
-    out = combined(mt, data.a_nd, a_lae, SwitchParams(gains.vmin, gains.C), rule=rule, temperature=temperature)
-    return out.a, out.use_lae
+        a = run_columns(LAE(spec), g, reading).a
+        return a, jnp.ones(a.shape, bool)
+    switch = SwitchParams(gains.vmin, gains.C)
+    check_switch(switch)
+    est = Combined(spec, rule=rule, temperature=temperature)
+    out = run_columns(est, CombinedGains(g, switch), reading)
+    return out.a, out.aux.use_lae
 
 
 def pooled_errors(a, data: EstimationSet):

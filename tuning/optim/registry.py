@@ -1,16 +1,22 @@
 """The estimators ``lae-tune`` can tune and compare, each with its tunables and their bounds.
 
-An entry maps a vector of its tunables (already inside their bounds) to acceleration estimates of
-an :class:`~tuning.optim.objectives.EstimationSet`, so the same search, gradient and evaluation code
+An entry maps a vector of its tunables (already inside their bounds) to an estimator of
+:mod:`lae_jax.estimators.interface` and its params, run over an
+:class:`~tuning.optim.objectives.EstimationSet` by the open-loop scan, so the same search, gradient and evaluation code
 serves every estimator with the same budget.  ``smooth`` entries accept a switching temperature
 (for gradients); the others are evaluated as they are.
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from lae_jax.encoder.mt import mt_velocity
+from lae_jax.estimators.interface import readings_of, run
+from lae_jax.peers.timestamp import edge_rows
 
 from tuning.optim import objectives as obj
 from tuning.optim.space import PAPER, squash, unsquash
@@ -146,20 +152,57 @@ def from_values(entry: Entry, values: dict):
 
 # -- peers ----------------------------------------------------------------------------------
 
+#: Edges per period the time-stamping estimator holds: 0.1 m/s is 80 edges per Ts on the paper's encoder.
+STREAM_SLOTS = 128
 
-def _columns(kernel):
-    """Apply a one-trajectory kernel ``(readings, spec) -> PeerResult`` to every column."""
 
-    def run(data, spec):
-        return jax.vmap(lambda r: kernel(r, spec).a, in_axes=1, out_axes=1)(data.readings)
+@partial(jax.jit, static_argnums=(0, 3))
+def _columns(estimator, params, data, spec):
+    """The open-loop scan of ``estimator`` over every column of the batch, and the edges per period."""
 
-    return run
+    def one(readings, x, v, offset):
+        mt = mt_velocity(readings, spec, stale_bound=True)
+        P = estimator.needs_edge_slots
+        stream, most = edge_rows(x, v, offset, spec, P) if P else (None, jnp.zeros((), jnp.int32))
+        return run(estimator, params, readings_of(readings, mt, stream)).a, jnp.max(most)
+
+    paths = (data.path_x, data.path_v, data.offsets) if estimator.needs_edge_slots else (None, None, None)
+    axes = (1, 1, 1, 0) if estimator.needs_edge_slots else (1, None, None, None)
+    return jax.vmap(one, in_axes=axes, out_axes=(1, 0))(data.readings, *paths)
+
+
+def batch_estimate(estimator, params, data, spec):
+    """Acceleration of an estimator of the interface over an estimation set.
+
+    Parameters
+    ----------
+    estimator : configuration
+        Any estimator of :mod:`lae_jax.estimators.interface` (its M/T reading has the stale
+        bound on; edge slots come from the true motion when it asks for them).
+    params : pytree
+        Its params.
+    data : EstimationSet
+        Readings (and the true motion for edge slots).
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    jax.Array
+        ``a`` [K, B].
+    """
+    a, most = _columns(estimator, params, data, spec)
+    slots = estimator.needs_edge_slots
+    if slots and int(jnp.max(most)) > slots:
+        raise ValueError(f"a period holds {int(jnp.max(most))} edges, more than the {slots} slots of the "
+                         f"time-stamping stream; lower the profiles' peak speed")
+    return a
 
 
 def _peer(name, params, bounds, start, make, smooth, description):
     def estimate(values, data, spec, temperature=None):
         del temperature  # peers have no switching rule
-        return _columns(lambda r, s: make(values, r, s))(data, spec)
+        return batch_estimate(*make(values, spec), data, spec)
 
     return register(Entry(name, params, bounds, start, estimate, smooth, description))
 
@@ -169,58 +212,36 @@ def _register_peers():
     from lae_jax.peers import foaw, kalman, lae_edge, levant, pll
 
     _peer("kalman", ("q",), {"q": (1e-2, 1e9, True)}, {"q": 1e4},
-          lambda v, r, s: kalman.kalman(r, kalman.KalmanParams(v[0], 0.0), s), True,
+          lambda v, s: (kalman.Kalman(s), kalman.KalmanParams(v[0], 0.0)), True,
           "Kalman filter, constant-acceleration model, quantisation noise R^2/12")
     _peer("kalman_edges", ("q",), {"q": (1e-2, 1e9, True)}, {"q": 1e4},
-          lambda v, r, s: kalman.kalman_edges(r, kalman.KalmanParams(v[0], 0.0), s), True,
+          lambda v, s: (kalman.KalmanEdges(s), kalman.KalmanParams(v[0], 0.0)), True,
           "the same Kalman filter measuring latched edge times (Belanger et al. 1998)")
     _peer("pll", ("bw_hz",), {"bw_hz": (2.0, 700.0, True)}, {"bw_hz": 50.0},
-          lambda v, r, s: pll.pll(r, pll.PLLParams(v[0]), s), True,
+          lambda v, s: (pll.PLL(s), pll.PLLParams(v[0])), True,
           "third-order tracking loop (type-2 encoder PLL plus one integrator)")
     # Levant's gradient in L is exact but only local (it grows geometrically while the filter is
     # out of its sliding set), so it is tuned by the batched searches alone
     _peer("levant", ("L",), {"L": (1.0, 1e5, True)}, {"L": 1e3},
-          lambda v, r, s: levant.levant(r, levant.LevantParams(v[0]), s), False,
+          lambda v, s: (levant.Levant(s), levant.LevantParams(v[0])), False,
           "Levant's robust exact differentiator, second order")
     # the band must be about R: the line through two samples may miss a third by R on a straight motion
     _peer("foaw", ("d",), {"d": (1.25e-7, 2e-6, True)}, {"d": 5e-7},
-          lambda v, r, s: foaw.foaw(r, foaw.FOAWParams(v[0]), s), False,
+          lambda v, s: (foaw.FOAW(s), foaw.FOAWParams(v[0])), False,
           "first-order adaptive windowing, then a difference (Janabi-Sharifi et al. 2000)")
     _peer("lae_edge", ("wb_hz", "zeta"), {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False)},
           {"wb_hz": PAPER.wb_hz, "zeta": PAPER.zeta},
-          lambda v, r, s: lae_edge.lae_edge(r, lae_gains(v[0], v[1], s.Ts), s), True,
+          lambda v, s: (lae_edge.LAEEdge(s), lae_gains(v[0], v[1], s.Ts)), True,
           "LAE on the edge-interpolated position (new: time stamps + LAE)")
 
 
-_STREAMS: dict = {}
-#: Edges per period the time-stamping stream holds: 0.1 m/s is 80 edges per Ts on the paper's encoder.
-STREAM_SLOTS = 128
-
-
-def _stream(data, spec):
-    """The time-stamping edge stream of a batch, computed once per batch (it does not depend on gains)."""
-    from lae_jax.peers.timestamp import _edge_stream
-
-    key = (id(data), spec)
-    if key not in _STREAMS:
-        one = lambda x, v, off: _edge_stream(x, v, off, spec, STREAM_SLOTS)  # noqa: E731
-        _STREAMS.clear()  # hold one batch at a time
-        stream, most = jax.vmap(one, in_axes=(1, 1, 0), out_axes=1)(data.path_x, data.path_v, data.offsets)
-        if int(jnp.max(most)) > STREAM_SLOTS:
-            raise ValueError(f"a period holds {int(jnp.max(most))} edges, more than the {STREAM_SLOTS} slots of the "
-                             f"time-stamping stream; lower the profiles' peak speed")
-        _STREAMS[key] = (data, stream)
-    return _STREAMS[key][1]
-
-
 def _register_timestamp():
-    from lae_jax.peers.timestamp import TimestampParams, _timestamp
+    from lae_jax.peers.timestamp import Timestamp, timestamp_params
 
     def estimate(values, data, spec, temperature=None):
         del temperature
-        params = TimestampParams(int(values["n_edges"]), int(values["order"]), int(values["skip"]))
-        stream = _stream(data, spec)
-        return jax.vmap(lambda s: _timestamp(s, spec, params).a, in_axes=1, out_axes=1)(stream)
+        settings = timestamp_params(int(values["n_edges"]), int(values["order"]), int(values["skip"]))
+        return batch_estimate(Timestamp(spec, settings, STREAM_SLOTS), None, data, spec)
 
     choices = tuple({"n_edges": n, "order": o, "skip": k} for n in (4, 8, 16, 32) for o in (2, 3) for k in (1, 4, 16)
                     if n > o)
