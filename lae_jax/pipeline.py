@@ -110,11 +110,10 @@ def open_loop(
     mt = mt_velocity(readings, spec, stale_bound=options.stale_bound)
     check_switch(switch)
     # one scan of the combined estimator gives ND and the LAE as its internals
-    estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, temperature=options.temperature,
-                         nd_use_window=options.nd_use_window)
+    estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, nd_use_window=options.nd_use_window)
     dtype = readings.counts.dtype
     gains = LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype))
-    out = run_jit(estimator, CombinedGains(gains, switch), readings_of(readings, mt))
+    out = run_jit(estimator, CombinedGains(gains, switch, options.temperature), readings_of(readings, mt))
     est = LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v)
     return OpenLoopResult(readings, mt, out.aux.a_nd, est, CombinedResult(out.a, out.aux.use_lae))
 

@@ -29,34 +29,16 @@ from lae_jax.peers.lae_edge import LAEEdge
 from lae_jax.peers.levant import Levant
 from lae_jax.peers.pll import PLL
 from lae_jax.peers.timestamp import EdgeStream, Timestamp, TimestampParams, edge_rows
-from lae_jax.plant.axis import PlantParams, PlantState, plant_init, plant_period
-from lae_jax.validation import check_finite_array, check_nonnegative, check_positive
+from lae_jax.constants import PAPER_KA, PAPER_KI, PAPER_KP  # noqa: F401  (re-exported)
+from lae_jax.control.law import PAPER_LAW, ControllerLaw, PIVelocity, check_controller, check_law, pi_velocity
+from lae_jax.plant.axis import PlantState, RigOptions, check_options, plant_init, plant_period
+from lae_jax.plant.effects import RigModel
+from lae_jax.validation import check_finite_array
 
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
 TIMESTAMP_SLOTS = 128
-#: Paper gains of Fig. 15: Kp = 60 V s/m, Ki = 2000 V/m, Ka = 25 V s^2/m.
-PAPER_KP, PAPER_KI, PAPER_KA = 60.0, 2000.0, 25.0
-
-
-class ControllerGains(NamedTuple):
-    """PI velocity controller with acceleration feedback (paper eq. 13).
-
-    Parameters
-    ----------
-    Kp : array
-        Proportional gain in V/(m/s).
-    Ki : array
-        Integral gain in V/m.
-    Ka : array
-        Acceleration gain in V/(m/s^2).
-    u_max : array
-        Output saturation in V.
-    """
-
-    Kp: object = PAPER_KP
-    Ki: object = PAPER_KI
-    Ka: object = 0.0
-    u_max: object = 10.0
+#: The loop's controller gains: the PI velocity law of :mod:`lae_jax.control.law`.
+ControllerGains = PIVelocity
 
 
 class EstimatorGains(NamedTuple):
@@ -184,6 +166,11 @@ class LoopConfig(NamedTuple):
         Rematerialise the scan body in the backward pass (bounded memory for long gradients).
     timestamp : tuple of int
         ``(n_edges, order, skip)`` of the time-stamping estimator (static sizes).
+    plant : lae_jax.plant.axis.RigOptions
+        Plant and count choices (default: the paper loop's; ``count = "round"`` is the floor
+        count with half a count of extra phase).
+    law : lae_jax.control.law.ControllerLaw
+        The controller's velocity (only ``"mt"`` in the loop) and Ka convention.
     """
 
     estimator: str = "lae"
@@ -193,6 +180,8 @@ class LoopConfig(NamedTuple):
     quantizer: qz.Quantizer = qz.Quantizer()
     checkpoint: bool = False
     timestamp: tuple = (8, 2, 1)
+    plant: RigOptions = RigOptions()
+    law: ControllerLaw = PAPER_LAW
 
 
 class LoopState(NamedTuple):
@@ -325,20 +314,7 @@ class LoopResult(NamedTuple):
     integral: object
 
 
-def check_controller(gains: ControllerGains) -> None:
-    """Validate concrete controller gains.
-
-    Parameters
-    ----------
-    gains : ControllerGains
-        Gains to check: Kp, Ki, Ka >= 0 and finite (NaN refused), u_max > 0.
-    """
-    for name in ("Kp", "Ki", "Ka"):
-        check_nonnegative(name, getattr(gains, name))
-    check_positive("u_max", gains.u_max, "V")
-
-
-def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGains, est: LoopEstimators,
+def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl: ControllerGains, est: LoopEstimators,
                spec: EncoderSpec, config: LoopConfig, offset):
     v_ref, a_ref, disturbance = inputs
     R, Ts = spec.resolution, spec.Ts
@@ -350,15 +326,11 @@ def _loop_step(state: LoopState, inputs, plant: PlantParams, ctrl: ControllerGai
     a_nd, a_lae, on_lae = paper.aux.a_nd, paper.aux.a_lae, paper.aux.use_lae
     chosen_state, chosen = est.chosen.step(state.estimator, now, est.params)
     a_e = chosen.a
-    # -- controller
-    err = v_ref - seen.v
-    u_raw = ctrl.Kp * err + ctrl.Ki * state.integral + ctrl.Ka * (a_ref - a_e)
-    u = jnp.clip(u_raw, -ctrl.u_max, ctrl.u_max)
-    saturated = jnp.abs(u_raw) > ctrl.u_max
-    integral = jnp.where(saturated, state.integral, state.integral + Ts * err)
+    # -- controller: PI on the M/T velocity, Ka (a_r - a_e)
+    u, saturated, integral = pi_velocity(ctrl, v_ref, seen.v, a_ref, a_e, state.integral, Ts, config.law)
     u_applied = state.u_prev if config.computation_delay else u
     # -- plant over the period, and the encoder on its path
-    plant_next, path = plant_period(state.plant, u_applied, plant, spec, disturbance)
+    plant_next, path = plant_period(state.plant, u_applied, plant, spec, disturbance, options=config.plant)
     scale = spec.substep_period / R
     reading = period_readings((path.x + offset) / R, path.v * scale, spec, config.quantizer)
     mt_next = mt_update(state.mt, seen, reading, spec)
@@ -418,7 +390,7 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     return LoopState(plant, mt0, monitor, zero, zero, est.chosen.init(est.params, first), no_edge, slots)
 
 
-def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: PlantParams, controller: ControllerGains,
+def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, controller: ControllerGains,
             estimator: EstimatorGains, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0):
     """Scan the loop from a given state (the kernel under :func:`closed_loop`).
 
@@ -455,7 +427,7 @@ def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, 
 def closed_loop(
     v_ref,
     a_ref,
-    plant: PlantParams,
+    plant: RigModel,
     controller: ControllerGains,
     estimator: EstimatorGains,
     spec: EncoderSpec,
@@ -471,8 +443,8 @@ def closed_loop(
     ----------
     v_ref, a_ref : array [K]
         Reference velocity (m/s) and acceleration (m/s^2) at ``t_k = k*Ts``.
-    plant : PlantParams
-        The axis.
+    plant : lae_jax.plant.effects.RigModel
+        The axis (see :func:`lae_jax.plant.axis.plant_params`).
     controller : ControllerGains
         Kp, Ki, Ka and the saturation.
     estimator : EstimatorGains
@@ -500,6 +472,10 @@ def closed_loop(
     check_finite_array("v_ref", v_ref)
     check_finite_array("a_ref", a_ref)
     check_controller(controller)
+    check_options(config.plant)
+    check_law(config.law, ("mt",))
+    if config.plant.count == "round":  # round(x/R) = floor(x/R + 1/2): half a count more phase
+        offset = offset + 0.5 * spec.resolution
     v_ref = jnp.asarray(v_ref)
     a_ref = jnp.asarray(a_ref, v_ref.dtype)
     disturbance = jnp.zeros_like(v_ref) if disturbance is None else jnp.asarray(disturbance, v_ref.dtype)

@@ -396,10 +396,14 @@ class CombinedGains(NamedTuple):
         LAE gains.
     switch : SwitchParams
         ``vmin`` (m/s) and ``C`` of the rule.
+    temperature : array
+        Smooth rule only: gate width in natural-log units of the ratios, > 0.  A parameter, not
+        part of the configuration, because the tuning anneals it under ``jit``.
     """
 
     lae: LAEGains
     switch: SwitchParams = SwitchParams()
+    temperature: object = 0.1
 
 
 class CombinedAux(NamedTuple):
@@ -449,8 +453,6 @@ class Combined(NamedTuple):
         The literal rule, or sigmoid gates in log space (for gradients).
     hysteresis : float
         Hard rule only: leave the LAE only when both thresholds are exceeded by ``1 + hysteresis``.
-    temperature : float
-        Smooth rule only: gate width in natural-log units of the ratios, > 0.
     nd_use_window : bool
         Its ND divides by the window length T_v instead of Ts (:class:`ND`).
     """
@@ -458,7 +460,6 @@ class Combined(NamedTuple):
     spec: EncoderSpec
     rule: str = "hard"
     hysteresis: float = 0.0
-    temperature: float = 0.1
     nd_use_window: bool = False
     needs_edge_slots = 0
 
@@ -485,7 +486,7 @@ class Combined(NamedTuple):
             raise ValueError(f"rule must be one of {RULES}, got {self.rule!r}")
         check_nonnegative("hysteresis", self.hysteresis)
         if self.rule == "smooth":
-            check_positive("temperature", self.temperature)
+            check_positive("temperature", params.temperature)
         return CombinedState(LAE(self.spec).init(params.lae, reading0), jnp.ones((), bool))
 
     def step(self, state: CombinedState, reading: Reading, params: CombinedGains):
@@ -510,7 +511,7 @@ class Combined(NamedTuple):
         a_lae, a_nd, switch = lae_out.a, nd(reading, self.spec, use_window=self.nd_use_window), params.switch
         if self.rule == "smooth":
             absv = jnp.abs(reading.v) + _TINY
-            t = self.temperature
+            t = params.temperature
             g1 = jax.nn.sigmoid((jnp.log(switch.vmin) - jnp.log(absv)) / t)
             g2 = jax.nn.sigmoid((jnp.log(switch.C * absv) - jnp.log(jnp.abs(reading.dv) + _TINY)) / t)
             w = 1.0 - (1.0 - g1) * (1.0 - g2)  # smooth "Condition 1 or Condition 2"

@@ -49,7 +49,7 @@ CASES = {
     "combined_hysteresis": (Combined(SPEC, hysteresis=0.2), CombinedGains(GAINS, SWITCH),
                             lambda e, m, s, p: combined(m, nd(m, SPEC), lae(e.counts, p.lae, SPEC).a, p.switch,
                                                         hysteresis=0.2).a),
-    "combined_smooth": (Combined(SPEC, rule="smooth", temperature=0.3), CombinedGains(GAINS, SWITCH),
+    "combined_smooth": (Combined(SPEC, rule="smooth"), CombinedGains(GAINS, SWITCH, 0.3),
                         lambda e, m, s, p: combined(m, nd(m, SPEC), lae(e.counts, p.lae, SPEC).a, p.switch,
                                                     rule="smooth", temperature=0.3).a),
     "lae_edge": (lae_edge.LAEEdge(SPEC), GAINS, lambda e, m, s, p: lae_edge.lae_edge(e, p, SPEC).a),
