@@ -246,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the exported gains serve: both (default): two LAEs on the same counts, one tuned "
                         "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "
                         "gives the best closed loop; estimation: one LAE, the best estimate, and the Ka it allows; "
-                        "loop: one LAE, the best closed loop with Ka (the two conflict; see README)")
+                        "loop: one LAE, the best closed loop with Ka (the two conflict; see docs/tuning.md)")
     p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")
