@@ -44,10 +44,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from lae_jax.diagnosis import TOLERANCE, identify as idf, parameter_errors, resimulate, run_diagnosis
+from lae_jax.diagnosis.synthetic import NOISE_SIGMA, hidden_case
 from lae_jax.io.logs import emps_model_path, emps_path, read_log
 from lae_jax.io.model_file import check_model, read_model, rig_model
 from lae_jax.plant.rigsim import PDPosition, controller_law
-from tuning.diagnose.hidden import NOISE_SIGMA, hidden_case
 
 
 def prepared(log, model, cutoff_hz):
@@ -237,7 +237,7 @@ print(f"loop stiffness Kf kp kv = {stiffness:.3g} N/m: a friction force of {whol
 #
 # ## Part 2. A hidden effect that looks like another one
 #
-# `tuning.diagnose.hidden.hidden_case` simulates a small paper-like axis (5 kg, PD position loop) with
+# `lae_jax.diagnosis.synthetic.hidden_case` simulates a small paper-like axis (5 kg, PD position loop) with
 # one effect added to the truth and returns the log and the nominal model that lacks it.  Here
 # the hidden effect is an **encoder cyclic error**: the encoder reads ``x + A sin(2 pi x / P +
 # phase)``.  Its look-alike is **cogging**, a force ``A sin(2 pi x / P + phase)`` on the mover.
@@ -372,7 +372,7 @@ else:
 # %% [markdown]
 # With the encoder error in the model most of the periodic pattern against position is gone.
 # What remains is compared with two floors: the simulation's force noise after the same
-# low-pass (white noise of `tuning.diagnose.hidden.NOISE_SIGMA` per sample, mostly above the cut-off),
+# low-pass (white noise of `lae_jax.diagnosis.synthetic.NOISE_SIGMA` per sample, mostly above the cut-off),
 # and the residual of the *true* model, evaluated the same way.  If the true model leaves as much
 # as the fitted one, the remainder is a limit of the residual computation, not of the fit: the
 # encoder term is linear in the error, but it is evaluated on a velocity and an acceleration that

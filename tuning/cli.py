@@ -190,7 +190,7 @@ def _cmd_diagnose(args) -> int:
 
 def _cmd_diagnose_bench(args) -> int:
     from tuning.diagnose.bench import bench, markdown
-    from tuning.diagnose.hidden import EFFECTS
+    from lae_jax.diagnosis.synthetic import EFFECTS
 
     effects = tuple(args.effects.split(",")) if args.effects else EFFECTS
     out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, args.every_effect,

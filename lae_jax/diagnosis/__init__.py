@@ -5,7 +5,8 @@ Modules: :mod:`~lae_jax.diagnosis.identify` (force residual and the fit of every
 (block bootstrap), :mod:`~lae_jax.diagnosis.search` (greedy effect search),
 :mod:`~lae_jax.diagnosis.resimulate` (re-simulation with the model's controller),
 :mod:`~lae_jax.diagnosis.recovery` (recovered parameters against a known truth),
-:mod:`~lae_jax.diagnosis.summary` and :mod:`~lae_jax.diagnosis.api` (:func:`diagnose`).
+:mod:`~lae_jax.diagnosis.summary` and :mod:`~lae_jax.diagnosis.api` (:func:`diagnose`);
+:mod:`~lae_jax.diagnosis.synthetic` generates synthetic logs with one hidden effect to test it on.
 """
 from lae_jax.diagnosis.api import Diagnosis, diagnose, plant_summary, run_diagnosis
 from lae_jax.diagnosis.checks import check_log_against_model

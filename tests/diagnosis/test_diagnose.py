@@ -13,9 +13,9 @@ from lae_jax.io.logs import Log, emps_model_path, emps_path, read_log
 from lae_jax.io.model_file import check_model, read_model
 from lae_jax import diagnosis as dg
 from lae_jax.diagnosis import TOLERANCE, parameter_errors
+from lae_jax.diagnosis.synthetic import EFFECTS, hidden_case
 from tuning.diagnose.bench import summarise
 from tuning.diagnose.run import diagnose as diagnose_to_files
-from tuning.diagnose.hidden import EFFECTS, hidden_case
 
 SEED = 0
 #: Effects that look alike: the one hidden must be named, never its look-alike.
@@ -151,7 +151,7 @@ def test_cli_diagnose_needs_a_model_for_a_log_file(tmp_path, capsys):
 
 def test_cli_diagnose_and_bench_end_to_end(tmp_path, capsys):
     from tuning.cli import main
-    from tuning.diagnose.hidden import write_case
+    from lae_jax.diagnosis.synthetic import write_case
 
     log_path, model_path = write_case(hidden_case(SEED, "offset"), tmp_path / "case")
     assert main(["diagnose", str(log_path), "--model", str(model_path), "--out", str(tmp_path / "d"), "--quiet"]) == 0

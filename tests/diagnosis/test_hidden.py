@@ -7,7 +7,7 @@ import pytest
 from lae_jax.plant import effects as ef
 from lae_jax.io.logs import read_log
 from lae_jax.io.model_file import check_model, read_model, rig_model
-from tuning.diagnose import hidden as hd
+from lae_jax.diagnosis import synthetic as hd
 
 DURATION = 4.0
 SEEDS = (0, 1)

@@ -5,7 +5,7 @@ import pytest
 from lae_jax import diagnosis as dg
 from lae_jax.diagnosis import identify as idf
 from lae_jax.io.model_file import check_model, rig_model
-from tuning.diagnose.hidden import hidden_case
+from lae_jax.diagnosis.synthetic import hidden_case
 
 
 @pytest.fixture(scope="module")

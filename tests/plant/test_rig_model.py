@@ -53,7 +53,7 @@ def _est():
 
 
 def test_a_diagnosis_model_file_drives_the_loop(tmp_path):
-    from tuning.diagnose.hidden import hidden_case, write_case
+    from lae_jax.diagnosis.synthetic import hidden_case, write_case
 
     _, model_path = write_case(hidden_case(1, "cogging", 1.0), tmp_path)
     model = read_model(model_path)

@@ -1,1 +1,1 @@
-"""The diagnose and diagnose-bench commands: orchestration (run), figures (plots), the hidden-effect rigs (hidden) and the bench (bench)."""
+"""The diagnose and diagnose-bench commands: orchestration (run), figures (plots) and the bench on the synthetic rigs of :mod:`lae_jax.diagnosis.synthetic` (bench)."""

@@ -1,6 +1,6 @@
 """``lae-tune diagnose-bench``: hide each effect in synthetic rigs and count how often it is named.
 
-Each seed gives two synthetic logs (:func:`tuning.diagnose.hidden.hidden_case`): one hiding an effect of
+Each seed gives two synthetic logs (:func:`lae_jax.diagnosis.synthetic.hidden_case`): one hiding an effect of
 the vocabulary (seed ``s`` hides effect ``s mod 9``, so 50 seeds hide each effect five or six
 times) and one with nothing hidden; ``every_effect=True`` hides every effect for every seed
 instead.  Each is diagnosed with the nominal model that lacks the effect.  Reported: the rate of correct names among hidden effects, the rate of false alarms
@@ -15,9 +15,8 @@ import numpy as np
 from lae_jax.io.atomic import write_json_atomic, write_text_atomic
 from lae_jax.diagnosis import diagnose
 from lae_jax.diagnosis.recovery import TOLERANCE, parameter_errors
+from lae_jax.diagnosis.synthetic import EFFECTS, hidden_case
 from lae_jax.io.model_file import check_model
-
-from tuning.diagnose.hidden import EFFECTS, hidden_case
 
 TARGET_CORRECT = 0.90
 TARGET_FALSE_ALARM = 0.05
@@ -30,7 +29,7 @@ def run_case(seed: int, effect: str, duration_s: float = 8.0) -> dict:
     ----------
     seed : int
     effect : str
-        A name of :data:`tuning.diagnose.hidden.EFFECTS`.
+        A name of :data:`lae_jax.diagnosis.synthetic.EFFECTS`.
     duration_s : float
         Log length.
 

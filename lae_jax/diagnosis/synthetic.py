@@ -1,4 +1,4 @@
-"""Synthetic rigs with one hidden effect: the test bed of ``lae-tune diagnose``.
+"""The synthetic rig generator: logs of the paper-like axis with one hidden effect, the test bed of the diagnosis.
 
 :func:`hidden_case` simulates the paper-like axis (:func:`lae_jax.plant.rig.paper_rig`, its
 back-EMF lumped into the viscous friction as a model file holds it) in a PD position loop
