@@ -246,5 +246,27 @@ def pd_position(gains: PDPosition, x_ref, x_m, v, a_ref, a, law: ControllerLaw, 
         The saturated output.
     """
     u_max = gains.u_max if u_max is None else u_max
-    raw = gains.kp * gains.kv * (x_ref - x_m) - gains.kv * v + ka_term(gains, a_ref, a, law)
-    return jnp.clip(raw, -u_max, u_max)
+    return jnp.clip(pd_unsaturated(gains, x_ref, x_m, v, a_ref, a, law), -u_max, u_max)
+
+
+def pd_unsaturated(gains: PDPosition, x_ref, x_m, v, a_ref, a, law: ControllerLaw):
+    """The PD position law before saturation (the loop records whether it saturates).
+
+    Parameters
+    ----------
+    gains : PDPosition
+    x_ref, x_m : array
+        Reference and measured position in m.
+    v : array
+        Fed-back velocity in m/s.
+    a_ref, a : array
+        Reference and fed-back acceleration in m/s^2.
+    law : ControllerLaw
+        The Ka convention.
+
+    Returns
+    -------
+    array
+        ``kp kv (x_ref - x_m) - kv v + Ka (a_ref - a)`` (or ``- Ka a``).
+    """
+    return gains.kp * gains.kv * (x_ref - x_m) - gains.kv * v + ka_term(gains, a_ref, a, law)

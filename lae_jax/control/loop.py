@@ -3,7 +3,10 @@
 ``u = Kp*(v_r - v) + Ki*I + Ka*(a_r - a_e)`` with ``v`` the published M/T velocity and ``a_e`` the
 chosen estimator, both read at ``t_k``; ``I`` is the forward-Euler integral of ``v_r - v``,
 frozen while ``u`` saturates (clamping anti-windup); ``u`` is held over ``[t_k, t_k+1)``, or one
-period later with a computation delay.  Each period the plant is integrated in sub-steps and the
+period later with a computation delay.  The loop runs the whole family of
+:mod:`lae_jax.control.law`: the PD position law ``u = kp*kv*(x_r - x_m) - kv*v + Ka*(a_r - a_e)``
+too, and ``v`` may be a difference of the measured positions (``LoopConfig.law``); the
+acceleration fed to Ka is always the estimator's ``a_e`` (docs/closed_loop.md).  Each period the plant is integrated in sub-steps and the
 encoder reads its path, so the loop sees exactly what a DSP would: counts and latched edges.
 The estimators run through :mod:`lae_jax.estimators.interface`: the one that feeds Ka, and the
 paper's pair (ND, LAE, rule) that the loop records whatever feeds Ka.
@@ -30,14 +33,25 @@ from lae_jax.peers.levant import Levant
 from lae_jax.peers.pll import PLL
 from lae_jax.peers.timestamp import EdgeStream, Timestamp, TimestampParams, edge_rows
 from lae_jax.constants import PAPER_KA, PAPER_KI, PAPER_KP  # noqa: F401  (re-exported)
-from lae_jax.control.law import PAPER_LAW, ControllerLaw, PIVelocity, check_controller, check_law, pi_velocity
+from lae_jax.control.law import (
+    PAPER_LAW,
+    ControllerLaw,
+    PDPosition,
+    PIVelocity,
+    check_controller,
+    check_law,
+    differences,
+    pd_unsaturated,
+    pi_velocity,
+)
 from lae_jax.plant.axis import PlantState, RigOptions, check_options, plant_init, plant_period
 from lae_jax.plant.effects import RigModel
 from lae_jax.validation import check_finite_array
 
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
 TIMESTAMP_SLOTS = 128
-#: The loop's controller gains: the PI velocity law of :mod:`lae_jax.control.law`.
+#: The loop's default controller gains: the PI velocity law of :mod:`lae_jax.control.law` (the
+#: loop also takes :class:`lae_jax.control.law.PDPosition`).
 ControllerGains = PIVelocity
 
 
@@ -170,7 +184,8 @@ class LoopConfig(NamedTuple):
         Plant and count choices (default: the paper loop's; ``count = "round"`` is the floor
         count with half a count of extra phase).
     law : lae_jax.control.law.ControllerLaw
-        The controller's velocity (only ``"mt"`` in the loop) and Ka convention.
+        The controller's velocity (``"mt"``: the M/T velocity; ``"central"``, ``"backward"``:
+        differences of the measured positions) and Ka convention; Ka always acts on ``a_e``.
     """
 
     estimator: str = "lae"
@@ -205,6 +220,9 @@ class LoopState(NamedTuple):
         The previous period's readings row (its first edge goes into the next :class:`Reading`).
     last_slots : EdgeStream or None
         Every edge of the previous period, for an estimator with ``needs_edge_slots > 0``.
+    xm1, xm2 : array
+        Measured positions at ``t_k-1`` and ``t_k-2`` (:func:`measured_position`; both the
+        first measurement before the start), for the "central" and "backward" velocities.
     """
 
     plant: PlantState
@@ -215,6 +233,8 @@ class LoopState(NamedTuple):
     estimator: object
     last_edge: object
     last_slots: object
+    xm1: object
+    xm2: object
 
 
 class LoopEstimators(NamedTuple):
@@ -290,7 +310,7 @@ class LoopResult(NamedTuple):
     saturated : bool array [K]
         Whether the command saturated.
     integral : array [K]
-        Integrator state before its update.
+        Integrator state before its update (zero for the PD position law).
     """
 
     x: object
@@ -314,20 +334,62 @@ class LoopResult(NamedTuple):
     integral: object
 
 
-def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl: ControllerGains, est: LoopEstimators,
+def measured_position(count, spec: EncoderSpec, config, offset):
+    """The measured position ``x_m`` the PD law and the position differences see.
+
+    ``x_m = R*count - phase``, with ``phase`` the encoder phase of :func:`closed_loop`: the
+    count in the plant's frame.  With ``count = "floor"`` (``phase = offset``) ``x - R < x_m <= x``;
+    with ``"round"`` the kernel's ``offset`` carries half a count more (``phase = offset - R/2``)
+    and ``|x_m - x| <= R/2``.
+
+    Parameters
+    ----------
+    count : array
+        Encoder count (float).
+    spec : EncoderSpec
+        Gives the resolution R.
+    config : LoopConfig
+        Gives the count convention.
+    offset : float
+        The kernel's encoder phase in m (:func:`rollout`'s).
+
+    Returns
+    -------
+    array
+        ``x_m`` in m.
+    """
+    R = spec.resolution
+    phase = offset - 0.5 * R if config.plant.count == "round" else offset
+    return R * count - phase
+
+
+def _control(ctrl, config: LoopConfig, state: LoopState, seen, x_m, v_ref, a_ref, x_ref, a_e, Ts):
+    """The controller at ``t_k``: ``(u, saturated, integral_next)``."""
+    if config.law.velocity == "mt":
+        v = seen.v
+    else:  # the differences' acceleration is not used: Ka acts on the estimator's a_e
+        v, _ = differences(x_m, state.xm1, state.xm2, Ts, config.law.velocity)
+    if isinstance(ctrl, PDPosition):
+        raw = pd_unsaturated(ctrl, x_ref, x_m, v, a_ref, a_e, config.law)
+        return jnp.clip(raw, -ctrl.u_max, ctrl.u_max), jnp.abs(raw) > ctrl.u_max, state.integral
+    return pi_velocity(ctrl, v_ref, v, a_ref, a_e, state.integral, Ts, config.law)
+
+
+def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl, est: LoopEstimators,
                spec: EncoderSpec, config: LoopConfig, offset):
-    v_ref, a_ref, disturbance = inputs
+    v_ref, a_ref, disturbance, x_ref = inputs
     R, Ts = spec.resolution, spec.Ts
     # -- measurement at t_k
     count = qz.apply(config.quantizer, (state.plant.x + offset) / R)
+    x_m = measured_position(count, spec, config, offset)
     seen = mt_output(state.mt, spec, config.stale_bound)
     now = _reading(count, seen, state.last_edge, state.last_slots)
     monitor_state, paper = est.monitor.step(state.monitor, now, est.monitor_params)
     a_nd, a_lae, on_lae = paper.aux.a_nd, paper.aux.a_lae, paper.aux.use_lae
     chosen_state, chosen = est.chosen.step(state.estimator, now, est.params)
     a_e = chosen.a
-    # -- controller: PI on the M/T velocity, Ka (a_r - a_e)
-    u, saturated, integral = pi_velocity(ctrl, v_ref, seen.v, a_ref, a_e, state.integral, Ts, config.law)
+    # -- controller: PI or PD on the chosen velocity, Ka (a_r - a_e)
+    u, saturated, integral = _control(ctrl, config, state, seen, x_m, v_ref, a_ref, x_ref, a_e, Ts)
     u_applied = state.u_prev if config.computation_delay else u
     # -- plant over the period, and the encoder on its path
     plant_next, path = plant_period(state.plant, u_applied, plant, spec, disturbance, options=config.plant)
@@ -346,7 +408,8 @@ def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl: ControllerGains,
         integral=state.integral,
     )
     last_edge = EncoderReadings(count, reading.has_edge, reading.edge_tick, reading.edge_count)
-    return LoopState(plant_next, mt_next, monitor_state, integral, u, chosen_state, last_edge, slots), out
+    return LoopState(plant_next, mt_next, monitor_state, integral, u, chosen_state, last_edge, slots, x_m,
+                     state.xm1), out
 
 
 def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None,
@@ -362,7 +425,7 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     config : LoopConfig
         Static choices (the quantiser rounds the first count).
     offset : float
-        Encoder phase in m.
+        The kernel's encoder phase in m (:func:`rollout`'s).
     dtype : dtype, optional
         Floating dtype.
     peer_params : NamedTuple, optional
@@ -387,11 +450,13 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
         slots = EdgeStream(empty, empty, jnp.zeros((P,), bool), jnp.zeros((), jnp.int32))
     first = _reading(count0, mt_output(mt0, spec, config.stale_bound), no_edge, slots)
     monitor = est.monitor.init(est.monitor_params, first)
-    return LoopState(plant, mt0, monitor, zero, zero, est.chosen.init(est.params, first), no_edge, slots)
+    xm0 = measured_position(count0, spec, config, offset)
+    return LoopState(plant, mt0, monitor, zero, zero, est.chosen.init(est.params, first), no_edge, slots, xm0, xm0)
 
 
 def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, controller: ControllerGains,
-            estimator: EstimatorGains, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0):
+            estimator: EstimatorGains, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, *,
+            x_ref=None):
     """Scan the loop from a given state (the kernel under :func:`closed_loop`).
 
     Exposed so that long horizons can be cut into segments (truncated back-propagation,
@@ -403,8 +468,14 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, contro
         State at the first instant (see :func:`loop_init`).
     v_ref, a_ref, disturbance : array [K]
         Reference velocity, acceleration and input disturbance force.
-    plant, controller, estimator, spec, config, offset
+    plant, controller, estimator, spec, config
         As in :func:`closed_loop`.
+    offset : float
+        The kernel's encoder phase in m: :func:`closed_loop`'s, plus ``R/2`` with
+        ``count = "round"``.
+    x_ref : array [K], optional
+        Reference position in m; required by :class:`lae_jax.control.law.PDPosition` (a
+        segment's own, e.g. from :func:`reference_position`), ignored by the PI law.
 
     Returns
     -------
@@ -412,16 +483,49 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, contro
         ``(final_state, LoopResult)``.
     """
     est = loop_estimators(config, spec, estimator)
+    if isinstance(controller, PDPosition) and x_ref is None:
+        raise ValueError("x_ref is required by the PDPosition controller (see reference_position)")
+    if not isinstance(controller, PDPosition):
+        x_ref = None  # the PI law reads no position reference
     step = partial(_loop_step, plant=plant, ctrl=controller, est=est, spec=spec, config=config, offset=offset)
     if config.checkpoint:
         step = jax.checkpoint(step)
-    return jax.lax.scan(step, state, (v_ref, a_ref, disturbance))
+    return jax.lax.scan(step, state, (v_ref, a_ref, disturbance, x_ref))
+
+
+def reference_position(v_ref, Ts, x0=0.0):
+    """The default position reference: the trapezoidal integral of ``v_ref`` from ``x0``.
+
+    ``x_ref[0] = x0``, ``x_ref[k] = x0 + Ts * sum_{j<k} (v_ref[j] + v_ref[j+1]) / 2``: where a
+    mover starting at ``x0`` that tracked ``v_ref`` (piecewise linear between the instants)
+    would be at ``t_k``.
+
+    Parameters
+    ----------
+    v_ref : array [K]
+        Reference velocity in m/s at ``t_k``.
+    Ts : float
+        Sampling period in s.
+    x0 : float
+        Initial position in m.
+
+    Returns
+    -------
+    array [K]
+        ``x_ref`` in m, in the dtype of ``v_ref``.
+    """
+    v_ref = jnp.asarray(v_ref)
+    steps = jnp.cumsum(0.5 * Ts * (v_ref[1:] + v_ref[:-1]))
+    return jnp.asarray(x0, v_ref.dtype) + jnp.concatenate([jnp.zeros((1,), v_ref.dtype), steps])
 
 
 @partial(jax.jit, static_argnames=("spec", "config"))
-def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset):
+def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref):
     init = loop_init(x0, spec, config, offset, v_ref.dtype, gains=estimator)
-    return rollout(init, v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, offset)[1]
+    if isinstance(controller, PDPosition) and x_ref is None:
+        x_ref = reference_position(v_ref, spec.Ts, x0)
+    return rollout(init, v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, offset,
+                   x_ref=x_ref)[1]
 
 
 def closed_loop(
@@ -436,8 +540,9 @@ def closed_loop(
     x0=0.0,
     offset=0.0,
     disturbance=None,
+    x_ref=None,
 ) -> LoopResult:
-    """Simulate the velocity loop with acceleration feedback.
+    """Simulate the velocity (or position) loop with acceleration feedback.
 
     Parameters
     ----------
@@ -445,8 +550,9 @@ def closed_loop(
         Reference velocity (m/s) and acceleration (m/s^2) at ``t_k = k*Ts``.
     plant : lae_jax.plant.effects.RigModel
         The axis (see :func:`lae_jax.plant.axis.plant_params`).
-    controller : ControllerGains
-        Kp, Ki, Ka and the saturation.
+    controller : PIVelocity or PDPosition
+        The law of :mod:`lae_jax.control.law` and its gains (``ControllerGains`` is the PI law):
+        Kp, Ki, Ka, or kp, kv, Ka, and the saturation.
     estimator : EstimatorGains
         LAE gains and switching thresholds, and the parameters of a peer estimator
         (:func:`loop_params`).
@@ -457,9 +563,13 @@ def closed_loop(
     x0 : float
         Initial position in m (the axis starts at rest).
     offset : float
-        Encoder phase in m.
+        Encoder phase in m: counts are ``floor((x + offset)/R)`` (``round`` with
+        ``count = "round"``), and the measured position is ``R*count - offset``.
     disturbance : array [K], optional
         Extra force in N over each period.
+    x_ref : array [K], optional
+        Reference position in m at ``t_k`` for the PD position law (default
+        :func:`reference_position` of ``v_ref`` from ``x0``); ignored by the PI law.
 
     Returns
     -------
@@ -473,7 +583,7 @@ def closed_loop(
     check_finite_array("a_ref", a_ref)
     check_controller(controller)
     check_options(config.plant)
-    check_law(config.law, ("mt",))
+    check_law(config.law)
     if config.plant.count == "round":  # round(x/R) = floor(x/R + 1/2): half a count more phase
         offset = offset + 0.5 * spec.resolution
     v_ref = jnp.asarray(v_ref)
@@ -481,4 +591,11 @@ def closed_loop(
     disturbance = jnp.zeros_like(v_ref) if disturbance is None else jnp.asarray(disturbance, v_ref.dtype)
     if disturbance.shape != v_ref.shape:
         raise ValueError(f"disturbance must have the shape of v_ref {v_ref.shape}, got {disturbance.shape}")
-    return _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset)
+    if x_ref is not None and isinstance(controller, PDPosition):
+        if jnp.shape(x_ref) != v_ref.shape:
+            raise ValueError(f"x_ref must have the shape of v_ref {v_ref.shape}, got {jnp.shape(x_ref)}")
+        check_finite_array("x_ref", x_ref)
+        x_ref = jnp.asarray(x_ref, v_ref.dtype)
+    else:
+        x_ref = None  # computed in the kernel for the PD law; the PI law reads none
+    return _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref)
