@@ -18,8 +18,8 @@
 #
 # The paper fixes its gains by hand: a 50 Hz LAE at damping 0.707, the switching thresholds
 # Vmin = 1.2 mm/s and C = 0.05, and Ka = 25 V s^2/m.  This notebook maps what happens around
-# those choices, with the library's estimation set and closed-loop scores and the tuning
-# objectives, evaluated over batches
+# those choices, with the library's estimation set, estimators, closed loop and scores, evaluated
+# over batches
 # (vmapped over the gains where the functions allow):
 #
 # 1. open loop: the LAE's RMS error against its bandwidth and damping (lag against quantisation);
@@ -42,13 +42,18 @@ from matplotlib.colors import LogNorm
 from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from lae_jax import metrics
+from lae_jax.constants import PAPER_C, PAPER_KA, PAPER_VMIN, PAPER_WB_HZ, PAPER_ZETA
+from lae_jax.control.batch import loop_batch
 from lae_jax.control.linear import lae_margins
-from lae_jax.control.scores import loop_scores
+from lae_jax.control.loop import EstimatorGains, LoopConfig
+from lae_jax.control.scores import LIMITS, loop_scores
 from lae_jax.estimation_set import estimation_set, pooled_errors
-from lae_jax.params import encoder_spec
-from lae_jax.plant.rig import calibration_reference, paper_rig
-from tuning.optim import objectives as obj
-from tuning.optim.space import PAPER
+from lae_jax.estimators.gains import lae_gains
+from lae_jax.estimators.interface import Reading, run_columns
+from lae_jax.estimators.paper import LAE, Combined, CombinedGains
+from lae_jax.params import SwitchParams, encoder_spec
+from lae_jax.plant.draws import PlantDraws, draw_plants
+from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
 
 spec = encoder_spec()
 
@@ -85,12 +90,24 @@ print(f"batch: {N_PROFILES} profiles x {N_PERIODS} periods ({N_PERIODS * spec.Ts
 bandwidths = np.geomspace(20.0, 300.0, N_GRID)
 dampings = np.array([0.4, 0.707, 1.0])
 W, Z = np.meshgrid(bandwidths, dampings)  # [damping, bandwidth]
+reading = Reading(data.counts, v=data.v, dv=data.dv)  # what every estimator of the batch reads
+
+
+def lae_estimate(wb_hz, zeta=PAPER_ZETA):
+    """LAE acceleration [K, B] of the batch at bandwidth ``wb_hz`` and damping ``zeta``."""
+    return run_columns(LAE(spec), lae_gains(wb_hz, zeta, spec.Ts), reading).a
+
+
+def combined_estimate(wb_hz, vmin, c, zeta=PAPER_ZETA):
+    """Combined (hard rule) acceleration [K, B] of the batch and where it uses the LAE."""
+    out = run_columns(Combined(spec), CombinedGains(lae_gains(wb_hz, zeta, spec.Ts), SwitchParams(vmin, c)), reading)
+    return out.a, out.aux.use_lae
 
 
 @jax.jit
 def lae_grid(w, z):
     """Pooled (all, low velocity, low acceleration) RMS of the LAE at each (w, z)."""
-    one = lambda w, z: jnp.stack(pooled_errors(obj.estimate(PAPER._replace(wb_hz=w, zeta=z), data, spec, "lae")[0], data))  # noqa: E731
+    one = lambda w, z: jnp.stack(pooled_errors(lae_estimate(w, z), data))  # noqa: E731
     return jax.vmap(one)(w, z)
 
 
@@ -103,7 +120,7 @@ for r, ax in enumerate(axes):
     for j, z in enumerate(dampings):
         ax.loglog(bandwidths, rms[j, :, r], "o-", ms=3, label=f"zeta = {z:g}")
     ax.axhline(nd_rms[r], color="grey", ls=":", label="ND")
-    ax.axvline(PAPER.wb_hz, color="k", lw=0.6, ls="--")
+    ax.axvline(PAPER_WB_HZ, color="k", lw=0.6, ls="--")
     ax.set(title=region_names[r], xlabel="LAE bandwidth (Hz)")
     hz_axis(ax)
 axes[0].set_ylabel("RMS error (m/s$^2$)")
@@ -116,8 +133,8 @@ for r, name in enumerate(region_names):
           f"-> {rms[j, i, r]:.3f} m/s^2 (ND: {nd_rms[r]:.3f})")
 j707 = int(np.argmin(np.abs(dampings - 0.707)))
 best_wb = float(bandwidths[np.nanargmin(rms[j707, :, 0])])
-print(f"at zeta 0.707 the best bandwidth on this batch is {best_wb:.1f} Hz; the paper's {PAPER.wb_hz:g} Hz "
-      f"gives {float(lae_grid(jnp.array([PAPER.wb_hz]), jnp.array([0.707]))[0, 0]):.3f} m/s^2 overall")
+print(f"at zeta 0.707 the best bandwidth on this batch is {best_wb:.1f} Hz; the paper's {PAPER_WB_HZ:g} Hz "
+      f"gives {float(lae_grid(jnp.array([PAPER_WB_HZ]), jnp.array([0.707]))[0, 0]):.3f} m/s^2 overall")
 
 # %% [markdown]
 # The curves are U-shaped: at low bandwidth the estimate lags the true acceleration (its error
@@ -134,7 +151,7 @@ MAX_SHIFT = 50  # samples = 20 ms
 @jax.jit
 def lag_split(w):
     """Per profile: (RMS without shift, RMS after the best delay, that delay) at bandwidth w."""
-    a = obj.estimate(PAPER._replace(wb_hz=w), data, spec, "lae")[0]
+    a = lae_estimate(w)
     raw = metrics.masked_rms(a - data.a_true, data.keep, axis=0)
     shifted, delay = jax.vmap(lambda e, r: metrics.best_shift_rms(e, r, spec.Ts, MAX_SHIFT), in_axes=(1, 1))(a, data.a_true)
     return raw, shifted, delay
@@ -168,7 +185,7 @@ print("the noise part overtakes the lag part from",
 # %%
 traces = {}
 for w in (bandwidths[0], best_wb, bandwidths[-1]):
-    traces[w] = np.asarray(obj.estimate(PAPER._replace(wb_hz=float(w)), data, spec, "lae")[0][:, 0])
+    traces[w] = np.asarray(lae_estimate(float(w))[:, 0])
 vt, at = np.asarray(data.v_true[:, 0]), np.asarray(data.a_true[:, 0])
 k0 = int(round(metrics.SKIP_S / spec.Ts))
 jerk = np.abs(np.gradient(at))
@@ -202,16 +219,16 @@ VM, CC = np.meshgrid(vmins, Cs)  # [C, Vmin]
 def combined_grid(wb, vm, c):
     """Pooled RMS (all samples) and share of samples on the LAE at each (Vmin, C)."""
     def one(vm, c):
-        a, use = obj.estimate(PAPER._replace(wb_hz=wb, vmin=vm, C=c), data, spec, "combined")
+        a, use = combined_estimate(wb, vm, c)
         return pooled_errors(a, data)[0], jnp.sum(jnp.where(data.keep, use, False)) / jnp.sum(data.keep)
     return jax.vmap(one)(vm, c)
 
 
 maps = {}
-for wb in (PAPER.wb_hz, best_wb):
+for wb in (PAPER_WB_HZ, best_wb):
     err, share = combined_grid(wb, jnp.asarray(VM.ravel()), jnp.asarray(CC.ravel()))
-    at_paper = combined_grid(wb, jnp.array([PAPER.vmin]), jnp.array([PAPER.C]))
-    lae_only = float(lae_grid(jnp.array([wb]), jnp.array([PAPER.zeta]))[0, 0])
+    at_paper = combined_grid(wb, jnp.array([PAPER_VMIN]), jnp.array([PAPER_C]))
+    lae_only = float(lae_grid(jnp.array([wb]), jnp.array([PAPER_ZETA]))[0, 0])
     maps[wb] = (np.asarray(err).reshape(VM.shape), np.asarray(share).reshape(VM.shape),
                 float(at_paper[0][0]), float(at_paper[1][0]), lae_only)
 
@@ -222,7 +239,7 @@ for ax, (wb, (err, share, e_p, s_p, e_lae)) in zip(axes, maps.items()):
     if N_GRID > 2:
         cs = ax.contour(vmins, Cs, share, levels=[0.25, 0.5, 0.75], colors="w", linewidths=0.7)
         ax.clabel(cs, fmt=lambda x: f"{x:.0%} LAE", fontsize=7)
-    ax.plot(PAPER.vmin, PAPER.C, "r*", ms=12, label="paper (1.2 mm/s, 0.05)")
+    ax.plot(PAPER_VMIN, PAPER_C, "r*", ms=12, label="paper (1.2 mm/s, 0.05)")
     ib = np.unravel_index(np.argmin(err), err.shape)
     ax.plot(vmins[ib[1]], Cs[ib[0]], "o", color="m", mfc="none", mew=2, ms=10, label="best on the grid")
     ax.set(xscale="log", yscale="log", xlabel="Vmin (m/s)", title=f"combined, LAE {wb:.0f} Hz")
@@ -259,14 +276,24 @@ for wb, (err, share, e_p, s_p, e_lae) in maps.items():
 
 # %%
 ref = calibration_reference(4.0, spec.Ts)  # reversals at 1.25 s and 3.75 s
-draws = obj.draw_plants(jax.random.PRNGKey(1), N_PLANTS, spec)
+draws = draw_plants(jax.random.PRNGKey(1), N_PLANTS, spec)
 kas = np.linspace(0.0, 50.0, N_GRID)
-loop_gains = PAPER._replace(wb_hz=50.0, zeta=0.707)
-print(f"estimator in the loop: {obj.LOOP_ESTIMATOR}; Ka grid {np.round(kas, 1).tolist()} V s^2/m")
+LOOP_WB_HZ, LOOP_ZETA = 50.0, 0.707
+loop_config = LoopConfig()  # the LAE feeds the Ka term
+# the gains computed under jit, as the tuning's loop computes them (an eager computation is 1 ulp off)
+loop_estimator = jax.jit(lambda wb, z: EstimatorGains(lae_gains(wb, z, spec.Ts), SwitchParams(PAPER_VMIN, PAPER_C)))(
+    LOOP_WB_HZ, LOOP_ZETA)
+print(f"estimator in the loop: {loop_config.estimator}; Ka grid {np.round(kas, 1).tolist()} V s^2/m")
 
-res_ka = jax.vmap(lambda ka: obj.loop_batch(loop_gains._replace(Ka=ka), draws, ref.v, ref.a, spec))(jnp.asarray(kas))
+
+def loop_run(ka, draws):
+    """The loop with the paper's PI gains and acceleration gain ``ka`` over every draw ([K, D])."""
+    return loop_batch(paper_controller(ka), loop_estimator, draws, ref.v, ref.a, spec, loop_config)
+
+
+res_ka = jax.vmap(lambda ka: loop_run(ka, draws))(jnp.asarray(kas))
 scores = [loop_scores(jax.tree_util.tree_map(lambda x, i=i: x[i], res_ka), ref.v, spec) for i in range(N_GRID)]
-marg = [lae_margins(loop_gains.wb_hz, loop_gains.zeta, float(ka), spec) for ka in kas]
+marg = [lae_margins(LOOP_WB_HZ, LOOP_ZETA, float(ka), spec) for ka in kas]
 
 stop_p95 = np.array([np.nanpercentile(s["stop_region_ms"], 95) for s in scores])
 stop_mean = np.array([np.nanmean(s["stop_region_ms"]) for s in scores])
@@ -278,22 +305,22 @@ gm = np.array([m.gain_margin_db for m in marg])
 fig, ax = plt.subplots(1, 3, figsize=(13, 3.6))
 ax[0].plot(kas, stop_p95, "o-", label="p95 over draws")
 ax[0].plot(kas, stop_mean, "s--", label="mean")
-ax[0].axvline(PAPER.Ka, color="k", lw=0.6, ls="--")
-ok = ((rip_p95 <= obj.LIMITS["ripple_rms_v"]) & (sat_p95 <= obj.LIMITS["saturation_fraction"])
-      & (pm >= obj.LIMITS["phase_margin_deg"]) & (gm >= obj.LIMITS["gain_margin_db"]))
+ax[0].axvline(PAPER_KA, color="k", lw=0.6, ls="--")
+ok = ((rip_p95 <= LIMITS["ripple_rms_v"]) & (sat_p95 <= LIMITS["saturation_fraction"])
+      & (pm >= LIMITS["phase_margin_deg"]) & (gm >= LIMITS["gain_margin_db"]))
 for a in ax:
     for ka in kas[~ok]:  # grid points that break a limit
         a.axvspan(ka - 0.5 * (kas[1] - kas[0]), ka + 0.5 * (kas[1] - kas[0]), color="r", alpha=0.06, lw=0)
 ax[0].set(xlabel="Ka (V s$^2$/m)", ylabel="stop region (ms)", title="shaded: a limit of LIMITS broken")
 ax[0].legend(fontsize=8)
 ax[1].plot(kas, rip_p95, "o-")
-ax[1].axhline(obj.LIMITS["ripple_rms_v"], color="r", ls=":", label="limit")
+ax[1].axhline(LIMITS["ripple_rms_v"], color="r", ls=":", label="limit")
 ax[1].set(xlabel="Ka (V s$^2$/m)", ylabel="ripple RMS, p95 (V)")
 ax[1].legend(fontsize=8)
 ax[2].plot(kas, np.where(np.isfinite(pm), pm, np.nan), "o-", label="phase margin (deg)")
 ax[2].plot(kas, np.where(np.isfinite(gm), gm, np.nan), "s--", label="gain margin (dB)")
-ax[2].axhline(obj.LIMITS["phase_margin_deg"], color="C0", ls=":")
-ax[2].axhline(obj.LIMITS["gain_margin_db"], color="C1", ls=":")
+ax[2].axhline(LIMITS["phase_margin_deg"], color="C0", ls=":")
+ax[2].axhline(LIMITS["gain_margin_db"], color="C1", ls=":")
 ax[2].set(xlabel="Ka (V s$^2$/m)", title="linearised nominal loop")
 ax[2].legend(fontsize=8)
 fig.tight_layout()
@@ -301,8 +328,8 @@ fig.tight_layout()
 for ka, sp, sm, rp, sa, p, g in zip(kas, stop_p95, stop_mean, rip_p95, sat_p95, pm, gm):
     print(f"Ka {ka:5.1f}: stop p95 {sp:5.1f} ms, mean {sm:5.1f} ms, ripple p95 {rp:.3f} V, "
           f"saturation p95 {sa:.2%}, PM {p:5.1f} deg, GM {g:5.1f} dB")
-checks = {"ripple": rip_p95 > obj.LIMITS["ripple_rms_v"], "saturation": sat_p95 > obj.LIMITS["saturation_fraction"],
-          "phase margin": pm < obj.LIMITS["phase_margin_deg"], "gain margin": gm < obj.LIMITS["gain_margin_db"]}
+checks = {"ripple": rip_p95 > LIMITS["ripple_rms_v"], "saturation": sat_p95 > LIMITS["saturation_fraction"],
+          "phase margin": pm < LIMITS["phase_margin_deg"], "gain margin": gm < LIMITS["gain_margin_db"]}
 for name, broken in checks.items():
     print(f"{name:12s} limit first broken at Ka = " + (f"{kas[broken].min():.1f}" if broken.any() else "none of the grid"))
 print(f"Ka meets every limit of LIMITS up to {kas[ok].max() if ok.any() else float('nan'):.1f} V s^2/m "
@@ -350,11 +377,11 @@ plants = jax.tree_util.tree_map(lambda x: jnp.full((D,), x, dtype=float), rig)
 plants = plants._replace(coulomb=plants.coulomb * scale_d,
                           stribeck=plants.stribeck._replace(static=plants.stribeck.static * scale_d))
 phases = jax.random.uniform(jax.random.PRNGKey(2), (N_PLANTS,), maxval=spec.resolution)
-fric_draws = obj.PlantDraws(plants, jnp.tile(phases, N_GRID))
+fric_draws = PlantDraws(plants, jnp.tile(phases, N_GRID))
 
 robust = {}
-for ka in (0.0, PAPER.Ka):
-    res = obj.loop_batch(loop_gains._replace(Ka=ka), fric_draws, ref.v, ref.a, spec)
+for ka in (0.0, PAPER_KA):
+    res = loop_run(ka, fric_draws)
     robust[ka] = loop_scores(res, ref.v, spec)["stop_region_ms"].reshape(N_GRID, N_PLANTS)
 
 fig, ax = plt.subplots(figsize=(6.5, 3.6))
@@ -367,13 +394,13 @@ ax.set(xlabel="Coulomb friction Fc (N)", ylabel="stop region (ms)", title="band:
 ax.legend(fontsize=8)
 fig.tight_layout()
 
-m0, m25 = np.nanmean(robust[0.0], axis=1), np.nanmean(robust[PAPER.Ka], axis=1)
+m0, m25 = np.nanmean(robust[0.0], axis=1), np.nanmean(robust[PAPER_KA], axis=1)
 for s, a, b in zip(scales, m0, m25):
     print(f"Fc x{s:4.2f} ({s * rig.coulomb:.3f} N): stop {a:5.1f} ms with PI alone, "
-          f"{b:5.1f} ms with Ka = {PAPER.Ka:g} ({1 - b / a:.0%} shorter)")
+          f"{b:5.1f} ms with Ka = {PAPER_KA:g} ({1 - b / a:.0%} shorter)")
 slope = lambda m: np.polyfit(np.log(scales), np.log(m), 1)[0]  # noqa: E731
 print(f"over this range the stop region grows like Fc^{slope(m0):.2f} with PI alone and "
-      f"Fc^{slope(m25):.2f} with Ka = {PAPER.Ka:g}; the reduction is {1 - m25[0] / m0[0]:.0%} at the lightest "
+      f"Fc^{slope(m25):.2f} with Ka = {PAPER_KA:g}; the reduction is {1 - m25[0] / m0[0]:.0%} at the lightest "
       f"friction and {1 - m25[-1] / m0[-1]:.0%} at the heaviest")
 
 # %% [markdown]
@@ -382,7 +409,7 @@ print(f"over this range the stop region grows like Fc^{slope(m0):.2f} with PI al
 
 # %%
 print(f"- LAE bandwidth: at zeta 0.707 the error is smallest at {best_wb:.0f} Hz on this batch "
-      f"({rms[j707].min(axis=0)[0]:.3f} m/s^2 against {maps[PAPER.wb_hz][4]:.3f} at the paper's {PAPER.wb_hz:g} Hz); "
+      f"({rms[j707].min(axis=0)[0]:.3f} m/s^2 against {maps[PAPER_WB_HZ][4]:.3f} at the paper's {PAPER_WB_HZ:g} Hz); "
       f"the noise part exceeds the lag part from "
       + (f"{bandwidths[cross[0]]:.0f} Hz" if cross.size else "no bandwidth of the grid") + ".")
 for wb, g in switch_gain.items():
@@ -390,5 +417,5 @@ for wb, g in switch_gain.items():
           f"{'better' if g > 0 else 'worse'} than the LAE alone.")
 print(f"- Ka: within LIMITS the p95 stop region is smallest at Ka = {best_ka:.1f} "
       f"({np.nanmin(np.where(ok, stop_p95, np.nan)):.1f} ms against {stop_p95[0]:.1f} ms for PI alone).")
-print(f"- friction: with Ka = {PAPER.Ka:g} the mean stop region stays within {np.nanmin(m25):.1f}-{np.nanmax(m25):.1f} ms "
+print(f"- friction: with Ka = {PAPER_KA:g} the mean stop region stays within {np.nanmin(m25):.1f}-{np.nanmax(m25):.1f} ms "
       f"for Fc from {scales[0]:.2g}x to {scales[-1]:.2g}x, against {np.nanmin(m0):.1f}-{np.nanmax(m0):.1f} ms with PI alone.")

@@ -1,1 +1,1 @@
-"""The closed loop: the velocity loop kernel with acceleration feedback (loop) and its linearised stability margins (linear)."""
+"""The closed loop: the controller family (law), the velocity loop kernel with acceleration feedback (loop), its run over a batch of plant draws (batch), its scores and limits (scores) and its linearised stability margins (linear)."""

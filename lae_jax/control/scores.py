@@ -10,6 +10,14 @@ from lae_jax.params import EncoderSpec
 
 SETTLE_S = 2.0  # the calibration profile's first reversal (1.25 s) is start-up: only the second counts
 RIPPLE_WINDOW = 6  # samples of the moving average (2.4 ms at the paper's Ts)
+#: Limits of an acceptable loop: ripple and saturation of :func:`loop_scores`, margins of
+#: :func:`lae_jax.control.linear.lae_margins` (the tuning carries them as penalties).
+LIMITS = {
+    "ripple_rms_v": 0.5,  # RMS of u's high-pass part (what Ka*a_e adds), V
+    "saturation_fraction": 0.01,  # share of samples with |u| at u_max
+    "gain_margin_db": 6.0,  # linearised loop
+    "phase_margin_deg": 12.0,
+}
 
 
 def ripple(u, window: int = RIPPLE_WINDOW):

@@ -192,7 +192,7 @@ def _loop(name, values, spec, draws, ka_grid=None) -> dict:
     """Shortest p95 stop region when the estimator feeds Ka, over a grid of Ka within the limits.
 
     Each Ka of :data:`LOOP_KA_GRID` is run over the plant draws; a Ka counts when the loop keeps
-    the ripple and saturation limits of :data:`tuning.optim.objectives.LIMITS` (an estimator whose
+    the ripple and saturation limits of :data:`lae_jax.control.scores.LIMITS` (an estimator whose
     noise or lag destabilises the loop fails them).  Ka = 0 (PI alone) always qualifies.
     """
     lae_values, peer, config = _loop_setup(name, values)

@@ -17,25 +17,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lae_jax.control.scores import SETTLE_S
+from lae_jax.control import batch
+from lae_jax.control.scores import LIMITS, SETTLE_S
 from lae_jax.estimation_set import EstimationSet, estimation_set, estimation_set_from_motion, pooled_errors  # noqa: F401
 from lae_jax.estimators.interface import Reading, run_columns
 from lae_jax.estimators.paper import LAE, Combined, CombinedGains, check_switch
 from lae_jax.estimators.gains import lae_gains
-from lae_jax.control.loop import EstimatorGains, LoopConfig, closed_loop
+from lae_jax.control.loop import EstimatorGains, LoopConfig
 from lae_jax.params import EncoderSpec, SwitchParams
 from lae_jax.plant.draws import PLANT_RANGES, PlantDraws, draw_plants  # noqa: F401  (re-exported)
 from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
 
 from tuning.optim.space import TunableGains
 
-#: Limits the closed-loop tuning must respect (the objective carries them as penalties).
-LIMITS = {
-    "ripple_rms_v": 0.5,  # RMS of u's high-pass part (what Ka*a_e adds), V
-    "saturation_fraction": 0.01,  # share of samples with |u| at u_max
-    "gain_margin_db": 6.0,  # linearised loop
-    "phase_margin_deg": 12.0,
-}
 CLOSED_LOOP_DURATION_S = 4.0  # reversals at 1.25 s and 3.75 s
 #: Ka acts on the LAE output in the loop (paper Fig. 14): ND's noise times Ka saturates u.
 LOOP_ESTIMATOR = "lae"
@@ -112,7 +106,7 @@ def open_loop_objective(gains: TunableGains, data: EstimationSet, spec: EncoderS
 @partial(jax.jit, static_argnames=("spec", "config", "mapping"))
 def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched",
                peer=None):
-    """Closed loop over every plant draw for the given gains (vmapped, time-major ``[K, D]``).
+    """Closed loop over every plant draw for the given gains (:func:`lae_jax.control.batch.loop_batch`).
 
     Parameters
     ----------
@@ -138,8 +132,7 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
     """
     est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C), peer)
     ctrl = paper_controller()._replace(Ka=gains.Ka)
-    run = lambda plant, offset: closed_loop(v_ref, a_ref, plant, ctrl, est, spec, config=config, offset=offset)  # noqa: E731
-    return jax.vmap(run, out_axes=1)(draws.plants, draws.offsets)
+    return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config)
 
 
 def closed_loop_score(scores: dict, margin, limits=LIMITS) -> tuple:
@@ -155,7 +148,7 @@ def closed_loop_score(scores: dict, margin, limits=LIMITS) -> tuple:
     margin : Margins
         Linearised margins of the nominal loop.
     limits : dict
-        The limits (default :data:`LIMITS`).
+        The limits (default :data:`lae_jax.control.scores.LIMITS`).
 
     Returns
     -------

@@ -7,7 +7,7 @@
 2. Closed loop: among a shortlist of estimator gains whose open-loop objective is within 15 % of
    the best, and a grid of Ka, the pair with the best hard closed-loop objective on perturbed
    plants is chosen, under the limits on ripple, saturation and linearised margins
-   (:data:`tuning.optim.objectives.LIMITS`); Ka acts on the LAE output, as in the paper's Fig. 14.  Ka
+   (:data:`lae_jax.control.scores.LIMITS`); Ka acts on the LAE output, as in the paper's Fig. 14.  Ka
    is then refined by gradient on the smooth surrogate (smooth quantiser, soft stop time) and the
    refinement is kept only if the hard objective improves.
 3. Everything is re-evaluated with the hard quantiser and hard switching on held-out profiles and

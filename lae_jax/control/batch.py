@@ -1,0 +1,40 @@
+"""The closed loop over a batch of plant draws: one controller and one estimator, every draw vmapped."""
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+
+from lae_jax.control.loop import EstimatorGains, LoopConfig, closed_loop
+from lae_jax.params import EncoderSpec
+from lae_jax.plant.draws import PlantDraws
+
+
+@partial(jax.jit, static_argnames=("spec", "config"))
+def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, a_ref, spec: EncoderSpec,
+               config: LoopConfig = LoopConfig()):
+    """Closed loop over every plant draw for one controller and one estimator (time-major ``[K, D]``).
+
+    Parameters
+    ----------
+    controller : lae_jax.control.law.PIVelocity
+        Kp, Ki, Ka and the saturation (e.g. :func:`lae_jax.plant.rig.paper_controller`).
+    estimator : lae_jax.control.loop.EstimatorGains
+        LAE gains, switching thresholds and the parameters of a peer estimator in the loop.
+    draws : lae_jax.plant.draws.PlantDraws
+        Plants and encoder phases, leading axis ``D``.
+    v_ref, a_ref : array [K]
+        Reference velocity (m/s) and acceleration (m/s^2).
+    spec : EncoderSpec
+        Encoder and sampling.
+    config : LoopConfig
+        Loop choices (estimator, surrogates).
+
+    Returns
+    -------
+    lae_jax.control.loop.LoopResult
+        Fields of shape [K, D], one column per draw.
+    """
+    run = lambda plant, offset: closed_loop(v_ref, a_ref, plant, controller, estimator, spec,  # noqa: E731
+                                            config=config, offset=offset)
+    return jax.vmap(run, out_axes=1)(draws.plants, draws.offsets)
