@@ -11,7 +11,8 @@ Pipeline: :func:`find_edges` -> :func:`read_encoder` -> :func:`mt_velocity` -> :
 
 Closed velocity loop (paper Sec. IV, eq. 13): :func:`closed_loop` runs, per sampling period, the
 same measurement and estimator steps (as per-step state machines with the semantics above), the
-PI + acceleration-feedback controller with clamping anti-windup, and the plant
+PI + acceleration-feedback controller with clamping anti-windup (or the PD position law, on the
+M/T velocity or a difference of the measured positions), and the plant
 (:func:`plant_period`: amplifier, motor force, cogging, :func:`friction_step`) on the sub-step
 grid, whose path feeds the encoder.
 """
@@ -604,13 +605,17 @@ def plant_period(x, v, u_amp, u_apply, spec, *, mass, force_constant, back_emf, 
 
 
 ESTIMATORS = ("nd", "lae", "combined")
+CONTROLLERS = ("pi_velocity", "pd_position")
+VELOCITIES = ("mt", "central", "backward")
+KA_TERMS = ("reference", "measured")
 
 
 def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, viscous, static,
                 stribeck_velocity, Kp, Ki, Ka, u_max, KD1, KD2, estimator="lae", vmin=0.0012,
                 C=0.05, hysteresis=0.0, x0=0.0, offset=0.0, stale_bound=True,
                 computation_delay=False, amplifier_hz=0.0, cogging_amplitude=0.0,
-                cogging_period=1e-3, cogging_phase=0.0, disturbance=None):
+                cogging_period=1e-3, cogging_phase=0.0, disturbance=None, controller="pi_velocity",
+                kp=0.0, kv=0.0, velocity="mt", ka="reference", x_ref=None):
     """Closed velocity loop with acceleration feedback (paper Sec. IV, eq. 13), per sample.
 
     Parameters
@@ -648,11 +653,25 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
         Cogging force (see :func:`plant_period`).
     disturbance : array [K], optional
         Extra force in N over period ``k``.
+    controller : {"pi_velocity", "pd_position"}, optional
+        The PI law above, or ``u = kp*kv*(x_ref - x_m) - kv*v_c + Ka*(a_ref - a_e)`` (no
+        integral), both saturated at ``u_max``.
+    kp, kv : float, optional
+        Gains of the PD law (1/s, V s/m).
+    velocity : {"mt", "central", "backward"}, optional
+        The fed-back velocity ``v_c``: the M/T velocity, ``(x_m[k] - x_m[k-2]) / (2 Ts)`` or
+        ``(x_m[k] - x_m[k-1]) / Ts`` of the measured positions ``x_m = R*counts - offset``
+        (``x_m[-1] = x_m[-2] = x_m[0]``).
+    ka : {"reference", "measured"}, optional
+        ``Ka*(a_ref - a_e)`` or ``-Ka*a_e``.
+    x_ref : array [K], optional
+        Reference position of the PD law (default: ``x0`` plus the trapezoidal sum of
+        ``Ts*v_ref``).
 
     Returns
     -------
     dict
-        Arrays [K] at ``t_k``: ``x``, ``v`` (true state), ``counts``, ``v_mt``, ``dv``,
+        Arrays [K] at ``t_k``: ``x``, ``v`` (true state), ``counts``, ``x_m``, ``v_mt``, ``dv``,
         ``published``, ``a_nd``, ``a_lae``, ``a_e``, ``use_lae``, ``u`` (after saturation),
         ``u_applied`` (held over period k), ``saturated``, ``integral`` (before its update),
         ``u_amp`` (amplifier output at ``t_k``); floats ``x_end``, ``v_end`` (state at ``t_K``);
@@ -685,6 +704,20 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
             raise ValueError(f"disturbance must have shape ({K},), got {disturbance.shape}")
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+    if velocity not in VELOCITIES:
+        raise ValueError(f"velocity must be one of {VELOCITIES}, got {velocity!r}")
+    if ka not in KA_TERMS:
+        raise ValueError(f"ka must be one of {KA_TERMS}, got {ka!r}")
+    if x_ref is None:
+        x_ref = np.zeros(K)
+        x_ref[0] = x0
+        for k in range(1, K):
+            x_ref[k] = x_ref[k - 1] + spec.Ts * (v_ref[k - 1] + v_ref[k]) / 2.0
+    x_ref = np.asarray(x_ref, dtype=np.float64)
+    if x_ref.shape != (K,):
+        raise ValueError(f"x_ref must have shape ({K},), got {x_ref.shape}")
     if not mass > 0:
         raise ValueError(f"mass must be > 0 kg, got {mass!r}")
     if not u_max > 0:
@@ -701,7 +734,7 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
                  amplifier_hz=amplifier_hz, cogging_amplitude=cogging_amplitude,
                  cogging_period=cogging_period, cogging_phase=cogging_phase)
 
-    names_f = ("x", "v", "counts", "v_mt", "dv", "a_nd", "a_lae", "a_e", "u", "u_applied",
+    names_f = ("x", "v", "counts", "x_m", "v_mt", "dv", "a_nd", "a_lae", "a_e", "u", "u_applied",
                "integral", "u_amp")
     names_b = ("published", "use_lae", "saturated")
     out = {n: np.zeros(K) for n in names_f}
@@ -713,9 +746,13 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
     machine = _MTMachine(spec, stale_bound)
     mode_lae = True
     lae_x1 = lae_x2 = None
+    xm_1 = xm_2 = None
     for k in range(K):
         # 1. measurement at t_k
         n_k = math.floor((x + offset) / R)
+        x_m = R * n_k - offset
+        if xm_1 is None:
+            xm_1 = xm_2 = x_m
         v_mt, dv, published, _, _, _ = machine.visible(k)
         # 2. estimators
         a_nd = dv / Ts
@@ -727,16 +764,27 @@ def closed_loop(v_ref, a_ref, spec, *, mass, force_constant, back_emf, coulomb, 
         mode_lae = _switch_step(mode_lae, v_mt, dv, vmin, C, hysteresis)
         a_comb = a_lae if mode_lae else a_nd
         a_e = {"nd": a_nd, "lae": a_lae, "combined": a_comb}[estimator]
-        # 3. controller with clamping anti-windup
-        e = v_ref[k] - v_mt
-        u_raw = Kp * e + Ki * integ + Ka * (a_ref[k] - a_e)
+        # 3. controller (PI with clamping anti-windup, or PD) on the chosen velocity
+        if velocity == "mt":
+            v_c = v_mt
+        elif velocity == "central":
+            v_c = (x_m - xm_2) / (2.0 * Ts)
+        else:
+            v_c = (x_m - xm_1) / Ts
+        a_term = Ka * (a_ref[k] - a_e) if ka == "reference" else -Ka * a_e
+        e = v_ref[k] - v_c
+        if controller == "pi_velocity":
+            u_raw = Kp * e + Ki * integ + a_term
+        else:
+            u_raw = kp * kv * (x_ref[k] - x_m) - kv * v_c + a_term
         u = min(max(u_raw, -u_max), u_max)
         saturated = abs(u_raw) > u_max
-        rec = dict(x=x, v=v, counts=n_k, v_mt=v_mt, dv=dv, published=published, a_nd=a_nd,
+        rec = dict(x=x, v=v, counts=n_k, x_m=x_m, v_mt=v_mt, dv=dv, published=published, a_nd=a_nd,
                    a_lae=a_lae, a_e=a_e, use_lae=mode_lae, u=u, saturated=saturated,
                    integral=integ, u_amp=u_amp)
-        if not saturated:
+        if controller == "pi_velocity" and not saturated:
             integ = integ + Ts * e
+        xm_1, xm_2 = x_m, xm_1
         # 4. applied voltage
         u_apply = u_prev if computation_delay else u
         u_prev = u

@@ -290,3 +290,138 @@ def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
         path = _loop_path(r, spec)
         want = timestamp(edge_stream(path[0], path[1], spec, max_per_period=128), spec).a
     np.testing.assert_allclose(np.asarray(r.a_e), np.asarray(want), rtol=1e-9, atol=1e-9)
+
+
+def _law_reference_kwargs(ctrl, law):
+    """The reference loop's controller arguments for gains of either law."""
+    from lae_jax.control.law import PDPosition
+
+    if isinstance(ctrl, PDPosition):
+        gains = dict(controller="pd_position", kp=float(ctrl.kp), kv=float(ctrl.kv), Kp=0.0, Ki=0.0)
+    else:
+        gains = dict(controller="pi_velocity", Kp=float(ctrl.Kp), Ki=float(ctrl.Ki))
+    return dict(gains, Ka=float(ctrl.Ka), u_max=float(ctrl.u_max), velocity=law.velocity, ka=law.ka)
+
+
+@pytest.mark.parametrize(
+    "kind, velocity, ka, Ka, estimator, delay, given_x_ref",
+    [
+        ("pd", "central", "reference", 0.0, "lae", False, False),
+        ("pi", "backward", "measured", 10.0, "combined", False, False),
+        ("pd", "mt", "reference", 25.0, "lae", False, False),
+        ("pd", "backward", "measured", 5.0, "nd", True, True),
+        ("pi", "central", "reference", 25.0, "lae", True, False),
+    ],
+)
+def test_controller_family_in_the_loop_matches_numpy_reference(kind, velocity, ka, Ka, estimator, delay,
+                                                                 given_x_ref, spec):
+    """PD position and PI velocity on every velocity, against the plain per-sample loop."""
+    from lae_jax import reference
+    from lae_jax.control.law import ControllerLaw, PDPosition, PIVelocity
+    from lae_jax.plant.effects import cogging_params
+
+    K = 500
+    t = 1.1 + jnp.arange(K) * spec.Ts  # through the reversal at 1.25 s
+    w = 2 * np.pi * 0.2
+    v_ref, a_ref = 0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t)
+    plant = paper_rig()._replace(cogging=cogging_params(0.02, 2.3e-5, 0.4))
+    ctrl = PDPosition(40.0, 60.0, Ka, 10.0) if kind == "pd" else PIVelocity(60.0, 2000.0, Ka, 10.0)
+    law = ControllerLaw(velocity, ka)
+    est = EstimatorGains(lae_gains(50.0, 0.707, spec.Ts), SwitchParams(0.0012, 0.004))
+    config = LoopConfig(estimator=estimator, computation_delay=delay, law=law)
+    dist = 0.05 * jnp.sin(jnp.arange(K) / 9.0)
+    x_ref = 0.37e-6 + 0.04 / w * (jnp.sin(w * t) - np.sin(w * 1.1)) + 2e-6 if given_x_ref else None
+    got = closed_loop(v_ref, a_ref, plant, ctrl, est, spec, config=config, x0=0.37e-6, offset=0.11e-6,
+                      disturbance=dist, x_ref=x_ref)
+    kwargs = _reference_kwargs(plant, PIVelocity(), est, config)
+    kwargs.update(_law_reference_kwargs(ctrl, law))
+    want = reference.closed_loop(
+        np.asarray(v_ref), np.asarray(a_ref), spec, x0=0.37e-6, offset=0.11e-6, disturbance=np.asarray(dist),
+        x_ref=None if x_ref is None else np.asarray(x_ref), **kwargs,
+    )
+    assert np.abs(np.asarray(want["v"])).max() > 1e-3 and np.asarray(want["published"]).sum() > 50
+    if kind == "pd":
+        assert not np.any(np.asarray(got.integral))
+    for name in ("x", "v", "counts", "v_mt", "a_e", "u", "u_applied", "saturated", "integral"):
+        w_ = np.asarray(want[name], float)
+        scale = max(np.abs(w_).max(), 1e-12)
+        np.testing.assert_allclose(np.asarray(getattr(got, name), float), w_, atol=1e-8 * scale, err_msg=name)
+
+
+def test_pd_loop_tracks_its_default_position_reference(spec):
+    """x_ref defaults to the trapezoidal integral of v_ref from x0, and the PD loop follows it."""
+    from lae_jax.control.law import ControllerLaw, PDPosition
+    from lae_jax.control.loop import reference_position
+
+    ref = calibration_reference(1.0, spec.Ts)
+    x_ref = reference_position(ref.v, spec.Ts, 1e-6)
+    np.testing.assert_allclose(np.asarray(x_ref[1:] - x_ref[:-1]), np.asarray(0.5 * spec.Ts * (ref.v[1:] + ref.v[:-1])),
+                               rtol=1e-12, atol=1e-20)
+    assert float(x_ref[0]) == 1e-6
+    ctrl = PDPosition(40.0, 60.0, 0.0, 10.0)
+    config = LoopConfig(law=ControllerLaw("central"))
+    default = closed_loop(ref.v, ref.a, paper_rig(), ctrl, _est(), spec, config=config, x0=1e-6)
+    given = closed_loop(ref.v, ref.a, paper_rig(), ctrl, _est(), spec, config=config, x0=1e-6, x_ref=x_ref)
+    np.testing.assert_array_equal(np.asarray(default.u), np.asarray(given.u))
+    late = np.asarray(ref.t) > 0.5
+    # the PD law's following error: u = (Kb + Fv) v / Ku = kp kv e - kv v, about 1.2 mm at 0.04 m/s
+    assert np.abs(np.asarray(default.x - x_ref)[late]).max() < 1.5e-3
+
+
+def _pd_loss(params, spec, K=120):
+    kp, kv, Ka = params
+    from lae_jax.control.law import ControllerLaw, PDPosition
+
+    t = jnp.arange(K) * spec.Ts
+    v_ref = 0.02 * jnp.sin(2 * jnp.pi * 8.0 * t) + 0.01
+    a_ref = 0.02 * 2 * jnp.pi * 8.0 * jnp.cos(2 * jnp.pi * 8.0 * t)
+    config = LoopConfig(quantizer=quantizer("smooth", 0.3), law=ControllerLaw("central"))
+    r = closed_loop(v_ref, a_ref, paper_rig(), PDPosition(kp, kv, Ka, 10.0), _est(), spec, config=config, x0=0.3e-6)
+    return jnp.mean((v_ref - r.v) ** 2) * 1e6
+
+
+def test_pd_loop_gradients_match_finite_differences_of_the_surrogate(spec):
+    """Gradients wrt kp, kv, Ka of the PD law on the central difference of the smooth count."""
+    p = jnp.array([40.0, 60.0, 10.0])
+    g = jax.grad(_pd_loss)(p, spec)
+    assert np.all(np.isfinite(np.asarray(g))) and np.all(np.asarray(g) != 0)
+    for i in range(3):
+        h = 1e-6 * float(p[i])
+        dp = jnp.zeros(3).at[i].set(h)
+        fd = (_pd_loss(p + dp, spec) - _pd_loss(p - dp, spec)) / (2 * h)
+        assert float(g[i]) == pytest.approx(float(fd), rel=2e-3, abs=1e-6 * abs(float(fd)) + 1e-12), i
+
+
+def test_pd_loop_does_not_recompile_for_new_gains(spec):
+    from lae_jax.control.law import ControllerLaw, PDPosition
+
+    ref = calibration_reference(0.05, spec.Ts)
+    traces = []
+
+    def run(ctrl):
+        traces.append(1)
+        return closed_loop(ref.v, ref.a, paper_rig(), ctrl, _est(), spec, config=LoopConfig(law=ControllerLaw("backward"))).v
+
+    fn = jax.jit(run)
+    fn(PDPosition(40.0, 60.0, 0.0, 10.0)).block_until_ready()
+    fn(PDPosition(20.0, 80.0, 12.0, 5.0)).block_until_ready()
+    assert len(traces) == 1
+
+
+def test_bad_controller_in_the_loop_raises(spec):
+    from lae_jax.control.law import ControllerLaw, PDPosition
+    from lae_jax.control.loop import loop_init, rollout
+
+    z = jnp.zeros(20)
+    with pytest.raises(ValueError, match="controller must be PDPosition or PIVelocity"):
+        closed_loop(z, z, paper_rig(), (60.0, 2000.0, 0.0, 10.0), _est(), spec)
+    with pytest.raises(ValueError, match="law.velocity must be one of"):
+        closed_loop(z, z, paper_rig(), paper_controller(), _est(), spec, config=LoopConfig(law=ControllerLaw("forward")))
+    with pytest.raises(ValueError, match="kv must be finite and >= 0"):
+        closed_loop(z, z, paper_rig(), PDPosition(40.0, -1.0), _est(), spec)
+    with pytest.raises(ValueError, match="x_ref must have the shape"):
+        closed_loop(z, z, paper_rig(), PDPosition(40.0, 60.0), _est(), spec, x_ref=jnp.zeros(7))
+    with pytest.raises(ValueError, match="x_ref must be finite"):
+        closed_loop(z, z, paper_rig(), PDPosition(40.0, 60.0), _est(), spec, x_ref=jnp.full(20, jnp.nan))
+    with pytest.raises(ValueError, match="x_ref is required"):
+        rollout(loop_init(0.0, spec, gains=_est()), z, z, z, paper_rig(), PDPosition(40.0, 60.0), _est(), spec)

@@ -232,3 +232,44 @@ def test_bad_arguments_raise():
         run(np.zeros(3), disturbance=np.zeros(2))
     with pytest.raises(ValueError, match="equal length"):
         ref.closed_loop(np.zeros(3), np.zeros(4), SPEC, **PLANT, **CTRL, Ka=0.0)
+
+
+@pytest.mark.parametrize("controller, velocity, ka", [("pd_position", "central", "measured"),
+                                                      ("pd_position", "mt", "reference"),
+                                                      ("pi_velocity", "backward", "reference")])
+def test_controller_family_bookkeeping_holds_sample_by_sample(controller, velocity, ka):
+    """The PD law, the position differences and the Ka conventions, recomputed from the record."""
+    offset, x0, Ka, kp, kv = 0.3 * R, 1.7e-6, 0.5, 40.0, 60.0
+    t, out = reversal(K=600, t0=1.0, estimator="lae", Ka=Ka, offset=offset, x0=x0, controller=controller,
+                      kp=kp, kv=kv, velocity=velocity, ka=ka)
+    v_ref = 0.04 * np.cos(2 * np.pi * 0.2 * t)
+    a_ref = -0.04 * 2 * np.pi * 0.2 * np.sin(2 * np.pi * 0.2 * t)
+    x_m = out["x_m"]
+    assert np.array_equal(x_m, R * out["counts"] - offset)
+    assert np.all((x_m > out["x"] - R) & (x_m <= out["x"]))
+    prev1, prev2 = np.r_[x_m[0], x_m[:-1]], np.r_[x_m[0], x_m[0], x_m[:-2]]
+    v_c = {"mt": out["v_mt"], "central": (x_m - prev2) / (2 * TS), "backward": (x_m - prev1) / TS}[velocity]
+    a_term = Ka * (a_ref - out["a_e"]) if ka == "reference" else -Ka * out["a_e"]
+    if controller == "pd_position":
+        x_ref = x0 + np.r_[0.0, np.cumsum(TS * (v_ref[1:] + v_ref[:-1]) / 2)]
+        u_raw = kp * kv * (x_ref - x_m) - kv * v_c + a_term
+        assert np.all(out["integral"] == 0)
+    else:
+        u_raw = CTRL["Kp"] * (v_ref - v_c) + CTRL["Ki"] * out["integral"] + a_term
+        free = ~out["saturated"][:-1]
+        # atol: the rounding of I + Ts e - I where I is far larger than the step
+        assert np.allclose(np.diff(out["integral"])[free], TS * (v_ref - v_c)[:-1][free], rtol=1e-12, atol=1e-18)
+    assert np.array_equal(out["saturated"], np.abs(u_raw) > CTRL["u_max"])
+    assert np.allclose(out["u"], np.clip(u_raw, -CTRL["u_max"], CTRL["u_max"]), rtol=0, atol=1e-9)
+    assert np.abs(out["v"]).max() > 1e-3  # it moves
+
+
+def test_pd_position_follows_an_explicit_reference():
+    """A constant x_ref is a set point: the PD loop settles on it within a count."""
+    K, target = 1500, 40 * R
+    out = run(np.zeros(K), plant=NO_FRICTION, controller="pd_position", kp=40.0, kv=60.0, x_ref=np.full(K, target))
+    assert abs(out["x"][-1] - target) < R and abs(out["v"][-1]) < 1e-4
+    with pytest.raises(ValueError, match="x_ref"):
+        run(np.zeros(3), controller="pd_position", kp=40.0, kv=60.0, x_ref=np.zeros(2))
+    with pytest.raises(ValueError, match="velocity"):
+        run(np.zeros(3), velocity="forward")
