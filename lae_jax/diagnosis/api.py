@@ -20,7 +20,7 @@ import numpy as np
 
 from lae_jax.diagnosis import identify as idf
 from lae_jax.diagnosis.checks import check_log_against_model
-from lae_jax.diagnosis.resimulate import controller_output, resimulate
+from lae_jax.diagnosis.resimulate import controller_of, controller_output, resimulate
 from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, search
 from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP
 from lae_jax.diagnosis.summary import summary_text
@@ -86,7 +86,8 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     check_log_against_model(log, model)
     rig = rig_model(model)
     u_law = controller_output(log, model)
-    u_max = model["controller"]["u_max"] if model.get("controller") is not None else math.inf
+    controller = controller_of(model)
+    u_max = math.inf if controller is None else controller.u_max
     prep = idf.prepare(log.t, log.x, log.u, log.Ts, u_law=u_law, cutoff_hz=cutoff_hz, u_max=u_max)
     found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress)
     before, final = found["before"], found["final"]

@@ -1,10 +1,15 @@
-"""Re-simulation of a rig model against a measured log, with the model's controller."""
+"""Re-simulation of a rig model against a measured log, with the model's controller.
+
+The controller (gains, saturation, law) and the plant options are the model file's, read by
+:func:`lae_jax.io.model_file.controller` and :func:`lae_jax.io.model_file.rig_options`.
+"""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
+from lae_jax.io import model_file as mf
 from lae_jax.plant import effects as ef
 from lae_jax.plant import rigsim as rs
 
@@ -13,7 +18,7 @@ SUBSTEPS = 4
 
 
 def controller_of(model: dict):
-    """The controller NamedTuple of a model's ``[controller]`` table, or None.
+    """The controller gains of a model's ``[controller]`` table, or None.
 
     Parameters
     ----------
@@ -22,13 +27,10 @@ def controller_of(model: dict):
     Returns
     -------
     PDPosition, PIVelocity or None
+        With the table's ``u_max`` (:func:`lae_jax.io.model_file.controller`).
     """
-    ctrl = model.get("controller")
-    if ctrl is None:
-        return None
-    if ctrl["kind"] == "pd_position":
-        return rs.PDPosition(ctrl["kp"], ctrl["kv"])
-    return rs.PIVelocity(ctrl["Kp"], ctrl["Ki"], ctrl["Ka"])
+    found = mf.controller(model)
+    return None if found is None else found[0]
 
 
 def reference_of(log, controller):
@@ -63,11 +65,12 @@ def controller_output(log, model: dict):
     numpy.ndarray [T] or None
         ``u_law``; None when the model has no controller or the log no reference.
     """
-    controller = controller_of(model)
+    found = mf.controller(model)
+    controller, law = (None, None) if found is None else found
     ref = reference_of(log, controller)
     if controller is None or ref is None:
         return None
-    return np.asarray(rs.controller_law(controller, log.x, ref, log.Ts, model["controller"]["u_max"]))
+    return np.asarray(rs.controller_law(controller, log.x, ref, log.Ts, controller.u_max, law))
 
 
 def resimulate(log, model: dict, rig: ef.RigModel, prep):
@@ -89,13 +92,13 @@ def resimulate(log, model: dict, rig: ef.RigModel, prep):
     tuple
         ``(x_sim [T], mode)`` with mode ``"closed_loop"`` or ``"open_loop_windows"``.
     """
-    ctrl = model.get("controller")
-    u_max = ctrl["u_max"] if ctrl else math.inf
-    spec = rs.sim_spec(log.Ts, model["encoder"]["resolution"], SUBSTEPS, u_max)
-    controller = controller_of(model)
+    found = mf.controller(model)
+    controller, law = (None, None) if found is None else found
+    u_max = math.inf if controller is None else controller.u_max
+    spec = rs.sim_spec(log.Ts, model["encoder"]["resolution"], SUBSTEPS, u_max, mf.rig_options(model))
     ref = reference_of(log, controller)
     if controller is not None and ref is not None:
-        trace = rs.simulate_closed_loop(rig, controller, spec, ref, x0=float(log.x[0]), t0=float(log.t[0]))
+        trace = rs.simulate_closed_loop(rig, controller, spec, ref, x0=float(log.x[0]), t0=float(log.t[0]), law=law)
         return np.asarray(trace.x_m), "closed_loop"
     window = max(2, int(round(WINDOW_S / log.Ts)))
     x_sim = rs.open_loop_windows(rig, spec, log.u, log.x, prep.v, window)
