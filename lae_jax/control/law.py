@@ -9,8 +9,9 @@ Two laws, each with an acceleration (Ka) term, saturated at ``+-u_max`` (docs/ri
 gain and ``kp`` (1/s) the position-loop gain, the bandwidth of the position loop in rad/s when the
 velocity loop is fast; ``kp*kv`` is the position stiffness (units of u per m).  Which velocity ``v``
 and acceleration ``a`` the law sees is a static choice, :class:`ControllerLaw`: the M/T velocity
-with the estimator's acceleration (the paper loop), or differences of the measured positions
-(the rig simulation).  The gains are pytrees; the choices are static.
+or a difference of the measured positions, with the estimator's acceleration in the paper loop
+(:mod:`lae_jax.control.loop`, every velocity) and the differences' in the rig simulation.  The
+gains are pytrees; the choices are static.
 """
 from __future__ import annotations
 
@@ -79,8 +80,8 @@ class ControllerLaw(NamedTuple):
     velocity : {"mt", "central", "backward"}
         ``"mt"``: the published M/T velocity with the estimator's acceleration (the paper loop);
         ``"central"``: ``(x_m[k] - x_m[k-2]) / (2 Ts)``; ``"backward"``: ``(x_m[k] - x_m[k-1]) / Ts``.
-        With the two differences the acceleration is ``(v_b[k] - v_b[k-1]) / Ts`` of the
-        backward difference ``v_b``.
+        With the two differences the rig simulation's acceleration is ``(v_b[k] - v_b[k-1]) / Ts``
+        of the backward difference ``v_b``; the loop's is always its estimator's.
     ka : {"reference", "measured"}
         ``Ka (a_ref - a)`` with the reference acceleration (paper eq. 13), or ``-Ka a`` on the
         measured acceleration alone (``a_ref = 0``).

@@ -258,6 +258,8 @@ def _plant_input(buf, delay_periods, spec):
 
 
 def _period(state, u_in, w, model, spec):
+    # Unrolled: scanning the sub-steps rounds differently with the per-sub-step delayed input (traces
+    # differ by 1e-15 relative in x and v, 1e-13 in a; the EMPS diagnosis is equal), so it stays unrolled.
     end, _ = axis.plant_period(state, u_in, model, spec, noise=w, options=spec.options, unroll=True)
     return end
 
