@@ -45,7 +45,7 @@ def test_unknown_options_raise():
         axis.check_options(axis.RigOptions(friction_law="dahl"))
     with pytest.raises(ValueError, match="velocity must be one of"):
         closed_loop(jnp.zeros(5), jnp.zeros(5), paper_rig(), paper_controller(), _est(), encoder_spec(),
-                    config=LoopConfig(law=LoopConfig().law._replace(velocity="central")))
+                    config=LoopConfig(law=LoopConfig().law._replace(velocity="forward")))
 
 
 def _est():
