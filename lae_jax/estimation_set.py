@@ -9,6 +9,7 @@ from functools import partial
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from lae_jax import metrics
@@ -17,6 +18,7 @@ from lae_jax.encoder.edges import read_encoder, substep_times
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.estimators.paper import nd
 from lae_jax.params import EncoderSpec
+from lae_jax.peers.timestamp import edge_rows
 
 
 class EstimationSet(NamedTuple):
@@ -37,6 +39,9 @@ class EstimationSet(NamedTuple):
         The true motion on the sub-step grid (for estimators that need every edge).
     offsets : array [B]
         Encoder phases in metres.
+    edges : EdgeStream, optional
+        Every latched edge of each period ([K, slots, B] fields), for estimators that declare edge
+        slots; attached once by :func:`with_edge_slots`, since it does not depend on any gain.
     """
 
     counts: object
@@ -52,6 +57,7 @@ class EstimationSet(NamedTuple):
     path_x: object = None
     path_v: object = None
     offsets: object = None
+    edges: object = None
 
 
 def estimation_set(key, n_profiles: int, n_periods: int, spec: EncoderSpec, vmax: float = 0.1,
@@ -144,3 +150,44 @@ def pooled_errors(a, data: EstimationSet):
     """
     err = a - data.a_true
     return tuple(metrics.masked_rms(err, m, axis=None) for m in (data.keep, data.low_vel, data.low_acc))
+
+
+def with_edge_slots(data: EstimationSet, spec: EncoderSpec, slots: int) -> EstimationSet:
+    """The set with every period's latched edges attached (for time-stamping estimators).
+
+    Parameters
+    ----------
+    data : EstimationSet
+        A set with its true motion (``path_x``, ``path_v``, ``offsets``).
+    spec : EncoderSpec
+        Encoder and sampling.
+    slots : int
+        Edge slots per period, >= 1.
+
+    Returns
+    -------
+    EstimationSet
+        ``data`` with ``edges`` of ``slots`` slots (returned as is when it already has them).
+
+    Raises
+    ------
+    ValueError
+        Without the true motion, or when a period holds more edges than ``slots``.
+    """
+    if not isinstance(slots, (int, np.integer)) or isinstance(slots, bool) or slots < 1:
+        raise ValueError(f"slots must be an integer >= 1, got {slots!r}")
+    if data.edges is not None and data.edges.tick.shape[1] == slots:  # fields [K, slots, B]
+        return data
+    if data.path_x is None:
+        raise ValueError("the estimation set has no true motion (path_x, path_v), so its edges cannot be listed")
+    stream, most = _edge_slots(data.path_x, data.path_v, data.offsets, spec, int(slots))
+    if int(jnp.max(most)) > slots:
+        raise ValueError(f"a period holds {int(jnp.max(most))} edges, more than the {slots} edge slots; "
+                         "lower the profiles' peak speed or give more slots")
+    return data._replace(edges=stream)
+
+
+@partial(jax.jit, static_argnums=(3, 4))
+def _edge_slots(path_x, path_v, offsets, spec, slots):
+    one = lambda x, v, off: edge_rows(x, v, off, spec, slots)  # noqa: E731
+    return jax.vmap(one, in_axes=(1, 1, 0), out_axes=(-1, 0))(path_x, path_v, offsets)

@@ -9,6 +9,7 @@ from lae_jax.params import encoder_spec
 from lae_jax.estimation_set import estimation_set
 from tuning.optim import objectives as obj
 from tuning.optim import registry
+from lae_jax.estimation_set import with_edge_slots
 from tuning.optim.gainsfile import validate
 
 SPEC = encoder_spec()
@@ -29,12 +30,25 @@ def test_every_registered_estimator_runs_at_its_start_and_bounds(name, tiny):
     else:
         candidates = [jnp.asarray([pick(*entry.bounds[p][:2], entry.start[p]) for p in entry.params])
                       for pick in (lambda lo, hi, s: s, lambda lo, hi, s: lo, lambda lo, hi, s: hi)]
+    data = registry.prepare(entry, tiny, SPEC)
     for vals in candidates:
-        a = entry.estimate(vals, tiny, SPEC, None)
+        a = entry.estimate(vals, data, SPEC, None)
         assert a.shape == tiny.a_true.shape and np.all(np.isfinite(np.asarray(a))), name
     theta = registry.from_values(entry, entry.start)
     back = registry.to_values(entry, theta)
     np.testing.assert_allclose(np.asarray(back), [entry.start[p] for p in entry.params], rtol=1e-9)
+
+
+def test_edge_slots_are_attached_once_and_required(tiny):
+    entry = registry.get("timestamp")
+    with pytest.raises(ValueError, match="edge slots per period"):
+        entry.estimate(entry.start, tiny, SPEC, None)
+    data = registry.prepare(entry, tiny, SPEC)
+    assert data.edges.tick.shape == (tiny.a_true.shape[0], entry.edge_slots, tiny.a_true.shape[1])
+    assert registry.prepare(entry, data, SPEC) is data  # already attached: nothing recomputed
+    assert registry.prepare(registry.get("lae"), tiny, SPEC) is tiny
+    with pytest.raises(ValueError, match="more than the 2 edge slots"):
+        with_edge_slots(tiny, SPEC, 2)
 
 
 def test_unknown_estimator_and_out_of_bounds_values_are_refused():

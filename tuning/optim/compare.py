@@ -262,29 +262,30 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     jobs = [(e, False) for e in entries] + [(registry.get("lae"), True)]
     bar = tqdm(total=len(jobs), desc="compare", disable=not progress)
     for entry, paper in jobs:
+        train_e, held_e, sweep_e, ramps_e = (registry.prepare(entry, d, spec) for d in (train, held, sweep, ramps))
         if paper:
             label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
         else:
-            label, tuned = entry.name, tune_entry(entry, train, spec, seed, budget, grad_steps)
+            label, tuned = entry.name, tune_entry(entry, train_e, spec, seed, budget, grad_steps)
         vals = tuned["values"] if entry.choices else jnp.asarray([tuned["values"][n] for n in entry.params])
-        a = entry.estimate(vals, held, spec, None)
-        rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held))
-        err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
+        a = entry.estimate(vals, held_e, spec, None)
+        rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held_e))
+        err = metrics.region_errors(a, held_e.a_true, held_e.v_true, spec.Ts)
         rows.append({
             "estimator": label,
             "rms_all": rms_all,
             "rms_low_velocity": rms_lv,
             "rms_low_acceleration": rms_la,
             "max_error": float(jnp.max(err.max_error)),
-            "delay_s": _delay(a, held, spec),
-            "ns_per_sample": _ns_per_sample(entry, tuned["values"], held, spec),
+            "delay_s": _delay(a, held_e, spec),
+            "ns_per_sample": _ns_per_sample(entry, tuned["values"], held_e, spec),
             **_loop(entry.name, tuned["values"], spec, draws, ka_grid),
-            "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps, spec, None)[ramps.keep] ** 2))),
+            "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
             "params": tuned["values"],
             "training_objective": tuned["objective"],
             "evaluations": tuned["evaluations"],
         })
-        extras[label] = frequency_response(entry.estimate(vals, sweep, spec, None), sweep, spec)
+        extras[label] = frequency_response(entry.estimate(vals, sweep_e, spec, None), sweep_e, spec)
         bar.update()
     bar.close()
     for row in rows:

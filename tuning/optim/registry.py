@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.estimators.interface import readings_of, run
-from lae_jax.peers.timestamp import edge_rows
+from lae_jax.estimation_set import with_edge_slots
 
 from tuning.optim import objectives as obj
 from tuning.optim.space import PAPER, squash, unsquash
@@ -44,6 +44,8 @@ class Entry(NamedTuple):
     choices : tuple of dict
         For estimators whose settings are discrete (static sizes): the settings tried; then
         ``params`` is empty and ``estimate`` takes one of these dictionaries as ``values``.
+    edge_slots : int
+        Edge slots per period the estimator reads (0: none); :func:`prepare` attaches them.
     """
 
     name: str
@@ -54,6 +56,7 @@ class Entry(NamedTuple):
     smooth: bool
     description: str
     choices: tuple = ()
+    edge_slots: int = 0
 
 
 def _lae_like(estimator):
@@ -158,17 +161,36 @@ STREAM_SLOTS = 128
 
 @partial(jax.jit, static_argnums=(0, 3))
 def _columns(estimator, params, data, spec):
-    """The open-loop scan of ``estimator`` over every column of the batch, and the edges per period."""
+    """The open-loop scan of ``estimator`` over every column of the batch."""
 
-    def one(readings, x, v, offset):
+    def one(readings, edges):
         mt = mt_velocity(readings, spec, stale_bound=True)
-        P = estimator.needs_edge_slots
-        stream, most = edge_rows(x, v, offset, spec, P) if P else (None, jnp.zeros((), jnp.int32))
-        return run(estimator, params, readings_of(readings, mt, stream)).a, jnp.max(most)
+        return run(estimator, params, readings_of(readings, mt, edges)).a
 
-    paths = (data.path_x, data.path_v, data.offsets) if estimator.needs_edge_slots else (None, None, None)
-    axes = (1, 1, 1, 0) if estimator.needs_edge_slots else (1, None, None, None)
-    return jax.vmap(one, in_axes=axes, out_axes=(1, 0))(data.readings, *paths)
+    if estimator.needs_edge_slots:
+        return jax.vmap(one, in_axes=(1, -1), out_axes=1)(data.readings, data.edges)
+    return jax.vmap(lambda r: one(r, None), in_axes=1, out_axes=1)(data.readings)
+
+
+def prepare(entry: Entry, data, spec):
+    """The estimation set as ``entry`` needs it: with the edge slots attached when it uses them.
+
+    Call it once per set (the slots do not depend on the gains), before ``entry.estimate``.
+
+    Parameters
+    ----------
+    entry : Entry
+        Estimator.
+    data : EstimationSet
+        Readings and truth.
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    EstimationSet
+    """
+    return with_edge_slots(data, spec, entry.edge_slots) if entry.edge_slots else data
 
 
 def batch_estimate(estimator, params, data, spec):
@@ -178,11 +200,12 @@ def batch_estimate(estimator, params, data, spec):
     ----------
     estimator : configuration
         Any estimator of :mod:`lae_jax.estimators.interface` (its M/T reading has the stale
-        bound on; edge slots come from the true motion when it asks for them).
+        bound on).
     params : pytree
         Its params.
     data : EstimationSet
-        Readings (and the true motion for edge slots).
+        Readings; with ``edges`` of the estimator's slot count when it asks for edge slots
+        (:func:`prepare`, :func:`lae_jax.estimation_set.with_edge_slots`).
     spec : EncoderSpec
         Encoder and sampling.
 
@@ -191,12 +214,11 @@ def batch_estimate(estimator, params, data, spec):
     jax.Array
         ``a`` [K, B].
     """
-    a, most = _columns(estimator, params, data, spec)
     slots = estimator.needs_edge_slots
-    if slots and int(jnp.max(most)) > slots:
-        raise ValueError(f"a period holds {int(jnp.max(most))} edges, more than the {slots} slots of the "
-                         f"time-stamping stream; lower the profiles' peak speed")
-    return a
+    if slots and (data.edges is None or data.edges.tick.shape[1] != slots):
+        raise ValueError(f"this estimator needs {slots} edge slots per period in the estimation set; "
+                         "attach them once with registry.prepare (lae_jax.estimation_set.with_edge_slots)")
+    return _columns(estimator, params, data, spec)
 
 
 def _peer(name, params, bounds, start, make, smooth, description):
@@ -246,7 +268,8 @@ def _register_timestamp():
     choices = tuple({"n_edges": n, "order": o, "skip": k} for n in (4, 8, 16, 32) for o in (2, 3) for k in (1, 4, 16)
                     if n > o)
     register(Entry("timestamp", (), {}, {"n_edges": 8, "order": 2, "skip": 1}, estimate, False,
-                   "least-squares polynomial through the last latched edges (Merry et al. 2010)", choices))
+                   "least-squares polynomial through the last latched edges (Merry et al. 2010)", choices,
+                   STREAM_SLOTS))
 
 
 _register_peers()

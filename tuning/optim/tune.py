@@ -320,9 +320,10 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     n_periods = int(round(duration_s / spec.Ts))
     started = time.perf_counter()
     k_data, _ = jax.random.split(jax.random.PRNGKey(seed))
-    data = estimation_set(k_data, n_profiles, n_periods, spec)
+    data = registry.prepare(entry, estimation_set(k_data, n_profiles, n_periods, spec), spec)
     tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
-    held = estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods, spec)
+    held = registry.prepare(entry, estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods,
+                                                  spec), spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
         a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
