@@ -100,3 +100,18 @@ def test_readme_test_command_is_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text()
     for step in ('pip install -e ".[test]"', "python -m pytest -q"):
         assert step in blocks[1] and step in ci, step
+
+
+def test_top_level_exports_exist_and_are_public():
+    missing = [name for name in lae_jax.__all__ if not hasattr(lae_jax, name)]
+    assert not missing
+    assert all(not name.startswith("_") for name in lae_jax.__all__)
+
+
+def test_readme_python_example_runs():
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "README.md shows no Python example"
+    namespace = {}
+    exec(compile(blocks[0].replace("2500", "300"), "README.md", "exec"), namespace)  # a shorter motion
+    assert "out" in namespace
