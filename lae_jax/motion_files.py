@@ -296,3 +296,63 @@ def _closed_loop_paths(x, v, a, offsets, plant, controller, estimator, spec, con
         return px, pv
 
     return jax.vmap(one, in_axes=(1, 1, 1, 0), out_axes=1)(x, v, a, offsets)
+
+
+class MotionSets(NamedTuple):
+    """Estimation sets of the user's windows, with what they came from.
+
+    Attributes
+    ----------
+    train, held_out : lae_jax.estimation_set.EstimationSet
+        The hard encoder readings of the training and held-out windows, with their truth.
+    info : dict
+        ``truth``, ``duration_s``, ``train_fraction``, ``logs`` and ``windows`` (see
+        :class:`MotionWindows`), for the report.
+    """
+
+    train: object
+    held_out: object
+    info: dict
+
+
+def motion_sets(logs, spec: EncoderSpec, duration_s: float, key, truth: str = "reference",
+                train_fraction: float = 0.7, plant=None, controller=None, config=None) -> MotionSets:
+    """Training and held-out estimation sets from the user's logs.
+
+    Parameters
+    ----------
+    logs : sequence of str, Path or lae_jax.io.logs.Log
+        Motion files (see :func:`motion_from_logs`).
+    spec : EncoderSpec
+        Encoder and sampling.
+    duration_s : float
+        Window length in s.
+    key : jax.Array
+        PRNG key of the encoder phases.
+    truth : {"reference", "closed_loop"}
+        The reference itself, or the motion of ``plant`` in its closed loop driven by it
+        (:func:`closed_loop_truth`).
+    train_fraction : float
+        Share of each log that gives training windows.
+    plant, controller, config
+        The rig model, its controller and loop choices, for ``truth = "closed_loop"``.
+
+    Returns
+    -------
+    MotionSets
+    """
+    from lae_jax.estimation_set import estimation_set_from_motion
+
+    if truth not in TRUTHS:
+        raise ValueError(f"truth must be one of {TRUTHS}, got {truth!r}")
+    if truth == "closed_loop" and (plant is None or controller is None):
+        raise ValueError("truth = 'closed_loop' needs the rig model (plant) and its controller")
+    mw = motion_from_logs(logs, spec, duration_s, key, train_fraction)
+    sets = []
+    for motion, offsets in ((mw.train, mw.train_offsets), (mw.held_out, mw.held_out_offsets)):
+        if truth == "closed_loop":
+            motion = closed_loop_truth(motion, offsets, plant, controller, spec, config=config)
+        sets.append(estimation_set_from_motion(motion, offsets, spec))
+    info = {"truth": truth, "duration_s": float(duration_s), "train_fraction": float(train_fraction),
+            "logs": mw.logs, "windows": mw.windows}
+    return MotionSets(sets[0], sets[1], info)

@@ -206,3 +206,20 @@ def test_closed_loop_truth_is_the_loops_own_plant_motion(spec, law):
     err = np.sqrt(np.mean((v[settle:] - np.asarray(ref.v[settle:, 0])) ** 2))
     scale = np.sqrt(np.mean(np.asarray(ref.v[settle:, 0]) ** 2))
     assert 0 < err < 0.3 * scale
+
+
+def test_motion_sets_read_both_truths(spec):
+    from lae_jax.motion_files import motion_sets
+
+    log = _log(spec, n=2600)
+    ref = motion_sets([log], spec, 0.2, jax.random.PRNGKey(0))
+    loop = motion_sets([log], spec, 0.2, jax.random.PRNGKey(0), truth="closed_loop", plant=paper_rig(),
+                       controller=paper_controller(25.0))
+    assert ref.info["truth"] == "reference" and loop.info["truth"] == "closed_loop"
+    assert ref.train.a_true.shape == loop.train.a_true.shape == (500, 3)
+    np.testing.assert_array_equal(np.asarray(ref.held_out.offsets), np.asarray(loop.held_out.offsets))
+    assert not np.allclose(np.asarray(ref.train.v_true), np.asarray(loop.train.v_true))
+    with pytest.raises(ValueError, match="truth must be one of"):
+        motion_sets([log], spec, 0.2, jax.random.PRNGKey(0), truth="x")
+    with pytest.raises(ValueError, match="needs the rig model"):
+        motion_sets([log], spec, 0.2, jax.random.PRNGKey(0), truth="closed_loop")
