@@ -36,8 +36,13 @@ class _Given(argparse.Action):
 def _check_tune(parser, args) -> None:
     """Refuse loop options given with a peer estimator, which ``tune`` would silently ignore."""
     if args.estimator in LOOP_ESTIMATORS:
+        if args.tune_controller and args.target != "both":
+            parser.error(f"--tune-controller tunes the loop LAE beside the estimation LAE: leave out --target "
+                         f"{args.target} (it needs the default, both)")
         return
     given = [f for f in LOOP_OPTIONS if f in getattr(args, "given", ())]
+    if args.tune_controller:
+        given = ["--tune-controller", *given]
     if given:
         parser.error(f"{given[0]} does not apply to --estimator {args.estimator}: only {' and '.join(LOOP_ESTIMATORS)} "
                      f"are tuned in the closed loop with Ka; a peer is tuned open loop only (leave out "
@@ -75,17 +80,48 @@ def _cmd_paper(args) -> int:
     return 0
 
 
+def _setup(args):
+    """The rig of ``--model`` (with ``--spread``), or the paper setup; None-free."""
+    from lae_jax.rig_setup import paper_setup, read_setup, with_spread
+
+    spread = getattr(args, "spread", None)
+    if getattr(args, "model", None):
+        return read_setup(args.model, spread)
+    return with_spread(paper_setup(), spread)
+
+
+def _eval_plants(args) -> int:
+    """``--eval-plants``, or its default: 128 with ``--tune-controller`` (what its targets need), else 32."""
+    if args.eval_plants is not None:
+        return args.eval_plants
+    from tuning.optim.controller_stage import TARGET_PLANTS
+
+    return TARGET_PLANTS if args.tune_controller else 32
+
+
+def _print_targets(report: dict) -> None:
+    """The two targets of ``--tune-controller``, with numbers, met or not."""
+    t = report["targets"]
+    s, r = t["stop_region_p95"], t["rms_velocity_error"]
+    met = lambda x: "met" if x["met"] else "NOT met"  # noqa: E731
+    print(f"controller targets over {t['n_plants']} held-out plant draws: p95 stop region {s['tuned_ms']:.2f} ms "
+          f"against {s['nominal_ms']:.2f} ms, ratio {s['ratio']:.3f} ({s['target']}: {met(s)}); mean RMS velocity "
+          f"error {r['tuned']:.3g} against {r['nominal']:.3g} m/s, ratio {r['ratio']:.3f} ({r['target']}: {met(r)})")
+
+
 def _cmd_tune(args) -> int:
     from tuning.optim.tune import tune
 
     from tuning.optim import registry
 
     registry.get(args.estimator)
+    setup = _setup(args)
     report = tune(
         args.out, estimator=args.estimator, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration,
         budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, ka_grid=args.ka_grid,
         ka_steps=args.ka_steps, eval_profiles=args.eval_profiles,
-        eval_plants=args.eval_plants, target=args.target, progress=not args.quiet,
+        eval_plants=_eval_plants(args), target=args.target, progress=not args.quiet, setup=setup,
+        tune_controller=args.tune_controller,
     )
     if "ratios" not in report["held_out"]:  # a peer estimator
         for label, r in report["held_out"].items():
@@ -95,6 +131,8 @@ def _cmd_tune(args) -> int:
         print(f"wrote gains.json and report.json to {args.out} ({report['seconds']:.0f} s)")
         return 0
     _print_evaluation(report["held_out"])
+    if report.get("tune_controller"):
+        _print_targets(report)
     print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out} ({report['seconds']:.0f} s)")
     return 0
 
@@ -127,16 +165,22 @@ def _print_evaluation(held: dict) -> None:
 
 def _cmd_evaluate(args) -> int:
     from tuning.optim.evaluate import evaluate
-    from tuning.optim.gainsfile import read_gains
+    from lae_jax.rig_setup import read_setup, with_spread
+
+    from tuning.optim.gainsfile import gains_setup, read_gains
     from tuning.optim.space import TunableGains
 
     gains = read_gains(args.gains)
     if gains["estimator"] not in ("lae", "combined"):
         raise ValueError(f"evaluate takes LAE or combined gains (it runs the loop with Ka); {gains['estimator']!r} "
                          f"gains are evaluated by lae-tune compare")
+    model = read_setup(args.model, args.spread) if args.model else None
+    setup = gains_setup(gains, model)  # the file's rig; with --model every key must agree with the model
+    if model is None:
+        setup = with_spread(setup, args.spread)
     tuned = TunableGains(gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
-    held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / gains["Ts"])),
-                    args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"))
+    held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / setup.spec.Ts)),
+                    args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"), setup=setup)
     from lae_jax.io.atomic import write_json_atomic
 
     write_json_atomic(f"{args.out}/evaluation.json", held)
@@ -157,8 +201,8 @@ def _cmd_compare(args) -> int:
 
     rows = compare(args.out, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration, budget=args.budget,
                    grad_steps=args.grad_steps, eval_profiles=args.eval_profiles, n_plants=args.plants,
-                   names=args.estimators.split(",") if args.estimators else None, ka_grid=_floats("--ka-grid", args.ka_grid),
-                   progress=not args.quiet)
+                   names=args.estimators.split(",") if args.estimators else None, ka_grid=_floats("--ka-grid", args.ka_grid) if args.ka_grid else None,
+                   progress=not args.quiet, setup=_setup(args))
     print(markdown_table(rows))
     print(f"wrote compare.json, compare.md and plots to {args.out}")
     return 0
@@ -237,8 +281,17 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    p = sub.add_parser("tune", help="tune the estimator and Ka on the embedded rig and profile family, export gains")
+    def rig(p):
+        p.add_argument("--model", default=None,
+                       help="model file (.toml, schema 3, docs/rig_model.md) of the rig: encoder, sampling, plant, "
+                            "controller and limits (default: the embedded paper rig)")
+        p.add_argument("--spread", type=float, default=None,
+                       help="relative spread of every plant parameter in the draws, in (0, 1) (default: the "
+                            "model's [tuning] spread, 0.2; the paper rig: its documented ranges)")
+
+    p = sub.add_parser("tune", help="tune the estimator and Ka for a rig (default: the embedded one), export gains")
     common(p, "out/tune")
+    rig(p)
     p.add_argument("--estimator", default="combined",
                    help="estimator to tune: combined (default), lae, or a peer (nd, kalman, kalman_edges, pll, "
                         "levant, foaw, timestamp, lae_edge); peers export their params only")
@@ -255,12 +308,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ka-grid", action=_Given, type=int, default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
     p.add_argument("--ka-steps", action=_Given, type=int, default=8, help="gradient steps refining Ka (default: 8)")
     p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
-    p.add_argument("--eval-plants", action=_Given, type=int, default=32, help="held-out plant draws (default: 32)")
+    p.add_argument("--eval-plants", action=_Given, type=int, default=None,
+                   help="held-out plant draws (default: 32; 128 with --tune-controller)")
+    p.add_argument("--tune-controller", action="store_true",
+                   help="tune the controller gains (Kp, Ki or kp, kv) jointly with Ka and the loop LAE instead of Ka "
+                        "alone: p95 stop region subject to an RMS velocity error no worse than the rig's controller, "
+                        "within the ripple, saturation and margin limits (docs/tuning.md)")
     p.set_defaults(func=_cmd_tune, check=lambda args, p=p: _check_tune(p, args))
 
     p = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a gains file beside the paper's gains")
     common(p, "out/evaluate")
-    p.add_argument("--gains", required=True, help="gains.json written by lae-tune tune")
+    p.add_argument("--gains", required=True, help="gains.json written by lae-tune tune (its rig is used)")
+    rig(p)
     p.add_argument("--profiles", type=int, default=64, help="held-out profiles (default: 64)")
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--plants", type=int, default=32, help="plant draws (default: 32)")
@@ -269,13 +328,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="tune every estimator the same way and compare them on held-out work")
     common(p, "out/compare")
     p.add_argument("--estimators", default="", help="comma-separated names (default: every registered estimator)")
+    rig(p)
     p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search, per estimator (default: 512)")
     p.add_argument("--grad-steps", type=int, default=60, help="gradient steps for differentiable estimators (default: 60)")
     p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
     p.add_argument("--plants", type=int, default=8, help="plant draws for the stop region (default: 8)")
-    p.add_argument("--ka-grid", default="0,5,10,15,20,25,30,40", help="Ka values tried in the loop (default: 0,5,...,40)")
+    p.add_argument("--ka-grid", default="", help="Ka values tried in the loop (default: 0,5,...,40 on the paper "
+                                                 "rig, scaled by the rig's mass over force constant)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")

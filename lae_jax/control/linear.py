@@ -5,6 +5,15 @@ instants: the ZOH-discretised mover ``m dv/dt = Ku*u - (Kb + Fv)*v``, the M/T ve
 period late as the mean speed of the previous period, the LAE (or ND) on the position, and the
 PI + Ka controller.  Breaking the loop at ``u`` gives ``L(z)``; its gain and phase margins bound how
 much a larger ``Ka`` (which adds the estimator's lag inside the loop) may be trusted.
+
+Both laws of :mod:`lae_jax.control.law` are linearised, on any fed-back velocity (docs/closed_loop.md)::
+
+    pi_velocity:  L = (Kp + Ki Ts/(z - 1)) V(z) + Ka A(z)
+    pd_position:  L = kp kv X(z) + kv V(z) + Ka A(z)
+
+with ``X`` the sampled position per unit of u, ``A`` the LAE's estimate of it and ``V`` the
+velocity: ``"mt"`` the mean speed of the previous period read one period late,
+``(z - 1)/(z^2 Ts) X``; ``"backward"`` ``(1 - 1/z)/Ts X``; ``"central"`` ``(1 - 1/z^2)/(2 Ts) X``.
 """
 from __future__ import annotations
 
@@ -12,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lae_jax.control.law import PDPosition
 from lae_jax.control.loop import ControllerGains
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.plant.rig import paper_rig
@@ -51,7 +61,8 @@ def _lae_x_to_a(z, KD1, KD2, Ts):
     return out
 
 
-def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False):
+def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False,
+                  velocity: str = "mt"):
     """Loop transfer ``L(z)`` of the linearised loop, broken at ``u``.
 
     Parameters
@@ -61,8 +72,8 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
     plant : lae_jax.plant.effects.RigModel
         Mass, force constant, back-EMF and viscous friction are used; friction nonlinearities,
         cogging and the amplifier lag are left out.
-    ctrl : ControllerGains
-        Kp, Ki, Ka.
+    ctrl : PIVelocity or PDPosition
+        Kp, Ki, Ka, or kp, kv, Ka.
     KD1, KD2 : float
         LAE gains.
     Ts : float
@@ -71,6 +82,8 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
         Estimator feeding Ka ("combined" is linearised as the LAE, which it uses at low speed).
     computation_delay : bool
         One extra period of delay on ``u``.
+    velocity : {"mt", "central", "backward"}
+        The fed-back velocity (:class:`lae_jax.control.law.ControllerLaw`).
 
     Returns
     -------
@@ -98,19 +111,30 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
         a_u = (1.0 - 1.0 / z) / Ts * vm_u
     else:
         a_u = _lae_x_to_a(z, KD1, KD2, Ts) * x_u
-    pi = float(ctrl.Kp) + float(ctrl.Ki) * Ts / (z - 1.0)
-    L = pi * vm_u + float(ctrl.Ka) * a_u
+    if velocity == "mt":
+        v_u = vm_u
+    elif velocity == "backward":
+        v_u = (1.0 - 1.0 / z) / Ts * x_u
+    elif velocity == "central":
+        v_u = (1.0 - 1.0 / (z * z)) / (2.0 * Ts) * x_u
+    else:
+        raise ValueError(f"velocity must be one of ('mt', 'central', 'backward'), got {velocity!r}")
+    if isinstance(ctrl, PDPosition):
+        L = float(ctrl.kp) * float(ctrl.kv) * x_u + float(ctrl.kv) * v_u + float(ctrl.Ka) * a_u
+    else:
+        L = (float(ctrl.Kp) + float(ctrl.Ki) * Ts / (z - 1.0)) * v_u + float(ctrl.Ka) * a_u
     return L / z if computation_delay else L
 
 
-def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False, n: int = 4000) -> Margins:
+def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False, n: int = 4000,
+            velocity: str = "mt") -> Margins:
     """Gain and phase margins of the linearised loop, and its closed-loop stability.
 
     Parameters
     ----------
     plant : lae_jax.plant.effects.RigModel
         The axis.
-    ctrl : ControllerGains
+    ctrl : PIVelocity or PDPosition
         Controller gains.
     KD1, KD2 : float
         LAE gains.
@@ -122,6 +146,8 @@ def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay
         One extra period of delay.
     n : int
         Frequency points between 0.01 Hz and Nyquist.
+    velocity : {"mt", "central", "backward"}
+        The fed-back velocity.
 
     Returns
     -------
@@ -129,7 +155,7 @@ def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay
     """
     f = np.geomspace(0.01, 0.5 / Ts * 0.999, n)
     z = np.exp(2j * np.pi * f * Ts)
-    L = loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator, computation_delay)
+    L = loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator, computation_delay, velocity)
     mag = np.abs(L)
     gm, pm, fc = np.inf, np.inf, float("nan")
     for i in np.nonzero(np.diff(np.sign(mag - 1.0)) != 0)[0]:  # gain crossovers
@@ -143,8 +169,9 @@ def margins(plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay
     return Margins(float(gm), float(pm), fc, bool(gm > 0 and pm > 0))
 
 
-def lae_margins(wb_hz, zeta, Ka, spec, plant=None, mapping: str = "pole_matched") -> Margins:
-    """Margins of the linearised paper loop (PI 60 / 2000, u_max 10 V) with Ka on an LAE design.
+def lae_margins(wb_hz, zeta, Ka, spec, plant=None, mapping: str = "pole_matched", controller=None,
+                law=None) -> Margins:
+    """Margins of the linearised loop (default: the paper's PI 60 / 2000) with Ka on an LAE design.
 
     Parameters
     ----------
@@ -158,11 +185,18 @@ def lae_margins(wb_hz, zeta, Ka, spec, plant=None, mapping: str = "pole_matched"
         Plant (default: the paper-like rig).
     mapping : str
         LAE gain mapping (:func:`lae_jax.estimators.gains.lae_gains`).
+    controller : PIVelocity or PDPosition, optional
+        The rig's controller (its Ka is replaced by ``Ka``); default the paper's PI 60 / 2000.
+    law : lae_jax.control.law.ControllerLaw, optional
+        Its fed-back velocity (default ``"mt"``).
 
     Returns
     -------
     Margins
     """
     g = lae_gains(float(wb_hz), float(zeta), spec.Ts, mapping)
-    ctrl = ControllerGains(60.0, 2000.0, float(Ka), 10.0)
-    return margins(plant or paper_rig(), ctrl, float(g.KD1), float(g.KD2), spec.Ts)
+    base = controller if controller is not None else ControllerGains(60.0, 2000.0, 0.0, 10.0)
+    ctrl = base._replace(Ka=float(Ka))
+    velocity = law.velocity if law is not None else "mt"
+    return margins(plant if plant is not None else paper_rig(), ctrl, float(g.KD1), float(g.KD2), spec.Ts,
+                   velocity=velocity)

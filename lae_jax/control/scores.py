@@ -40,7 +40,7 @@ def ripple(u, window: int = RIPPLE_WINDOW):
     return u - smooth.reshape(u.shape)
 
 
-def loop_scores(res, v_ref, spec: EncoderSpec, settle_s: float = SETTLE_S) -> dict:
+def loop_scores(res, v_ref, spec: EncoderSpec, settle_s: float = SETTLE_S, ripple_window: int = RIPPLE_WINDOW) -> dict:
     """Hard closed-loop metrics per run (NumPy).
 
     Parameters
@@ -53,6 +53,8 @@ def loop_scores(res, v_ref, spec: EncoderSpec, settle_s: float = SETTLE_S) -> di
         Encoder and sampling.
     settle_s : float
         Start-up left out.
+    ripple_window : int
+        Samples of the ripple's moving average (a rig's own, :attr:`lae_jax.rig_setup.RigSetup.ripple_window`).
 
     Returns
     -------
@@ -68,7 +70,7 @@ def loop_scores(res, v_ref, spec: EncoderSpec, settle_s: float = SETTLE_S) -> di
         regions = metrics.stop_regions(v[:, d], v_ref, spec.Ts, spec.resolution, skip_s=settle_s)
         stops.append(1e3 * np.mean([r.duration_s for r in regions]) if regions else np.nan)
     err = np.asarray(v_ref)[:, None] - v
-    rip = np.asarray(ripple(res.u))
+    rip = np.asarray(ripple(res.u, ripple_window))
     return {
         "stop_region_ms": np.asarray(stops),
         "rms_velocity_error": np.sqrt(np.mean(err[keep] ** 2, axis=0)),

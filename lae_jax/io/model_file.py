@@ -3,7 +3,7 @@
 The schema (docs/rig_model.md) is :data:`SCHEMA`: per table, its keys and what each holds.
 ``schema_version`` (top level, an integer) names the version; a file without it is version 1 (the
 key set before the version key: no back-EMF, amplifier, friction law, count or controller
-velocity keys), read with the later keys at their defaults.  Version 2 (:data:`SCHEMA_VERSION`)::
+velocity keys), read with the later keys at their defaults.  Version 2::
 
     schema_version = 2
     [plant]      mass, force_constant (N per unit of u), viscous (N s/m), coulomb, offset (N);
@@ -19,6 +19,14 @@ velocity keys), read with the later keys at their defaults.  Version 2 (:data:`S
 A key the schema does not know is refused, naming the nearest known key.  A file of the diagnosis
 lumps the back-EMF into ``viscous`` (its defaults: ``back_emf_law = "lumped"``, ``input_law =
 "delay"``, ``count = "round"``, the :data:`lae_jax.plant.axis.DIAGNOSIS_OPTIONS`).
+
+Version 3 (:data:`SCHEMA_VERSION`) adds what tuning needs (:mod:`lae_jax.rig_setup` checks their consistency)::
+
+    [encoder]    clock_period (s; default Ts/1000, a stated choice for rigs without a capture clock)
+    [sampling]   substeps (an integer, default 10)
+    [tuning]     ripple_window_s (s), ripple_fraction (of u_max), saturation_fraction,
+                 gain_margin_db, phase_margin_deg, spread (relative plant spread of the draws),
+                 vmax (m/s, peak speed of the profile family), wb_max_hz (upper search bound)
 """
 from __future__ import annotations
 
@@ -33,7 +41,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 #: The version :func:`model_tables` writes.
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 PLANT_KEYS = ("mass", "force_constant", "viscous", "coulomb", "offset")
 CONTROLLERS = {"pi_velocity": ("Kp", "Ki", "Ka"), "pd_position": ("kp", "kv")}
 #: Choice keys: ``(table, key) -> (allowed values, default)`` (the first of a RigOptions/ControllerLaw field).
@@ -62,10 +70,22 @@ SCHEMA[2] = {
     "sampling": SCHEMA[1]["sampling"],
     "controller": SCHEMA[1]["controller"] + ("velocity", "ka"),
 }
+#: The keys of version 3's ``[tuning]`` table (all optional; defaults in :mod:`lae_jax.rig_setup`).
+TUNING_KEYS = ("ripple_window_s", "ripple_fraction", "saturation_fraction", "gain_margin_db", "phase_margin_deg",
+               "spread", "vmax", "wb_max_hz")
+SCHEMA[3] = {
+    **SCHEMA[2],
+    "encoder": SCHEMA[2]["encoder"] + ("clock_period",),
+    "sampling": SCHEMA[2]["sampling"] + ("substeps",),
+    "tuning": TUNING_KEYS,
+}
 POSITIVE = {("plant", "mass"), ("plant", "force_constant"), ("encoder", "resolution"), ("sampling", "Ts"),
-            ("friction", "sigma0")}
+            ("friction", "sigma0"), ("encoder", "clock_period"), ("tuning", "ripple_window_s"),
+            ("tuning", "ripple_fraction"), ("tuning", "gain_margin_db"), ("tuning", "phase_margin_deg"),
+            ("tuning", "spread"), ("tuning", "vmax"), ("tuning", "wb_max_hz")}
 NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"), ("friction", "stribeck_velocity"),
-               ("plant", "back_emf"), ("plant", "amplifier_hz"), ("friction", "sigma1")}
+               ("plant", "back_emf"), ("plant", "amplifier_hz"), ("friction", "sigma1"),
+               ("tuning", "saturation_fraction")}
 
 
 def _refuse_unknown(where: str, keys, known, name: str) -> None:
@@ -163,9 +183,12 @@ def check_model(model: dict, name: str = "model") -> dict:
     for section, key in (("encoder", "resolution"), ("sampling", "Ts")):
         if key not in model[section]:
             raise ValueError(f"{name}: [{section}] is missing {key!r}")
-    for section in ("plant", "friction", "encoder", "sampling"):
+    substeps = model["sampling"].get("substeps")
+    if substeps is not None and (isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1):
+        raise ValueError(f"{name}: [sampling] substeps must be an integer >= 1, got {substeps!r}")
+    for section in ("plant", "friction", "encoder", "sampling", "tuning"):
         for key, value in model.get(section, {}).items():
-            if (section, key) in CHOICES:
+            if (section, key) in CHOICES or (section, key) == ("sampling", "substeps"):
                 continue
             model[section][key] = val = _number(section, key, value)
             if (section, key) in POSITIVE and not val > 0:

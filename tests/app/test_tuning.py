@@ -127,7 +127,7 @@ def test_gains_file_round_trip(tmp_path):
 @pytest.mark.parametrize(
     "change, match",
     [
-        (dict(schema_version=2), "schema_version 2"),
+        (dict(schema_version=3), "schema_version 3"),
         (dict(KD2=1e5), "KD2 must lie in the Jury region"),
         (dict(KD1=-5.0), "KD1 must be finite and > 0"),
         (dict(wb_hz=81.0), "disagrees with wb_hz"),

@@ -23,7 +23,7 @@ from lae_jax.encoder.edges import substep_times
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
 from lae_jax.control.scores import loop_scores
 from lae_jax.estimation_set import estimation_set, estimation_set_from_motion, pooled_errors
-from lae_jax.params import encoder_spec
+from lae_jax.rig_setup import paper_setup
 from lae_jax.sweeps import bode, sine_projection
 
 from tuning.optim import objectives as obj
@@ -34,7 +34,7 @@ from tuning.optim.search import batched, cross_entropy, random_search
 from tuning.optim.space import PAPER
 
 LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
-def _loop_setup(name, values):
+def _loop_setup(name, values, setup=None):
     """Estimator gains, peer parameters and loop configuration for one estimator in the loop."""
     from lae_jax.peers import foaw, kalman, levant, pll
 
@@ -45,12 +45,13 @@ def _loop_setup(name, values):
         "levant": lambda v: levant.LevantParams(v["L"]),
         "foaw": lambda v: foaw.FOAWParams(v["d"]),
     }
+    rig = {} if setup is None else {"plant": setup.options, "law": setup.law}
     if name in peers:
-        return {}, peers[name](values), obj.LoopConfig(estimator=name)
+        return {}, peers[name](values), obj.LoopConfig(estimator=name, **rig)
     if name == "timestamp":
         settings = (int(values["n_edges"]), int(values["order"]), int(values["skip"]))
-        return {}, None, obj.LoopConfig(estimator=name, timestamp=settings)
-    return dict(values), None, obj.LoopConfig(estimator=name)
+        return {}, None, obj.LoopConfig(estimator=name, timestamp=settings, **rig)
+    return dict(values), None, obj.LoopConfig(estimator=name, **rig)
 SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
 SWEEP_SPEED = 0.02  # m/s amplitude of the sweep motions
 NOISE_SPEEDS = (0.002, 0.01, 0.05)  # m/s, constant-speed motions
@@ -188,25 +189,27 @@ def _ns_per_sample(entry, values, data, spec, repeats=3):
     return 1e9 * (time.perf_counter() - start) / repeats / data.a_true.size
 
 
-def _loop(name, values, spec, draws, ka_grid=None) -> dict:
+def _loop(name, values, spec, draws, ka_grid=None, setup=None) -> dict:
     """Shortest p95 stop region when the estimator feeds Ka, over a grid of Ka within the limits.
 
     Each Ka of :data:`LOOP_KA_GRID` is run over the plant draws; a Ka counts when the loop keeps
     the ripple and saturation limits of :data:`lae_jax.control.scores.LIMITS` (an estimator whose
     noise or lag destabilises the loop fails them).  Ka = 0 (PI alone) always qualifies.
     """
-    lae_values, peer, config = _loop_setup(name, values)
-    ref = obj.calibration(spec)
+    setup = setup or paper_setup(spec)
+    limits = setup.limits
+    lae_values, peer, config = _loop_setup(name, values, setup)
+    ref = obj.calibration(spec, vmax=setup.vmax)
     best = None
-    for ka in ka_grid or LOOP_KA_GRID:
+    for ka in ka_grid or [k * setup.ka_scale for k in LOOP_KA_GRID]:
         g = PAPER._replace(Ka=ka, **lae_values)
-        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer)
-        scores = loop_scores(res, ref.v, spec)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer, controller=setup.controller)
+        scores = loop_scores(res, ref.v, spec, ripple_window=setup.ripple_window)
         row = {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)), "loop_Ka": float(ka),
                "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)),
                "loop_saturation": float(np.percentile(scores["saturation_fraction"], 95))}
-        ok = (row["loop_ripple_v"] <= obj.LIMITS["ripple_rms_v"]
-              and row["loop_saturation"] <= obj.LIMITS["saturation_fraction"])
+        ok = (row["loop_ripple_v"] <= limits["ripple_rms_v"]
+              and row["loop_saturation"] <= limits["saturation_fraction"])
         if ok and (best is None or row["stop_region_ms"] < best["stop_region_ms"]):
             best = row
     return best
@@ -214,7 +217,7 @@ def _loop(name, values, spec, draws, ka_grid=None) -> dict:
 
 def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0, budget: int = 512,
             grad_steps: int = 60, eval_profiles: int = 64, n_plants: int = 8, names=None, ka_grid=None,
-            progress: bool = True) -> list:
+            progress: bool = True, setup=None) -> list:
     """Tune every estimator the same way and compare them on the same held-out work.
 
     Parameters
@@ -234,9 +237,12 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     names : sequence of str, optional
         Estimators to compare (default: all registered).
     ka_grid : sequence of float, optional
-        Ka values tried in the loop (default :data:`LOOP_KA_GRID`).
+        Ka values tried in the loop (default :data:`LOOP_KA_GRID` times the rig's
+        :attr:`lae_jax.rig_setup.RigSetup.ka_scale`).
     progress : bool
         Show a progress bar.
+    setup : lae_jax.rig_setup.RigSetup, optional
+        The rig (default: the paper setup).
 
     Returns
     -------
@@ -251,13 +257,14 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
     names = list(names or registry.REGISTRY)
     entries = [registry.get(n) for n in names]
-    spec = encoder_spec()
+    setup = setup or paper_setup()
+    spec = setup.spec
     n_periods = int(round(duration_s / spec.Ts))
-    train = estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec)
+    train = estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec, vmax=setup.vmax)
     k_prof, k_plant = jax.random.split(held_out_key(seed))
-    held = estimation_set(k_prof, eval_profiles, n_periods, spec)
+    held = estimation_set(k_prof, eval_profiles, n_periods, spec, vmax=setup.vmax)
     sweep, ramps = _sine_set(spec, 5000), _ramp_set(spec, 2500)
-    draws = obj.draw_plants(k_plant, n_plants, spec)
+    draws = obj.draw_plants(k_plant, n_plants, spec, nominal=setup.rig, spread=setup.spread)
     rows, extras = [], {}
     jobs = [(e, False) for e in entries] + [(registry.get("lae"), True)]
     bar = tqdm(total=len(jobs), desc="compare", disable=not progress)
@@ -279,7 +286,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             "max_error": float(jnp.max(err.max_error)),
             "delay_s": _delay(a, held_e, spec),
             "ns_per_sample": _ns_per_sample(entry, tuned["values"], held_e, spec),
-            **_loop(entry.name, tuned["values"], spec, draws, ka_grid),
+            **_loop(entry.name, tuned["values"], spec, draws, ka_grid, setup),
             "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
             "params": tuned["values"],
             "training_objective": tuned["objective"],

@@ -20,10 +20,10 @@ from lae_jax import metrics
 from lae_jax.control.linear import lae_margins
 from lae_jax.control.scores import loop_scores
 from lae_jax.estimation_set import estimation_set, pooled_errors
-from lae_jax.params import encoder_spec
+from lae_jax.rig_setup import paper_setup
 
 from tuning.optim import objectives as obj
-from tuning.optim.space import PAPER, TunableGains
+from tuning.optim.space import TunableGains
 
 HELD_OUT_SALT = 1_000_003  # held-out keys are PRNGKey(seed + HELD_OUT_SALT): never a tuning key
 
@@ -88,7 +88,8 @@ def open_loop_report(gains: TunableGains, data, spec, estimator: str, mapping="p
     return out
 
 
-def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping="pole_matched") -> dict:
+def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping="pole_matched", setup=None,
+                       reference=None) -> dict:
     """Closed-loop metrics over plant draws, summarised, with the nominal loop's margins.
 
     Parameters
@@ -104,22 +105,30 @@ def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping
         :data:`tuning.optim.objectives.LOOP_ESTIMATOR`).
     mapping : str
         LAE gain mapping.
+    setup : lae_jax.rig_setup.RigSetup, optional
+        The rig (default: the paper setup on ``spec``).
+    reference : dict, optional
+        Normalisers of the objective (:func:`tuning.optim.objectives.reference_scores`); None:
+        these gains are the reference.
 
     Returns
     -------
     dict
     """
     del estimator
-    ref = obj.calibration(spec)
-    config = obj.LoopConfig(estimator=obj.LOOP_ESTIMATOR)
-    res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, config, mapping)
-    scores = loop_scores(res, ref.v, spec)
-    margin = lae_margins(gains.wb_hz, gains.zeta, gains.Ka, spec, mapping=mapping)
-    score, violations = obj.closed_loop_score(scores, margin)
+    setup = setup or paper_setup(spec)
+    ref = obj.calibration(spec, vmax=setup.vmax)
+    res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, obj.loop_config(setup), mapping, controller=setup.controller)
+    scores = loop_scores(res, ref.v, spec, ripple_window=setup.ripple_window)
+    margin = lae_margins(gains.wb_hz, gains.zeta, gains.Ka, spec, plant=setup.rig, mapping=mapping,
+                         controller=setup.controller, law=setup.law)
+    reference = reference or obj.reference_scores(scores, spec.Ts)
+    score, violations = obj.closed_loop_score(scores, margin, setup.limits, reference)
     out = {name: summarise(v) for name, v in scores.items()}
     out["margins"] = {"gain_margin_db": margin.gain_margin_db, "phase_margin_deg": margin.phase_margin_deg,
                       "stable": margin.stable}
     out["objective"] = score
+    out["objective_reference"] = reference
     out["limit_violations"] = violations
     return out
 
@@ -148,7 +157,7 @@ def loop_gains(gains: TunableGains, loop_lae=None) -> TunableGains:
 
 def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
              n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None,
-             loop_lae=None) -> dict:
+             loop_lae=None, setup=None) -> dict:
     """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
 
     Parameters
@@ -170,11 +179,15 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     progress : bool
         Show a progress bar.
     spec : EncoderSpec, optional
-        Encoder (default: the paper's).
+        Encoder (default: the setup's); it must be the setup's when both are given.
     loop_lae : tuple of float or dict, optional
         ``(wb_hz, zeta)`` of the loop LAE (the one Ka multiplies), or the ``loop`` block of
         ``gains.json``; None: Ka acts on the estimation LAE of ``gains``.  The open loop always
         evaluates ``gains``; the paper's gains have one LAE.
+    setup : lae_jax.rig_setup.RigSetup, optional
+        The rig: encoder, plant and its draws, controller, limits, profile speed (default: the
+        paper setup on ``spec``).  The "paper" row runs the paper's estimator gains with the rig's
+        own Ka (:func:`tuning.optim.objectives.baseline_gains`) and is the objective's reference.
 
     Returns
     -------
@@ -184,25 +197,33 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     """
     from tqdm import tqdm
 
-    spec = spec or encoder_spec()
+    setup = setup or paper_setup(spec)
+    if spec is not None and spec != setup.spec:
+        raise ValueError(f"spec {spec} is not the setup's {setup.spec}")
+    spec = setup.spec
     k_prof, k_plant = jax.random.split(held_out_key(seed))
     bar = tqdm(total=5, desc="evaluate", disable=not progress)
-    data = estimation_set(k_prof, n_profiles, n_periods, spec)
+    data = estimation_set(k_prof, n_profiles, n_periods, spec, vmax=setup.vmax)
     bar.update()
-    draws = obj.draw_plants(k_plant, n_plants, spec)
+    draws = obj.draw_plants(k_plant, n_plants, spec, nominal=setup.rig, spread=setup.spread)
     out = {"setup": {"seed": seed, "held_out_key": f"PRNGKey(seed + {HELD_OUT_SALT})", "n_profiles": n_profiles,
-                     "n_periods": n_periods, "n_plants": n_plants, "plant_ranges": obj.PLANT_RANGES,
-                     "limits": obj.LIMITS, "quantiser": "hard", "switching": "hard", "estimator": estimator}}
-    for name, g, lae_loop in (("tuned", gains, loop_lae), ("paper", PAPER, None)):
+                     "n_periods": n_periods, "n_plants": n_plants,
+                     "plant_ranges": obj.PLANT_RANGES if setup.spread is None else {"relative_spread": setup.spread},
+                     "limits": setup.limits, "quantiser": "hard", "switching": "hard", "estimator": estimator,
+                     "rig": setup.describe()}}
+    reference = None
+    for name, g, lae_loop in (("paper", obj.baseline_gains(setup), None), ("tuned", gains, loop_lae)):
         g_loop = loop_gains(g, lae_loop)
         out[name] = {"gains": {k: float(v) for k, v in g._asdict().items()},
                      "loop_lae": {"wb_hz": float(g_loop.wb_hz), "zeta": float(g_loop.zeta),
                                   "source": "estimation" if lae_loop is None else "loop"},
                      "open_loop": open_loop_report(g, data, spec, estimator, mapping)}
         bar.update()
-        out[name]["closed_loop"] = closed_loop_report(g_loop, draws, spec, estimator, mapping)
+        out[name]["closed_loop"] = closed_loop_report(g_loop, draws, spec, estimator, mapping, setup, reference)
+        reference = out[name]["closed_loop"]["objective_reference"]  # the paper row normalises both
         bar.update()
     bar.close()
+    out = {"setup": out["setup"], "tuned": out["tuned"], "paper": out["paper"]}
     t, p = out["tuned"]["open_loop"]["pooled"], out["paper"]["open_loop"]["pooled"]
     out["ratios"] = {f"{k}_tuned_over_paper": t[k] / p[k] for k in t}
     tc, pc = out["tuned"]["closed_loop"], out["paper"]["closed_loop"]

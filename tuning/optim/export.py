@@ -24,7 +24,23 @@ from lae_jax.control.loop import ControllerGains, check_controller
 from lae_jax.params import LAEGains, encoder_spec
 from lae_jax.validation import check_nonnegative, check_positive
 
-from tuning.optim.gainsfile import validate_loop
+from lae_jax.control.law import PDPosition
+
+from tuning.optim.gainsfile import CONTROLLER_GAINS, validate_loop
+
+
+def gainsfile_controller_gains(kind: str) -> tuple:
+    """The gains of a controller kind in ``gains.json``'s ``controller`` block.
+
+    Parameters
+    ----------
+    kind : {"pi_velocity", "pd_position"}
+
+    Returns
+    -------
+    tuple of str
+    """
+    return CONTROLLER_GAINS[kind]
 
 ESTIMATORS = ("lae", "combined")
 HEADER_NAME = "lae_gains.h"
@@ -33,8 +49,7 @@ HEADER_NAME = "lae_gains.h"
 #: (dv and a_nd, a difference of two float32 velocities), a_lae 1.4e-6, the loop LAE's a_loop
 #: 2.1e-6, v 1.1e-7.
 FLOAT32_BOUND = 2e-5
-_NUMBERS = ("Ts", "resolution", "clock_period", "KD1", "KD2", "vmin", "C", "Ka", "Kp", "Ki", "u_max",
-            "wb_hz", "zeta")
+_NUMBERS = ("Ts", "resolution", "clock_period", "KD1", "KD2", "vmin", "C", "Ka", "u_max", "wb_hz", "zeta")
 _REQUIRED = ("estimator", *_NUMBERS, "mapping")
 # (macro, gains key, unit, meaning); the order of the #defines in the header.
 _DEFINES = (
@@ -45,12 +60,17 @@ _DEFINES = (
     ("LAE_KD2", "KD2", "1/s", "LAE velocity gain"),
     ("LAE_VMIN", "vmin", "m/s", "Condition 1 of the combined rule: |v| < vmin"),
     ("LAE_C", "C", "dimensionless", "Condition 2 of the combined rule: |dv| < C*|v|"),
-    ("LAE_KA", "Ka", "V s^2/m", "acceleration feedback gain of eq. (13)"),
-    ("LAE_KP", "Kp", "V s/m", "proportional velocity gain of eq. (13)"),
-    ("LAE_KI", "Ki", "V/m", "integral velocity gain of eq. (13)"),
-    ("LAE_U_MAX", "u_max", "V", "command saturation"),
+    ("LAE_KA", "Ka", "u s^2/m", "acceleration feedback gain (eq. 13)"),
+    ("LAE_U_MAX", "u_max", "u", "command saturation"),
     ("LAE_HYSTERESIS", "hysteresis", "dimensionless", "leave the LAE only past (1 + it) x both thresholds"),
 )
+# The controller's #defines per kind (``gains.json``'s ``controller`` block; version 1: PI).
+_CONTROLLER_DEFINES = {
+    "pi_velocity": (("LAE_KP", "Kp", "u s/m", "proportional velocity gain of eq. (13)"),
+                    ("LAE_KI", "Ki", "u/m", "integral velocity gain of eq. (13)")),
+    "pd_position": (("LAE_KPOS", "kp", "1/s", "position-loop gain: u = KPOS*KV*(x_r - x) - KV*v + KA*(a_r - a_loop)"),
+                    ("LAE_KV", "kv", "u s/m", "velocity-loop gain")),
+}
 # The loop LAE's #defines, present only when the gains have a ``loop`` block.
 _LOOP_DEFINES = (
     ("LAE_LOOP_KD1", "KD1", "1/s^2", "loop LAE position gain (its output a_loop is what LAE_KA multiplies)"),
@@ -96,7 +116,20 @@ def _checked(gains: dict) -> dict:
     check_nonnegative("hysteresis", g["hysteresis"])
     check_positive("wb_hz", g["wb_hz"], "Hz")
     check_positive("zeta", g["zeta"])
-    check_controller(ControllerGains(g["Kp"], g["Ki"], g["Ka"], g["u_max"]))
+    from tuning.optim.gainsfile import controller_block
+
+    block = controller_block(gains)
+    g["controller"] = block
+    for key in gainsfile_controller_gains(block["kind"]):
+        g[key] = block[key]
+    substeps = gains.get("substeps", 10)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    g["substeps"] = substeps
+    if block["kind"] == "pd_position":
+        check_controller(PDPosition(block["kp"], block["kv"], g["Ka"], g["u_max"]))
+    else:
+        check_controller(ControllerGains(block["Kp"], block["Ki"], g["Ka"], g["u_max"]))
     loop = gains.get("loop")
     g["loop"] = None
     if loop is not None:
@@ -134,18 +167,22 @@ def header_text(gains: dict) -> str:
     width = len("LAE_TICKS_PER_PERIOD") + 1
     loop = g["loop"]
     rows = [(m, g[k], u, what) for m, k, u, what in _DEFINES]
+    rows += [(m, g[k], u, what) for m, k, u, what in _CONTROLLER_DEFINES[g["controller"]["kind"]]]
     rows += [(m, loop[k], u, what) for m, k, u, what in _LOOP_DEFINES] if loop else []
     table = "\n".join(f" *   {m:<{width}}{value!r} {u}: {what}" for m, value, u, what in rows)
     if loop:
         table += (f"\n *   (loop LAE from wb = 2*pi*{loop['wb_hz']!r} Hz, zeta = {loop['zeta']!r}, "
                   f"mapping \"{g['mapping']}\")")
     ints = (("LAE_TICKS_PER_PERIOD", g["ticks"]), ("LAE_STALE_BOUND", int(g["stale_bound"])),
-            ("LAE_USE_COMBINED", int(g["estimator"] == "combined")), ("LAE_HAS_LOOP", int(loop is not None)))
+            ("LAE_USE_COMBINED", int(g["estimator"] == "combined")), ("LAE_HAS_LOOP", int(loop is not None)),
+            ("LAE_PD_POSITION", int(g["controller"]["kind"] == "pd_position")),
+            ("LAE_SIM_SUBSTEPS", g["substeps"]))
     defines = "\n".join([f"#define {m:<{width}}{_c_double(value)}" for m, value, *_ in rows]
                         + [f"#define {m:<{width}}{value}" for m, value in ints])
     return _TEMPLATE.format(
         table=table, defines=defines, estimator=g["estimator"], wb_hz=repr(g["wb_hz"]),
         zeta=repr(g["zeta"]), mapping=g["mapping"], bound=f"{FLOAT32_BOUND:.0e}",
+        velocity=g["controller"]["velocity"], ka=g["controller"]["ka"],
     )
 
 
@@ -182,9 +219,13 @@ _TEMPLATE = r"""/* lae_gains.h -- generated by tuning.optim.export (lae_jax); do
  *   LAE_STALE_BOUND: 1 caps |v| at R/(t_k - t_o) while the M/T window stays open (lae_jax.encoder.mt)
  *   LAE_USE_COMBINED: 1 outputs the combined rule's choice, 0 always the LAE
  *   LAE_HAS_LOOP: 1 runs a second, loop LAE (LAE_LOOP_KD1/KD2) on the same counts; 0: a_loop = a_lae
+ *   LAE_PD_POSITION: 1 the rig runs the PD position law (LAE_KPOS, LAE_KV), 0 the PI velocity law
+ *   LAE_SIM_SUBSTEPS: sub-steps per period of the simulation the gains were tuned on (information)
+ *   Controller velocity "{velocity}", Ka convention "{ka}" (docs/rig_model.md)
  *
- * Velocity loop (eq. 13): u = LAE_KP*(v_r - v) + LAE_KI*I + LAE_KA*(a_r - a_loop), with v and
- * a_loop from the lae_output of the same instant; a is the reported acceleration.
+ * Velocity loop (eq. 13): u = LAE_KP*(v_r - v) + LAE_KI*I + LAE_KA*(a_r - a_loop), or the position
+ * loop u = LAE_KPOS*LAE_KV*(x_r - x) - LAE_KV*v + LAE_KA*(a_r - a_loop), with v and a_loop from the
+ * lae_output of the same instant; a is the reported acceleration.
  *
  * Arithmetic is in lae_real: double, or float when LAE_FLOAT32 is defined before inclusion.
  * Double matches lae_jax (float64) to a few ulp, with the same switching choice at every sample

@@ -1,7 +1,13 @@
-"""``gains.json`` (schema version 1, docs/design.md section 5): writing, reading and checking.
+"""``gains.json`` (schema version 2, docs/design.md section 5): writing, reading and checking.
 
 ``KD1`` and ``KD2`` are authoritative; ``wb_hz`` and ``zeta`` must agree with them through
 ``mapping`` to 1e-9 relative, and the gains must lie in the Jury region, else the file is refused.
+
+Version 2 carries the rig's own spec: ``substeps`` beside ``Ts``, ``resolution`` and
+``clock_period``, and a ``controller`` block ``{"kind", "Kp", "Ki" | "kp", "kv", "velocity", "ka"}``
+(the controller's gains; ``u_max`` and the tuned ``Ka`` stay at the top level).  Version 1 files
+(top-level ``Kp``, ``Ki``; the paper loop's law; 10 sub-steps) are still read
+(:func:`controller_block`, :func:`gains_spec`).
 """
 from __future__ import annotations
 
@@ -13,19 +19,27 @@ from lae_jax.estimators.gains import MAPPINGS, check_jury, lae_gains
 from lae_jax.io.atomic import write_json_atomic
 from lae_jax.params import LAEGains
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Versions this module reads.
+READS = (1, 2)
 ESTIMATORS = ("lae", "combined")
 #: Keys of a peer estimator's gains file (an extension of schema 1: the peer's tunables in ``params``).
 PEER_REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "params", "provenance")
 REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "wb_hz", "zeta", "mapping",
             "KD1", "KD2", "vmin", "C", "Ka", "Kp", "Ki", "u_max", "provenance")
+#: Version 2: the controller's gains move into ``controller``; ``substeps`` is added.
+REQUIRED_V2 = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "substeps", "wb_hz", "zeta",
+               "mapping", "KD1", "KD2", "vmin", "C", "Ka", "u_max", "controller", "provenance")
+#: Gains of each controller kind in the ``controller`` block.
+CONTROLLER_GAINS = {"pi_velocity": ("Kp", "Ki"), "pd_position": ("kp", "kv")}
 #: Keys of the optional ``loop`` block: the LAE whose output Ka multiplies.
 LOOP_KEYS = ("wb_hz", "zeta", "KD1", "KD2")
 _AGREE = 1e-9
 
 
 def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_max=10.0,
-               mapping="pole_matched", provenance=None, loop_wb_hz=None, loop_zeta=None) -> dict:
+               mapping="pole_matched", provenance=None, loop_wb_hz=None, loop_zeta=None, controller=None,
+               law=None) -> dict:
     """Assemble a gains dictionary with ``KD1``/``KD2`` computed from ``wb_hz``/``zeta``.
 
     Parameters
@@ -47,6 +61,11 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
     loop_wb_hz, loop_zeta : float, optional
         Bandwidth and damping of the loop LAE (the one Ka multiplies); both or neither.  Given,
         they fill the ``loop`` block; absent, Ka acts on the main LAE.
+    controller : PIVelocity or PDPosition, optional
+        The rig's controller; given, its gains and ``u_max`` replace ``Kp``, ``Ki``, ``u_max``
+        (its Ka is not written: ``Ka`` is the tuned one).
+    law : lae_jax.control.law.ControllerLaw, optional
+        Its fed-back velocity and Ka convention (default: the paper loop's).
 
     Returns
     -------
@@ -55,12 +74,21 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
     """
     if (loop_wb_hz is None) != (loop_zeta is None):
         raise ValueError("loop_wb_hz and loop_zeta go together: give both or neither")
+    from lae_jax.control.law import PAPER_LAW, PIVelocity
+    from lae_jax.rig_setup import controller_kind
+
     g = lae_gains(float(wb_hz), float(zeta), spec.Ts, mapping)
+    controller = controller if controller is not None else PIVelocity(Kp, Ki, 0.0, u_max)
+    law = law or PAPER_LAW
+    kind = controller_kind(controller)
+    block = {"kind": kind, **{k: float(getattr(controller, k)) for k in CONTROLLER_GAINS[kind]},
+             "velocity": law.velocity, "ka": law.ka}
     gains = {
         "schema_version": SCHEMA_VERSION, "estimator": estimator, "Ts": spec.Ts, "resolution": spec.resolution,
-        "clock_period": spec.clock_period, "wb_hz": float(wb_hz), "zeta": float(zeta), "mapping": mapping,
-        "KD1": float(g.KD1), "KD2": float(g.KD2), "vmin": float(vmin), "C": float(C), "Ka": float(Ka),
-        "Kp": float(Kp), "Ki": float(Ki), "u_max": float(u_max), "provenance": provenance or {},
+        "clock_period": spec.clock_period, "substeps": int(spec.substeps), "wb_hz": float(wb_hz),
+        "zeta": float(zeta), "mapping": mapping, "KD1": float(g.KD1), "KD2": float(g.KD2), "vmin": float(vmin),
+        "C": float(C), "Ka": float(Ka), "u_max": float(controller.u_max), "controller": block,
+        "provenance": provenance or {},
     }
     if loop_wb_hz is not None:
         gl = lae_gains(float(loop_wb_hz), float(loop_zeta), spec.Ts, mapping)
@@ -87,17 +115,19 @@ def validate(gains: dict) -> dict:
         raise ValueError(f"gains file must hold a JSON object, got {type(gains).__name__}")
     if gains.get("estimator") not in ESTIMATORS and "estimator" in gains:
         return _validate_peer(gains)
-    missing = [k for k in REQUIRED if k not in gains]
+    version = gains.get("schema_version")
+    if version not in READS:
+        raise ValueError(f"gains file has schema_version {version!r}; this version reads {READS}")
+    required = REQUIRED if version == 1 else REQUIRED_V2
+    missing = [k for k in required if k not in gains]
     if missing:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
-    if gains["schema_version"] != SCHEMA_VERSION:
-        raise ValueError(f"gains file has schema_version {gains['schema_version']!r}; this version reads {SCHEMA_VERSION}")
     if gains["estimator"] not in ESTIMATORS:
         raise ValueError(f"estimator must be one of {ESTIMATORS}, got {gains['estimator']!r}")
     if gains["mapping"] not in MAPPINGS:
         raise ValueError(f"mapping must be one of {MAPPINGS}, got {gains['mapping']!r}")
-    for key in REQUIRED[2:-1]:
-        if key in ("mapping", "estimator"):
+    for key in required[2:-1]:
+        if key in ("mapping", "estimator", "controller", "substeps"):
             continue
         val = gains[key]
         if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
@@ -105,9 +135,12 @@ def validate(gains: dict) -> dict:
     for key in ("Ts", "resolution", "clock_period", "wb_hz", "zeta", "vmin", "C", "u_max"):
         if gains[key] <= 0:
             raise ValueError(f"{key} must be > 0, got {gains[key]!r}")
-    for key in ("Ka", "Kp", "Ki"):
+    for key in ("Ka", "Kp", "Ki") if version == 1 else ("Ka",):
         if gains[key] < 0:
             raise ValueError(f"{key} must be >= 0, got {gains[key]!r}")
+    if version > 1:
+        gains_spec(gains)
+        controller_block(gains)
     _check_lae(gains, gains["Ts"], gains["mapping"], "")
     if "loop" in gains:
         validate_loop(gains["loop"], gains["Ts"], gains["mapping"])
@@ -174,8 +207,8 @@ def _validate_peer(gains: dict) -> dict:
     missing = [k for k in PEER_REQUIRED if k not in gains]
     if missing:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
-    if gains["schema_version"] != SCHEMA_VERSION:
-        raise ValueError(f"gains file has schema_version {gains['schema_version']!r}; this version reads {SCHEMA_VERSION}")
+    if gains["schema_version"] not in READS:
+        raise ValueError(f"gains file has schema_version {gains['schema_version']!r}; this version reads {READS}")
     entry = REGISTRY[name]
     params = gains["params"]
     for key in entry.params:
@@ -186,6 +219,136 @@ def _validate_peer(gains: dict) -> dict:
         if not isinstance(val, (int, float)) or not lo <= val <= hi:
             raise ValueError(f"{name} parameter {key} must lie in [{lo:g}, {hi:g}], got {val!r}")
     return gains
+
+
+def controller_block(gains: dict) -> dict:
+    """The controller of a gains dictionary as a version-2 block (version 1: PI, the paper loop's law).
+
+    Parameters
+    ----------
+    gains : dict
+        Content of ``gains.json`` (either version), or a dictionary with top-level ``Kp``, ``Ki``.
+
+    Returns
+    -------
+    dict
+        ``{"kind", the kind's gains, "velocity", "ka"}``, numbers as floats.
+    """
+    from lae_jax.control.law import KA_TERMS, VELOCITIES
+
+    if "controller" not in gains:
+        missing = [k for k in ("Kp", "Ki") if k not in gains]
+        if missing:
+            raise ValueError(f"gains is missing the key {missing[0]!r} (or a controller block)")
+        return {"kind": "pi_velocity", "Kp": float(gains["Kp"]), "Ki": float(gains["Ki"]), "velocity": "mt",
+                "ka": "reference"}
+    block = gains["controller"]
+    if not isinstance(block, dict):
+        raise ValueError(f"controller must be a JSON object, got {type(block).__name__}")
+    kind = block.get("kind")
+    if kind not in CONTROLLER_GAINS:
+        raise ValueError(f"controller.kind must be one of {tuple(CONTROLLER_GAINS)}, got {kind!r}")
+    out = {"kind": kind}
+    for key in CONTROLLER_GAINS[kind]:
+        val = block.get(key)
+        if isinstance(val, bool) or not isinstance(val, (int, float)) or not math.isfinite(val) or val < 0:
+            raise ValueError(f"controller.{key} must be a finite number >= 0, got {val!r}")
+        out[key] = float(val)
+    for key, allowed, default in (("velocity", VELOCITIES, "mt"), ("ka", KA_TERMS, "reference")):
+        val = block.get(key, default)
+        if val not in allowed:
+            raise ValueError(f"controller.{key} must be one of {allowed}, got {val!r}")
+        out[key] = val
+    unknown = sorted(set(block) - set(out))
+    if unknown:
+        raise ValueError(f"controller has unknown key(s) {unknown}; a {kind} block has {sorted(out)}")
+    return out
+
+
+def gains_spec(gains: dict):
+    """The :class:`lae_jax.params.EncoderSpec` a gains file was tuned for (version 1: 10 sub-steps).
+
+    Parameters
+    ----------
+    gains : dict
+        Content of ``gains.json``.
+
+    Returns
+    -------
+    lae_jax.params.EncoderSpec
+    """
+    from lae_jax.params import encoder_spec
+
+    substeps = gains.get("substeps", 10)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    return encoder_spec(gains["resolution"], gains["Ts"], gains["clock_period"], substeps)
+
+
+def gains_controller(gains: dict, Ka: float = 0.0):
+    """The controller gains and law a gains file describes, with ``Ka`` (default 0) as its own Ka.
+
+    Parameters
+    ----------
+    gains : dict
+        Content of ``gains.json``.
+    Ka : float
+        The Ka to put in the controller (the tuned one is ``gains["Ka"]``).
+
+    Returns
+    -------
+    tuple
+        ``(PIVelocity or PDPosition, ControllerLaw)``.
+    """
+    from lae_jax.control.law import ControllerLaw, PDPosition, PIVelocity
+
+    block = controller_block(gains)
+    law = ControllerLaw(block["velocity"], block["ka"])
+    if block["kind"] == "pd_position":
+        return PDPosition(block["kp"], block["kv"], Ka, float(gains["u_max"])), law
+    return PIVelocity(block["Kp"], block["Ki"], Ka, float(gains["u_max"])), law
+
+
+def gains_setup(gains: dict, setup=None):
+    """The rig a gains file describes: ``setup`` (default the paper's) with the file's spec and controller.
+
+    Without a ``setup`` the file's encoder, sampling, controller gains, law and ``u_max`` replace
+    the paper's on the paper-like rig.  With one (a model file's) every one of them must agree
+    with it; a disagreement is a ValueError naming the key.
+
+    Parameters
+    ----------
+    gains : dict
+        Checked content of ``gains.json``.
+    setup : lae_jax.rig_setup.RigSetup, optional
+        The rig of ``--model``.
+
+    Returns
+    -------
+    lae_jax.rig_setup.RigSetup
+        The setup; its controller keeps the rig's own Ka (the baseline's).
+    """
+    from lae_jax.rig_setup import controller_kind, paper_setup
+
+    spec = gains_spec(gains)
+    if setup is None:
+        base = paper_setup(spec)
+        ctrl, law = gains_controller(gains, float(base.controller.Ka))
+        return paper_setup(spec, ctrl, law)
+    ctrl, law = gains_controller(gains, float(setup.controller.Ka))
+    pairs = [(k, getattr(spec, k), getattr(setup.spec, k)) for k in ("Ts", "resolution", "clock_period", "substeps")]
+    pairs.append(("controller.kind", controller_kind(ctrl), controller_kind(setup.controller)))
+    if controller_kind(ctrl) == controller_kind(setup.controller):
+        pairs += [(f"controller.{k}", float(getattr(ctrl, k)), float(getattr(setup.controller, k)))
+                  for k in CONTROLLER_GAINS[controller_kind(ctrl)]]
+    pairs += [("u_max", float(ctrl.u_max), setup.u_max), ("controller.velocity", law.velocity, setup.law.velocity),
+              ("controller.ka", law.ka, setup.law.ka)]
+    for key, mine, theirs in pairs:
+        same = mine == theirs if isinstance(mine, str) else abs(mine - theirs) <= 1e-9 * max(abs(theirs), 1e-300)
+        if not same:
+            raise ValueError(f"gains file {key} = {mine!r} disagrees with the model {setup.name!r} ({theirs!r}): "
+                             f"the gains were tuned for another rig")
+    return setup
 
 
 def write_gains(path, gains: dict) -> Path:
@@ -220,7 +383,7 @@ def read_gains(path) -> dict:
     """
     path = Path(path)
     if path.suffix.lower() != ".json":
-        raise ValueError(f"gains file must be a .json file (schema version {SCHEMA_VERSION}), got {path.name!r}")
+        raise ValueError(f"gains file must be a .json file (schema version {READS}), got {path.name!r}")
     if not path.is_file():
         raise ValueError(f"gains file {str(path)!r} does not exist")
     try:

@@ -105,7 +105,7 @@ def open_loop_objective(gains: TunableGains, data: EstimationSet, spec: EncoderS
 
 @partial(jax.jit, static_argnames=("spec", "config", "mapping"))
 def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched",
-               peer=None):
+               peer=None, controller=None):
     """Closed loop over every plant draw for the given gains (:func:`lae_jax.control.batch.loop_batch`).
 
     Parameters
@@ -124,6 +124,9 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
         LAE gain mapping.
     peer : NamedTuple, optional
         Parameters of a peer estimator in the loop (``config.estimator = "pll"``).
+    controller : PIVelocity or PDPosition, optional
+        The rig's controller (:attr:`lae_jax.rig_setup.RigSetup.controller`), its Ka replaced by
+        ``gains.Ka``; default the paper's PI.
 
     Returns
     -------
@@ -131,15 +134,18 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
         Fields of shape [K, D].
     """
     est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C), peer)
-    ctrl = paper_controller()._replace(Ka=gains.Ka)
+    ctrl = (paper_controller() if controller is None else controller)._replace(Ka=gains.Ka)
     return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config)
 
 
-def closed_loop_score(scores: dict, margin, limits=LIMITS) -> tuple:
-    """Scalar closed-loop objective with the limits as penalties.
+def closed_loop_score(scores: dict, margin, limits=LIMITS, reference=None) -> tuple:
+    """Scalar, dimensionless closed-loop objective with the limits as penalties.
 
-    The objective is the 95th percentile of the stop region over the draws (ms) plus the mean
-    velocity error in mm/s, plus 100 per unit of relative violation of each limit.
+    The objective is the 95th percentile of the stop region over the draws relative to the
+    reference's, plus the mean RMS velocity error relative to the reference's, plus 100 per unit
+    of relative violation of each limit.  The reference is the same rig's loop with its own
+    controller and the paper's estimator gains on the same draws (:func:`reference_scores`), so
+    that loop scores 2 and the two terms weigh the same for any rig (docs/tuning.md).
 
     Parameters
     ----------
@@ -148,7 +154,11 @@ def closed_loop_score(scores: dict, margin, limits=LIMITS) -> tuple:
     margin : Margins
         Linearised margins of the nominal loop.
     limits : dict
-        The limits (default :data:`lae_jax.control.scores.LIMITS`).
+        The limits (default :data:`lae_jax.control.scores.LIMITS`; a rig's own:
+        :attr:`lae_jax.rig_setup.RigSetup.limits`).
+    reference : dict, optional
+        ``{"stop_region_p95_ms", "rms_velocity_error"}`` of the reference loop; None: 1 ms and
+        1 mm/s (the units of the objective before it was made relative).
 
     Returns
     -------
@@ -162,11 +172,72 @@ def closed_loop_score(scores: dict, margin, limits=LIMITS) -> tuple:
         "gain_margin_db": max(0.0, 1.0 - margin.gain_margin_db / limits["gain_margin_db"]),
         "phase_margin_deg": max(0.0, 1.0 - margin.phase_margin_deg / limits["phase_margin_deg"]),
     }
-    objective = p95(scores["stop_region_ms"]) + 1e3 * float(np.mean(scores["rms_velocity_error"]))
+    ref = reference or {"stop_region_p95_ms": 1.0, "rms_velocity_error": 1e-3}
+    objective = (p95(scores["stop_region_ms"]) / ref["stop_region_p95_ms"]
+                 + float(np.mean(scores["rms_velocity_error"])) / ref["rms_velocity_error"])
     return objective + 100.0 * sum(violations.values()), violations
 
 
-def calibration(spec: EncoderSpec, duration_s: float = CLOSED_LOOP_DURATION_S):
+def reference_scores(scores: dict, Ts: float) -> dict:
+    """The normalisers of :func:`closed_loop_score` from the reference loop's scores.
+
+    Parameters
+    ----------
+    scores : dict
+        :func:`lae_jax.control.scores.loop_scores` of the rig's controller with the paper's
+        estimator gains, on the draws being scored.
+    Ts : float
+        Sampling period: the stop region's normaliser is at least one period (a loop that never
+        stops would otherwise divide by nothing).
+
+    Returns
+    -------
+    dict
+        ``{"stop_region_p95_ms", "rms_velocity_error"}``.
+    """
+    stops = np.asarray(scores["stop_region_ms"], float)
+    p95 = float(np.nanpercentile(stops, 95)) if np.isfinite(stops).any() else 0.0
+    err = float(np.mean(scores["rms_velocity_error"]))
+    if not err > 0:
+        raise ValueError("the reference loop tracks its reference exactly: the velocity error cannot normalise")
+    return {"stop_region_p95_ms": max(p95, 1e3 * Ts), "rms_velocity_error": err}
+
+
+def loop_config(setup, **choices) -> LoopConfig:
+    """The loop configuration of a rig: its plant options and controller law, Ka on the LAE.
+
+    Parameters
+    ----------
+    setup : lae_jax.rig_setup.RigSetup
+        The rig.
+    **choices
+        Other :class:`lae_jax.control.loop.LoopConfig` fields (``quantizer``...).
+
+    Returns
+    -------
+    LoopConfig
+    """
+    return LoopConfig(**{"estimator": LOOP_ESTIMATOR, "plant": setup.options, "law": setup.law, **choices})
+
+
+def baseline_gains(setup) -> TunableGains:
+    """The paper's estimator gains with the rig's own Ka: the reference every tuned result is set beside.
+
+    Parameters
+    ----------
+    setup : lae_jax.rig_setup.RigSetup
+        The rig (the paper setup gives the paper's gains, Ka = 25).
+
+    Returns
+    -------
+    TunableGains
+    """
+    from tuning.optim.space import PAPER
+
+    return PAPER._replace(Ka=float(setup.controller.Ka))
+
+
+def calibration(spec: EncoderSpec, duration_s: float = CLOSED_LOOP_DURATION_S, vmax: float | None = None):
     """The closed-loop tuning reference (calibration profile).
 
     Parameters
@@ -175,9 +246,17 @@ def calibration(spec: EncoderSpec, duration_s: float = CLOSED_LOOP_DURATION_S):
         Sampling.
     duration_s : float
         Length.
+    vmax : float, optional
+        Peak speed of the rig's profile family; the calibration amplitude is 0.4 vmax (the paper's
+        0.04 m/s at its 0.1 m/s; default).
 
     Returns
     -------
     lae_jax.plant.rig.Reference
     """
-    return calibration_reference(duration_s, spec.Ts)
+    from lae_jax.plant.rig import CALIBRATION_AMPLITUDE
+    from lae_jax.rig_setup import PAPER_VMAX
+
+    if vmax is None:
+        return calibration_reference(duration_s, spec.Ts)
+    return calibration_reference(duration_s, spec.Ts, amplitude=CALIBRATION_AMPLITUDE * (vmax / PAPER_VMAX))

@@ -166,16 +166,18 @@ def cross_entropy(objective: Callable, key, theta0, active, iterations: int = 10
                         np.concatenate(scores))
 
 
-def describe(theta) -> dict:
+def describe(theta, bounds=None) -> dict:
     """Gains of an unconstrained point, as plain floats.
 
     Parameters
     ----------
     theta : array [5]
         Unconstrained point.
+    bounds : dict, optional
+        Bounds of the space (:func:`tuning.optim.space.bounds_for`); default the paper's.
 
     Returns
     -------
     dict
     """
-    return {k: float(v) for k, v in from_unconstrained(jnp.asarray(theta))._asdict().items()}
+    return {k: float(v) for k, v in from_unconstrained(jnp.asarray(theta), bounds)._asdict().items()}

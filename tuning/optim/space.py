@@ -45,12 +45,40 @@ PAPER = TunableGains(wb_hz=PAPER_WB_HZ, zeta=PAPER_ZETA, vmin=PAPER_VMIN, C=PAPE
 #: Search bounds; ``log`` marks parameters searched on a log scale.
 BOUNDS = {
     "wb_hz": (5.0, 400.0, True),
-    "zeta": (0.3, 2.0, False),
+    "zeta": (0.1, 2.0, False),
     "vmin": (1e-4, 0.05, True),
     "C": (1e-3, 1.0, True),
     "Ka": (0.0, 150.0, False),
 }
 NAMES = TunableGains._fields
+
+
+def bounds_for(setup) -> dict:
+    """Search bounds for a rig (:class:`lae_jax.rig_setup.RigSetup`); the paper setup gives :data:`BOUNDS`.
+
+    The bandwidth's upper bound is the setup's ``wb_max_hz`` (0.16/Ts by default, 400 Hz at the
+    paper's Ts), the Condition-1 threshold scales with the family's peak speed (1e-3 to 0.5 of
+    vmax) and Ka with the rig's mass over force constant (0 to 60 m/Ku; 150 V s^2/m on the paper rig).
+
+    Parameters
+    ----------
+    setup : lae_jax.rig_setup.RigSetup
+        The rig.
+
+    Returns
+    -------
+    dict
+        ``name -> (lo, hi, log)`` like :data:`BOUNDS`.
+    """
+    from lae_jax.rig_setup import PAPER_VMAX
+
+    speed = setup.vmax / PAPER_VMAX
+    wb_lo, _, wb_log = BOUNDS["wb_hz"]
+    out = dict(BOUNDS)
+    out["wb_hz"] = (wb_lo, float(setup.wb_max_hz), wb_log)
+    out["vmin"] = (BOUNDS["vmin"][0] * speed, BOUNDS["vmin"][1] * speed, True)
+    out["Ka"] = (0.0, BOUNDS["Ka"][1] * setup.ka_scale, False)
+    return out
 #: Which gains each estimator's open-loop stage tunes.
 ESTIMATOR_PARAMS = {"lae": ("wb_hz", "zeta"), "combined": ("wb_hz", "zeta", "vmin", "C")}
 
@@ -104,35 +132,41 @@ def unsquash(name: str, value: float, lo: float, hi: float, log: bool) -> float:
     return math.log(frac / (1 - frac))
 
 
-def from_unconstrained(theta) -> TunableGains:
+def from_unconstrained(theta, bounds=None) -> TunableGains:
     """Map an unconstrained vector to gains inside :data:`BOUNDS`.
 
     Parameters
     ----------
     theta : array [5]
         One real per gain, in the order of :class:`TunableGains`.
+    bounds : dict, optional
+        Other bounds (:func:`bounds_for`); default :data:`BOUNDS`.
 
     Returns
     -------
     TunableGains
     """
-    return TunableGains(*(squash(theta[..., i], *BOUNDS[name]) for i, name in enumerate(NAMES)))
+    bounds = bounds or BOUNDS
+    return TunableGains(*(squash(theta[..., i], *bounds[name]) for i, name in enumerate(NAMES)))
 
 
-def to_unconstrained(gains: TunableGains):
+def to_unconstrained(gains: TunableGains, bounds=None):
     """Inverse of :func:`from_unconstrained`.
 
     Parameters
     ----------
     gains : TunableGains
-        Gains strictly inside :data:`BOUNDS`.
+        Gains strictly inside the bounds.
+    bounds : dict, optional
+        Other bounds (:func:`bounds_for`); default :data:`BOUNDS`.
 
     Returns
     -------
     jax.Array
         ``theta`` of shape [5].
     """
-    return jnp.asarray([unsquash(name, getattr(gains, name), *BOUNDS[name]) for name in NAMES])
+    bounds = bounds or BOUNDS
+    return jnp.asarray([unsquash(name, getattr(gains, name), *bounds[name]) for name in NAMES])
 
 
 def mask(names) -> np.ndarray:
