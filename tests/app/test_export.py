@@ -250,3 +250,38 @@ def test_bad_loop_block_is_refused(edit, match):
     edit(loop)
     with pytest.raises(ValueError, match=match):
         header_text(gains_dict(loop=loop))
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler (cc or gcc) on PATH")
+def test_c_header_matches_jax_for_another_rig(tmp_path):
+    """A spec other than the paper's (Ts = 1 ms, R = 1 um, a 0.5 us clock: 2000 ticks per period)
+    and a PD position controller, written by :func:`tuning.optim.gainsfile.make_gains` (schema 2):
+    the header carries the rig's spec and the C step matches JAX to the same bounds."""
+    from lae_jax.control.law import ControllerLaw, PDPosition
+    from tuning.optim.gainsfile import make_gains
+
+    spec = encoder_spec(1e-6, 1e-3, 5e-7, 10)
+    gains = make_gains("combined", spec, 30.0, 0.8, 0.002, 0.05, 3.0, controller=PDPosition(160.0, 240.0, 0.0, 10.0),
+                       law=ControllerLaw("central", "measured"))
+    gains = {**gains, "hysteresis": 0.0, "stale_bound": True}
+    text = header_text(gains)
+    for macro, value in (("LAE_TS", "0.001"), ("LAE_RESOLUTION", "9.9999999999999995e-07"),
+                         ("LAE_TICKS_PER_PERIOD", "2000"), ("LAE_PD_POSITION", "1"), ("LAE_SIM_SUBSTEPS", "10"),
+                         ("LAE_KPOS", "160.0"), ("LAE_KV", "240.0")):
+        assert re.search(rf"#define {macro}\s+{re.escape(value)}\n", text), macro
+    assert "#define LAE_KP " not in text
+    ref, table = _reference(gains, _motion("random", spec), spec)
+    got = _run_c(tmp_path, gains, table)
+    assert np.array_equal(got["use_lae"], ref["use_lae"])
+    assert 0 < ref["use_lae"].mean() < 1
+    for name in ("v", "dv", "a_nd"):
+        np.testing.assert_array_max_ulp(got[name], ref[name], maxulp=8)
+    for name in ("a_lae", "a"):
+        np.testing.assert_allclose(got[name], ref[name], rtol=8 * np.finfo(float).eps,
+                                   atol=1e-12 * np.max(np.abs(ref[name])), err_msg=name)
+    f32 = _run_c(tmp_path, gains, table, float32=True)
+    agree = f32["use_lae"] == ref["use_lae"]
+    assert agree.mean() >= 0.99
+    for name in FIELDS[:-1]:
+        keep = agree if name == "a" else slice(None)
+        assert np.max(np.abs(f32[name] - ref[name])[keep]) / np.max(np.abs(ref[name])) <= FLOAT32_BOUND, name
