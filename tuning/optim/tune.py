@@ -34,27 +34,29 @@ from lae_jax.control.linear import lae_margins
 from lae_jax.control.scores import loop_scores, ripple
 from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
-from lae_jax.control.loop import LoopConfig
-from lae_jax.params import encoder_spec
 from lae_jax.encoder.quantizer import quantizer
+from lae_jax.rig_setup import paper_setup, with_spread
 
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
-from tuning.optim.gainsfile import make_gains, write_gains
+from tuning.optim.gainsfile import SCHEMA_VERSION as GAINS_SCHEMA_VERSION, make_gains, write_gains
 from tuning.optim.gradient import gradient_tune
 from tuning.optim.search import batched, cross_entropy, describe, random_search
-from tuning.optim.space import BOUNDS, ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, from_unconstrained, mask, to_unconstrained
+from tuning.optim.space import (ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, bounds_for, from_unconstrained, mask,
+                                to_unconstrained)
 
 MAPPING = "pole_matched"
 KA_INDEX = NAMES.index("Ka")
+#: Top of the Ka grid on the paper rig (V s^2/m); a rig's grid scales with its mass over force constant.
+KA_GRID_MAX = 60.0
 
 
-def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar):
-    hard_one = lambda th: obj.open_loop_objective(from_unconstrained(th), data, spec, estimator, mapping=MAPPING)  # noqa: E731
+def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds=None):
+    hard_one = lambda th: obj.open_loop_objective(from_unconstrained(th, bounds), data, spec, estimator, mapping=MAPPING)  # noqa: E731
     soft_one = lambda th, temp: obj.open_loop_objective(  # noqa: E731
-        from_unconstrained(th), data, spec, estimator, "smooth", temp, mapping=MAPPING)
+        from_unconstrained(th, bounds), data, spec, estimator, "smooth", temp, mapping=MAPPING)
     hard_batch, hard = batched(hard_one), jax.jit(hard_one)
-    theta0 = to_unconstrained(PAPER)
+    theta0 = to_unconstrained(PAPER, bounds)
     active = mask(ESTIMATOR_PARAMS[estimator])
     keys = jax.random.split(jax.random.PRNGKey(seed), 3)
     paper_value = float(hard(theta0))
@@ -67,12 +69,12 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar):
     candidates = {"random_search": rs, "cross_entropy": ce, "gradient_from_search": gr, "gradient_from_paper": gr_cold}
     best_name = min(candidates, key=lambda k: candidates[k].value)
     best = np.asarray(candidates[best_name].theta)
-    shortlist = _shortlist(best, candidates[best_name].value, rs, ce)
+    shortlist = _shortlist(best, candidates[best_name].value, rs, ce, bounds=bounds)
     temp_end = 0.02
     stage = {
         "paper_objective": paper_value,
         "methods": {
-            name: {"best_objective": r.value, "evaluations": r.evaluations, "gains": describe(r.theta),
+            name: {"best_objective": r.value, "evaluations": r.evaluations, "gains": describe(r.theta, bounds),
                    "history": [list(h) for h in r.history]}
             for name, r in candidates.items()
         },
@@ -84,11 +86,11 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar):
             "hard": float(hard(jnp.asarray(best))),
         },
     }
-    stage["shortlist"] = [{"open_loop_objective": v, **describe(th)} for th, v in shortlist]
+    stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
     return best, shortlist, stage
 
 
-def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15):
+def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15, bounds=None):
     """Distinct estimator gains whose open-loop objective is within ``slack`` of the best."""
     thetas = np.concatenate([s.thetas for s in searches] + [best[None]])
     values = np.concatenate([s.values for s in searches] + [[best_value]])
@@ -96,7 +98,7 @@ def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15):
     for i in np.argsort(values):
         if values[i] > slack * best_value or len(out) == size:
             break
-        g = describe(thetas[i])
+        g = describe(thetas[i], bounds)
         key = (round(np.log(g["wb_hz"]), 1), round(g["zeta"], 1))
         if key not in keys:
             keys.add(key)
@@ -104,27 +106,35 @@ def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15):
     return out
 
 
-def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
+def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=None):
     """Pick (estimator gains from the shortlist, Ka on a grid) by the hard closed-loop objective."""
-    ref = obj.calibration(spec)
-    config = LoopConfig(estimator=obj.LOOP_ESTIMATOR)
-    lo, hi, _ = BOUNDS["Ka"]
-    grid = np.linspace(lo, 60.0, n_grid)
+    setup = setup or paper_setup(spec)
+    bounds = bounds_for(setup)
+    limits, window, ctrl = setup.limits, setup.ripple_window, setup.controller
+    ref = obj.calibration(spec, vmax=setup.vmax)
+    config = obj.loop_config(setup)
+    lo, hi, _ = bounds["Ka"]
+    grid = np.linspace(lo, KA_GRID_MAX * setup.ka_scale, n_grid)
+    margins = lambda g: lae_margins(g.wb_hz, g.zeta, g.Ka, spec, plant=setup.rig, mapping=MAPPING,  # noqa: E731
+                                    controller=ctrl, law=setup.law)
+    scores_of = lambda g, cfg=config: loop_scores(  # noqa: E731
+        obj.loop_batch(g, draws, ref.v, ref.a, spec, cfg, MAPPING, controller=ctrl), ref.v, spec, ripple_window=window)
+    reference = obj.reference_scores(scores_of(obj.baseline_gains(setup)), spec.Ts)
     rows = []
     for rank, (theta, ol_value) in enumerate(shortlist):
-        base = from_unconstrained(jnp.asarray(theta))
+        base = from_unconstrained(jnp.asarray(theta), bounds)
         for ka in grid:
             g = base._replace(Ka=float(ka))
-            margin = lae_margins(g.wb_hz, g.zeta, g.Ka, spec, mapping=MAPPING)
+            margin = margins(g)
             row = {"candidate": rank, "wb_hz": float(base.wb_hz), "zeta": float(base.zeta), "Ka": float(ka),
                    "open_loop_objective": ol_value, "gain_margin_db": margin.gain_margin_db,
                    "phase_margin_deg": margin.phase_margin_deg}
-            if margin.gain_margin_db < obj.LIMITS["gain_margin_db"] or margin.phase_margin_deg < obj.LIMITS["phase_margin_deg"]:
+            if margin.gain_margin_db < limits["gain_margin_db"] or margin.phase_margin_deg < limits["phase_margin_deg"]:
                 rows.append({**row, "objective": None, "feasible": False, "simulated": False})
                 bar.update()
                 continue  # the linearised loop already fails its margins: no need to simulate
-            scores = loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
-            value, violations = obj.closed_loop_score(scores, margin)
+            scores = scores_of(g)
+            value, violations = obj.closed_loop_score(scores, margin, limits, reference)
             rows.append({**row, "objective": value, "feasible": not any(violations.values()), "simulated": True,
                          "stop_region_p95_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)),
                          "ripple_p95_v": float(np.percentile(scores["ripple_rms_v"], 95)),
@@ -138,23 +148,23 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
 
     # gradient refinement of Ka on the smooth surrogate (smooth quantiser, soft stop time)
     settle = int(round(obj.CLOSED_LOOP_SETTLE_S / spec.Ts))
-    window = jnp.zeros(ref.v.shape[0], bool).at[settle:].set(True)[:, None]
-    soft_config = LoopConfig(estimator=obj.LOOP_ESTIMATOR, quantizer=quantizer("smooth", 0.3))
+    soft_config = obj.loop_config(setup, quantizer=quantizer("smooth", 0.3))
+    keep = jnp.zeros(ref.v.shape[0], bool).at[settle:].set(True)[:, None]
 
     def surrogate(th, temperature):
-        g = from_unconstrained(th)
-        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, soft_config, MAPPING)
-        stop_ms = 1e3 * metrics.soft_stop_time(res.v, spec.Ts, spec.resolution, 0.25, window)
-        err = jnp.sqrt(jnp.mean(jnp.where(window, (ref.v[:, None] - res.v) ** 2, 0.0)) / jnp.mean(window))
-        rip = jnp.sqrt(jnp.mean(jnp.where(window, ripple(res.u) ** 2, 0.0), axis=0) / jnp.mean(window))
-        penalty = jnp.mean(jax.nn.relu(rip / obj.LIMITS["ripple_rms_v"] - 1.0))
+        g = from_unconstrained(th, bounds)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, soft_config, MAPPING, controller=ctrl)
+        stop_ms = 1e3 * metrics.soft_stop_time(res.v, spec.Ts, spec.resolution, 0.25, keep)
+        err = jnp.sqrt(jnp.mean(jnp.where(keep, (ref.v[:, None] - res.v) ** 2, 0.0)) / jnp.mean(keep))
+        rip = jnp.sqrt(jnp.mean(jnp.where(keep, ripple(res.u, window) ** 2, 0.0), axis=0) / jnp.mean(keep))
+        penalty = jnp.mean(jax.nn.relu(rip / limits["ripple_rms_v"] - 1.0))
         del temperature  # the Ka stage has no switching temperature of its own
-        return jnp.mean(stop_ms) + 1e3 * err + 100.0 * penalty
+        return (jnp.mean(stop_ms) / reference["stop_region_p95_ms"] + err / reference["rms_velocity_error"]
+                + 100.0 * penalty)
 
     def hard_value(th):
-        g = from_unconstrained(jnp.asarray(th))
-        scores = loop_scores(obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING), ref.v, spec)
-        return obj.closed_loop_score(scores, lae_margins(g.wb_hz, g.zeta, g.Ka, spec, mapping=MAPPING))[0]
+        g = from_unconstrained(jnp.asarray(th), bounds)
+        return obj.closed_loop_score(scores_of(g), margins(g), limits, reference)[0]
 
     start = np.asarray(theta).copy()
     ka_frac = min(max((best_row["Ka"] - lo) / (hi - lo), 1e-4), 1 - 1e-4)
@@ -167,16 +177,18 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar):
         "grid": rows,
         "grid_best": best_row,
         "gradient": {"best_objective": gr.value, "evaluations": gr.evaluations, "history": [list(h) for h in gr.history],
-                     "Ka": describe(gr.theta)["Ka"]},
+                     "Ka": describe(gr.theta, bounds)["Ka"]},
         "chosen": "gradient" if gr.value < best_row["objective"] else "grid",
-        "objective": "p95 stop region (ms) + 1000 * mean RMS velocity error (m/s) + 100 * relative limit violations",
-        "limits": obj.LIMITS,
+        "objective": ("p95 stop region / reference's + mean RMS velocity error / reference's + 100 * relative "
+                      "limit violations (reference: the rig's controller with the paper's estimator gains, same draws)"),
+        "reference": reference,
+        "limits": limits,
         "surrogate_gap": {"surrogate": float(surrogate(jnp.asarray(chosen), 0.0)), "hard": float(hard_value(chosen))},
     }
     return np.asarray(chosen), stage
 
 
-def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
+def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vmax=0.1):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -226,7 +238,7 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     # estimates on one held-out profile
     from tuning.optim.evaluate import held_out_key
 
-    data = estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500, spec)
+    data = estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500, spec, vmax=vmax)
     t = np.arange(data.a_true.shape[0]) * spec.Ts
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, g in (("paper gains", PAPER), ("tuned gains", tuned)):
@@ -241,6 +253,8 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     fig.tight_layout()
     save_figure_atomic(fig, out_dir / "heldout_estimates.png")
 
+    if "ka_stage" not in report:  # --tune-controller: no Ka grid (tuning.optim.controller_tune)
+        return
     # the Ka grid
     chosen = report["ka_stage"]["grid_best"]["candidate"]
     every = [r for r in report["ka_stage"]["grid"] if r["candidate"] == chosen]
@@ -250,13 +264,13 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed):
     a1.plot(ka, [r["stop_region_p95_ms"] for r in rows], "o-")
     a1.set_ylabel("stop region p95 (ms)")
     a2.plot(ka, [r["ripple_p95_v"] for r in rows], "o-", label="ripple p95 (V)")
-    a2.axhline(obj.LIMITS["ripple_rms_v"], color="r", ls=":", label="ripple limit")
+    a2.axhline(report["ka_stage"]["limits"]["ripple_rms_v"], color="r", ls=":", label="ripple limit")
     a2b = a2.twinx()
     a2b.plot([r["Ka"] for r in every], [r["phase_margin_deg"] for r in every], "s--", color="g",
              label="phase margin (deg); beyond its limit Ka is not simulated")
-    a2b.axhline(obj.LIMITS["phase_margin_deg"], color="g", ls=":")
+    a2b.axhline(report["ka_stage"]["limits"]["phase_margin_deg"], color="g", ls=":")
     a2b.set_ylabel("phase margin (deg)")
-    a2.set_xlabel("Ka (V s$^2$/m)")
+    a2.set_xlabel("Ka (units of u per m/s$^2$)")
     a2.set_ylabel("ripple (V)")
     a2.legend(fontsize=8, loc="upper left")
     a2b.legend(fontsize=8, loc="upper right")
@@ -281,17 +295,17 @@ def _loop_designs():
     return [(float(wb), float(zeta)) for wb in LOOP_BANDWIDTHS_HZ for zeta in LOOP_DAMPINGS]
 
 
-def _loop_shortlist(data, spec, estimator):
+def _loop_shortlist(data, spec, estimator, bounds=None):
     """(wb, zeta) designs for the loop target, with their open-loop objective for reference."""
     out = []
     for wb, zeta in _loop_designs():
         g = PAPER._replace(wb_hz=wb, zeta=zeta)
-        out.append((np.asarray(to_unconstrained(g)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
+        out.append((np.asarray(to_unconstrained(g, bounds)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
     return out
 
 
 def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, grad_steps=60, eval_profiles=64,
-              progress=True) -> dict:
+              progress=True, setup=None) -> dict:
     """Tune a peer estimator with the same data and budget as the LAE, evaluate and export it.
 
     Parameters
@@ -300,7 +314,7 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         Output folder (``gains.json`` with the peer's ``params``, ``report.json``).
     name : str
         Registered peer (see :mod:`tuning.optim.registry`).
-    seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress
+    seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress, setup
         As in :func:`tune`.
 
     Returns
@@ -316,14 +330,15 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         if not isinstance(val, int) or val < 1:
             raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
     entry = registry.get(name)
-    spec = encoder_spec()
+    setup = setup or paper_setup()
+    spec, vmax = setup.spec, setup.vmax
     n_periods = int(round(duration_s / spec.Ts))
     started = time.perf_counter()
     k_data, _ = jax.random.split(jax.random.PRNGKey(seed))
-    data = registry.prepare(entry, estimation_set(k_data, n_profiles, n_periods, spec), spec)
+    data = registry.prepare(entry, estimation_set(k_data, n_profiles, n_periods, spec, vmax=vmax), spec)
     tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
     held = registry.prepare(entry, estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods,
-                                                  spec), spec)
+                                                  spec, vmax=vmax), spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
         a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
@@ -331,10 +346,11 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
                                                          map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
-    report = {"estimator": name, "tuning": tuned, "held_out": out, "seconds": time.perf_counter() - started}
-    gains = {"schema_version": 1, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
-             "clock_period": spec.clock_period, "params": tuned["values"],
-             "provenance": {"seed": seed, "profile_family": "lae_jax.profiles.random_family (vmax 0.1 m/s)",
+    report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(),
+              "seconds": time.perf_counter() - started}
+    gains = {"schema_version": GAINS_SCHEMA_VERSION, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
+             "clock_period": spec.clock_period, "substeps": spec.substeps, "params": tuned["values"],
+             "provenance": {"seed": seed, "profile_family": f"lae_jax.profiles.random_family (vmax {vmax:g} m/s)",
                             "objective": "rms_all + rms_low_velocity + rms_low_acceleration (pooled), hard",
                             "metrics": out["tuned"]["pooled"]}}
     out_dir = Path(out_dir)
@@ -345,7 +361,8 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
 
 def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
-         eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True) -> dict:
+         eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True,
+         setup=None, spread: float | None = None) -> dict:
     """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
 
     Parameters
@@ -382,6 +399,12 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         with the best closed loop (the two optima conflict, see docs/tuning.md).
     progress : bool
         Show a progress bar.
+    setup : lae_jax.rig_setup.RigSetup, optional
+        The rig (encoder, sampling, plant, controller, limits, spread, speed); default
+        :func:`lae_jax.rig_setup.paper_setup`.  A model file gives one through
+        :func:`lae_jax.rig_setup.read_setup`.
+    spread : float, optional
+        Relative plant spread of the draws, in (0, 1) (default: the setup's).
 
     Returns
     -------
@@ -398,41 +421,42 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
 
     registry.get(estimator)  # a clear error for unknown names
     if estimator not in ESTIMATOR_PARAMS:
-        return tune_peer(out_dir, estimator, seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress)
+        return tune_peer(out_dir, estimator, seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress,
+                         setup=with_spread(setup or paper_setup(), spread))
     for name, val in (("n_profiles", n_profiles), ("budget", budget), ("grad_steps", grad_steps), ("n_plants", n_plants),
                       ("ka_grid", ka_grid), ("ka_steps", ka_steps), ("eval_profiles", eval_profiles),
                       ("eval_plants", eval_plants)):
         if not isinstance(val, int) or val < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
-    spec = encoder_spec()
+    setup = with_spread(setup or paper_setup(), spread)
+    spec, bounds = setup.spec, bounds_for(setup)
     n_periods = int(round(duration_s / spec.Ts))
     out_dir = Path(out_dir)
     started = time.perf_counter()
     total = 2 * budget + 2 * grad_steps + ka_grid + ka_steps
     bar = tqdm(total=total, desc=f"tune {estimator}", disable=not progress)
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
-    data = estimation_set(k_data, n_profiles, n_periods, spec)
-    best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar)
-    n_estimation = len(shortlist)
+    data = estimation_set(k_data, n_profiles, n_periods, spec, vmax=setup.vmax)
+    best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds)
     if target == "loop":
-        shortlist = _loop_shortlist(data, spec, estimator)
-        ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th)} for th, v in shortlist]
+        shortlist = _loop_shortlist(data, spec, estimator, bounds)
+        ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
     elif target == "both":  # the loop LAE may come from either list
-        loop_designs = _loop_shortlist(data, spec, estimator)
-        ol_stage["loop_designs"] = [{"open_loop_objective": v, **describe(th)} for th, v in loop_designs]
+        loop_designs = _loop_shortlist(data, spec, estimator, bounds)
+        ol_stage["loop_designs"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in loop_designs]
         shortlist = shortlist + loop_designs
-    draws = obj.draw_plants(k_plants, n_plants, spec)
+    draws = obj.draw_plants(k_plants, n_plants, spec, nominal=setup.rig, spread=setup.spread)
     bar.total += ka_grid * (len(shortlist) - 1)
-    theta, ka_stage = _ka_stage(shortlist, draws, spec, estimator, ka_grid, ka_steps, bar)
+    theta, ka_stage = _ka_stage(shortlist, draws, spec, estimator, ka_grid, ka_steps, bar, setup)
     bar.close()
-    tuned = TunableGains(**describe(theta))
+    tuned = TunableGains(**describe(theta, bounds))
     loop_lae = None  # (wb_hz, zeta) of a separate loop LAE
     if target == "both":
         for row in ka_stage["grid"]:
             row["origin"] = "estimation_shortlist" if row["candidate"] < n_estimation else "loop_designs"
         grid_best = ka_stage["grid_best"]
         ka = grid_best["Ka"] if ka_stage["chosen"] == "grid" else float(tuned.Ka)  # the grid's exact value
-        chosen, tuned = tuned, TunableGains(**describe(best))._replace(Ka=ka)
+        chosen, tuned = tuned, TunableGains(**describe(best, bounds))._replace(Ka=ka)
         if grid_best["candidate"] >= n_estimation:  # exact design values, not their sigmoid round trip
             chosen = chosen._replace(**dict(zip(("wb_hz", "zeta"), _loop_designs()[grid_best["candidate"] - n_estimation])))
         if not same_design(chosen, tuned):
@@ -442,21 +466,22 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     if estimator == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
-                    loop_lae=loop_lae)
+                    loop_lae=loop_lae, setup=setup)
     loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
     report = {
         "estimator": estimator,
         "target": target,
         "tuned": {k: float(v) for k, v in tuned._asdict().items()},
-        "paper": {k: float(v) for k, v in PAPER._asdict().items()},
+        "paper": {k: float(v) for k, v in obj.baseline_gains(setup)._asdict().items()},
         "loop_lae": {"wb_hz": loop_wb, "zeta": loop_zeta, "Ka": float(tuned.Ka),
                      "separate": loop_lae is not None,
                      "origin": (ka_stage["grid_best"].get("origin", "shortlist") if loop_lae is not None
                                 else "estimation LAE")},
         "setup": {"seed": seed, "n_profiles": n_profiles, "duration_s": duration_s, "budget": budget,
                   "grad_steps": grad_steps, "n_plants": n_plants, "ka_grid": ka_grid, "ka_steps": ka_steps,
-                  "mapping": MAPPING, "profile_family": "lae_jax.profiles.random_family (vmax 0.1 m/s)",
-                  "rig": "lae_jax.plant.rig.paper_rig", "bounds": {k: list(v[:2]) for k, v in BOUNDS.items()}},
+                  "mapping": MAPPING, "profile_family": f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s)",
+                  "rig": "lae_jax.plant.rig.paper_rig" if setup.name == "paper" else setup.name,
+                  "bounds": {k: list(v[:2]) for k, v in bounds.items()}, "rig_setup": setup.describe()},
         "open_loop_stage": ol_stage,
         "ka_stage": ka_stage,
         "held_out": held,
@@ -464,6 +489,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     }
     gains = make_gains(
         estimator, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
+        controller=setup.controller, law=setup.law,
         loop_wb_hz=None if loop_lae is None else loop_lae[0], loop_zeta=None if loop_lae is None else loop_lae[1],
         provenance={"seed": seed, "target": target, "profile_family": report["setup"]["profile_family"],
                     "objective": {"open_loop": ol_stage["objective"], "closed_loop": ka_stage["objective"]},
@@ -474,7 +500,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     write_gains(out_dir / "gains.json", gains)
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
-    _plots(out_dir, report, held, spec, estimator, tuned, seed)
+    _plots(out_dir, report, held, spec, estimator, tuned, seed, setup.vmax)
     return report
 
 
