@@ -157,7 +157,7 @@ def loop_gains(gains: TunableGains, loop_lae=None) -> TunableGains:
 
 def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
              n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None,
-             loop_lae=None, setup=None) -> dict:
+             loop_lae=None, setup=None, held_out=None) -> dict:
     """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
 
     Parameters
@@ -188,6 +188,10 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
         The rig: encoder, plant and its draws, controller, limits, profile speed (default: the
         paper setup on ``spec``).  The "paper" row runs the paper's estimator gains with the rig's
         own Ka (:func:`tuning.optim.objectives.baseline_gains`) and is the objective's reference.
+    held_out : tuple, optional
+        ``(EstimationSet, description)``: the open-loop held-out set to use instead of
+        ``n_profiles`` profiles of the family (the user's held-out windows,
+        :func:`lae_jax.motion_files.motion_sets`); the closed loop is unchanged.
 
     Returns
     -------
@@ -203,11 +207,16 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     spec = setup.spec
     k_prof, k_plant = jax.random.split(held_out_key(seed))
     bar = tqdm(total=5, desc="evaluate", disable=not progress)
-    data = estimation_set(k_prof, n_profiles, n_periods, spec, vmax=setup.vmax)
+    if held_out is None:
+        data = estimation_set(k_prof, n_profiles, n_periods, spec, vmax=setup.vmax)
+        profiles = f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s), key {HELD_OUT_SALT} + seed"
+    else:  # the user's held-out windows
+        data, profiles = held_out
+        n_profiles, n_periods = int(data.a_true.shape[1]), int(data.a_true.shape[0])
     bar.update()
     draws = obj.draw_plants(k_plant, n_plants, spec, nominal=setup.rig, spread=setup.spread)
     out = {"setup": {"seed": seed, "held_out_key": f"PRNGKey(seed + {HELD_OUT_SALT})", "n_profiles": n_profiles,
-                     "n_periods": n_periods, "n_plants": n_plants,
+                     "n_periods": n_periods, "n_plants": n_plants, "open_loop_profiles": profiles,
                      "plant_ranges": obj.PLANT_RANGES if setup.spread is None else {"relative_spread": setup.spread},
                      "limits": setup.limits, "quantiser": "hard", "switching": "hard", "estimator": estimator,
                      "rig": setup.describe()}}
