@@ -253,3 +253,98 @@ def targets(test: dict, pooled: float = TARGET_POOLED, per_kind: float = TARGET_
     return {"pooled": {"ratio": test["pooled"]["ratio"], "target": pooled, "met": test["pooled"]["ratio"] <= pooled},
             "per_kind": {"worst_kind": worst, "ratio": test["per_kind"][worst]["ratio"], "target": per_kind,
                          "met": all(v["ratio"] <= per_kind for v in test["per_kind"].values())}}
+
+
+#: Validation motions of each kind drawn by ``lae-tune tune`` (48 motions in all).
+VALIDATION_PER_KIND = 16
+
+
+def validation_stage(stage: dict, shortlist, spec, estimator: str, seed: int, n_periods: int, vmax: float = 0.1,
+                     mapping: str = "pole_matched", bounds=None, per_kind: int = VALIDATION_PER_KIND):
+    """Draw the validation set, choose the design on it and apply the combined-or-LAE rule.
+
+    Parameters
+    ----------
+    stage : dict
+        The open-loop stage's report; ``stage["validation"]`` is filled in.
+    shortlist : list of (theta, value)
+        The open-loop shortlist.
+    spec : EncoderSpec
+        Encoder and sampling.
+    estimator : {"lae", "combined"}
+        Estimator tuned.
+    seed : int
+        Run seed (the validation key is :func:`lae_jax.motion_kinds.validation_key`).
+    n_periods : int
+        Periods per motion.
+    vmax : float
+        Peak speed of the motions in m/s.
+    mapping : str
+        LAE gain mapping.
+    bounds : dict, optional
+        Search bounds.
+    per_kind : int
+        Validation motions of each kind.
+
+    Returns
+    -------
+    tuple
+        ``(gains, exported_estimator, validation_set)``.
+    """
+    from lae_jax.motion_kinds import motion_set, validation_key
+
+    val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
+    gains, table = choose_on_validation(stage, shortlist, val.data, spec, estimator, mapping, bounds)
+    exported = estimator
+    if estimator == "combined":
+        sel = combined_or_lae(gains, val.data, spec, mapping)
+        table["selection"] = sel._asdict()
+        exported = sel.estimator
+    table["set"] = {"generator": "lae_jax.motion_kinds.motion_set", "key": "validation_key(seed)",
+                    "kinds": list(val.kinds), "per_kind": per_kind, "vmax": vmax}
+    stage["validation"] = table
+    return gains, exported, val
+
+
+def generalisation_report(gains: TunableGains, estimator: str, training, validation, spec, vmax: float = 0.1,
+                          mapping: str = "pole_matched", bounds=None) -> dict:
+    """Training, validation and test side by side, the bounds the result sits on and its noise gain.
+
+    Parameters
+    ----------
+    gains : TunableGains
+        Exported gains.
+    estimator : {"lae", "combined"}
+        Exported estimator.
+    training : EstimationSet
+        Training batch.
+    validation : lae_jax.motion_kinds.KindSet
+        Validation set.
+    spec : EncoderSpec
+        Encoder and sampling.
+    vmax : float
+        Peak speed of the test suite in m/s.
+    mapping : str
+        LAE gain mapping.
+    bounds : dict, optional
+        Search bounds.
+
+    Returns
+    -------
+    dict
+    """
+    from lae_jax.motion_kinds import test_suite
+
+    n_periods = int(training.a_true.shape[0])
+    test = test_suite(spec, n_periods=n_periods, vmax=vmax)
+    sets = {"training": set_scores(gains, estimator, training, spec, mapping=mapping),
+            "validation": set_scores(gains, estimator, validation.data, spec, validation.kind, validation.kinds, mapping),
+            "test": set_scores(gains, estimator, test.data, spec, test.kind, test.kinds, mapping)}
+    sets["training"]["set"] = "lae_jax.profiles.random_family"
+    sets["validation"]["set"] = "lae_jax.motion_kinds.motion_set(validation_key(seed))"
+    sets["test"]["set"] = "lae_jax.motion_kinds.test_suite (fixed key)"
+    return {"baseline": "the paper's gains in the paper's combined estimator", "exported_estimator": estimator,
+            "sets": sets, "targets": targets(sets["test"]),
+            "bounds": bounds_report(gains, estimator, bounds),
+            "noise_gain": {"peak_db": float(noise_gain_db(gains, spec, mapping)), "limit_db": NOISE_LIMIT_DB,
+                           "penalty_per_db": NOISE_PENALTY_PER_DB}}
