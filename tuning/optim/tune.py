@@ -362,7 +362,7 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
 def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
          eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True,
-         setup=None, spread: float | None = None) -> dict:
+         setup=None, spread: float | None = None, tune_controller: bool = False) -> dict:
     """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
 
     Parameters
@@ -405,6 +405,10 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         :func:`lae_jax.rig_setup.read_setup`.
     spread : float, optional
         Relative plant spread of the draws, in (0, 1) (default: the setup's).
+    tune_controller : bool
+        Tune the controller gains jointly with Ka and the loop LAE
+        (:mod:`tuning.optim.controller_stage`, ``budget // 2`` random-search candidates,
+        ``ka_steps`` gradient steps) instead of the Ka stage; ``target`` must be ``"both"``.
 
     Returns
     -------
@@ -417,6 +421,9 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
 
     if target not in TARGETS:
         raise ValueError(f"target must be one of {TARGETS}, got {target!r}")
+    if tune_controller and (estimator not in ESTIMATOR_PARAMS or target != "both"):
+        raise ValueError(f"tune_controller needs estimator 'lae' or 'combined' and target 'both' (the loop LAE is "
+                         f"tuned with the controller), got estimator {estimator!r}, target {target!r}")
     from tuning.optim import registry
 
     registry.get(estimator)  # a clear error for unknown names
@@ -438,6 +445,13 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     data = estimation_set(k_data, n_profiles, n_periods, spec, vmax=setup.vmax)
     best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds)
+    if tune_controller:
+        from tuning.optim.controller_tune import tune_controller_run
+
+        bar.total -= ka_grid + ka_steps
+        return tune_controller_run(out_dir, estimator, setup, best, ol_stage, seed, n_periods, n_plants,
+                                   max(1, budget // 2), ka_steps, eval_profiles, eval_plants, bar, started, bounds,
+                                   {"n_profiles": n_profiles, "duration_s": duration_s})
     if target == "loop":
         shortlist = _loop_shortlist(data, spec, estimator, bounds)
         ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
