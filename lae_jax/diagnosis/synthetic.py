@@ -274,7 +274,7 @@ def _limit(effect, shape):
     return math.inf
 
 
-def hidden_case(seed: int, effect: str, duration_s: float = 8.0) -> HiddenCase:
+def hidden_case(seed: int, effect: str, duration_s: float = 8.0, fraction: float | None = None) -> HiddenCase:
     """Simulate the rig with one hidden effect.
 
     Parameters
@@ -285,6 +285,9 @@ def hidden_case(seed: int, effect: str, duration_s: float = 8.0) -> HiddenCase:
         One of :data:`lae_jax.plant.effects.VOCABULARY`, or ``"none"``.
     duration_s : float
         Length of the log in s, > 0.5.
+    fraction : float, optional
+        Target RMS(effect force) / RMS(drive force) in :data:`FRACTION` instead of the drawn one
+        (the effect's other parameters are drawn as without it).
 
     Returns
     -------
@@ -297,6 +300,8 @@ def hidden_case(seed: int, effect: str, duration_s: float = 8.0) -> HiddenCase:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > 0.5):
         raise ValueError(f"duration_s must be a finite number > 0.5 s, got {duration_s!r}")
+    if fraction is not None and not (isinstance(fraction, (int, float)) and FRACTION[0] <= fraction <= FRACTION[1]):
+        raise ValueError(f"fraction must be a number in {FRACTION}, got {fraction!r}")
     seq = np.random.SeedSequence(int(seed))
     ref_seq, noise_seq = seq.spawn(2)
     effect_rng = np.random.default_rng([int(seed), EFFECTS.index(effect)])
@@ -318,7 +323,8 @@ def hidden_case(seed: int, effect: str, duration_s: float = 8.0) -> HiddenCase:
     if effect == "none":
         truth, params, trace, frac = run(0.0)
     else:
-        target = effect_rng.uniform(*FRACTION)
+        target = effect_rng.uniform(*FRACTION)  # drawn even when given, so the shape is the same draw
+        target = target if fraction is None else float(fraction)
         shape = _shape(effect, effect_rng)
         truth, params, trace, frac = _scale(run, effect, shape, target, effect_rng)
     log = Log(t, np.asarray(trace.x_m), np.asarray(trace.u), None, x_ref, PAPER_TS,
