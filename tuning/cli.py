@@ -339,6 +339,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "rig, scaled by the rig's mass over force constant)")
     p.set_defaults(func=_cmd_compare)
 
+    from tuning.chain_cli import add_parser as add_chain  # light: tuning.chain is imported when it runs
+
+    add_chain(sub, common)
+
     p = sub.add_parser("paper", help="reproduce the paper's figures (open and closed loop) and results.json")
     common(p, "out/paper", seed=False)  # the reproduction draws nothing at random
     p.add_argument(
