@@ -236,5 +236,7 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     t, p = out["tuned"]["open_loop"]["pooled"], out["paper"]["open_loop"]["pooled"]
     out["ratios"] = {f"{k}_tuned_over_paper": t[k] / p[k] for k in t}
     tc, pc = out["tuned"]["closed_loop"], out["paper"]["closed_loop"]
-    out["ratios"]["stop_region_p95_tuned_over_paper"] = tc["stop_region_ms"]["p95"] / pc["stop_region_ms"]["p95"]
+    paper_stop = pc["stop_region_ms"]["p95"]  # 0 on a rig that never sticks (no Coulomb friction): no ratio
+    out["ratios"]["stop_region_p95_tuned_over_paper"] = (tc["stop_region_ms"]["p95"] / paper_stop if paper_stop > 0
+                                                         else float("nan"))
     return out
