@@ -221,10 +221,14 @@ def test_tune_end_to_end_small(tmp_path, monkeypatch):
     assert gains["provenance"]["seed"] == 0
     assert set(report["held_out"]) >= {"tuned", "paper", "ratios"}
     assert report["target"] == "both"
-    # the estimation LAE is the open-loop stage's choice; Ka's LAE is the Ka stage's
-    chosen = stage["methods"][stage["chosen"]]["gains"]
+    # the estimation LAE is the candidate with the best validation objective; Ka's LAE is the Ka stage's
+    val = stage["validation"]
+    rows = {r["candidate"]: r for r in val["candidates"]}
+    chosen = rows[val["chosen"]]
+    assert chosen["validation_objective"] == min(r["validation_objective"] for r in rows.values())
     assert gains["wb_hz"] == pytest.approx(chosen["wb_hz"], rel=1e-12)
     assert gains["zeta"] == pytest.approx(chosen["zeta"], rel=1e-12)
+    assert gains["estimator"] == report["exported_estimator"] == val["selection"]["estimator"]
     best = report["ka_stage"]["grid_best"]
     loop = report["loop_lae"]
     assert (loop["wb_hz"], loop["zeta"]) == pytest.approx((best["wb_hz"], best["zeta"]), rel=1e-12)

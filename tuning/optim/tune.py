@@ -37,6 +37,7 @@ from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.rig_setup import paper_setup, with_spread
 
+from tuning.optim import generalise as gen
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import SCHEMA_VERSION as GAINS_SCHEMA_VERSION, make_gains, write_gains
@@ -52,8 +53,8 @@ KA_GRID_MAX = 60.0
 
 
 def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds=None):
-    hard_one = lambda th: obj.open_loop_objective(from_unconstrained(th, bounds), data, spec, estimator, mapping=MAPPING)  # noqa: E731
-    soft_one = lambda th, temp: obj.open_loop_objective(  # noqa: E731
+    hard_one = lambda th: gen.bounded_objective(from_unconstrained(th, bounds), data, spec, estimator, mapping=MAPPING)  # noqa: E731
+    soft_one = lambda th, temp: gen.bounded_objective(  # noqa: E731
         from_unconstrained(th, bounds), data, spec, estimator, "smooth", temp, mapping=MAPPING)
     hard_batch, hard = batched(hard_one), jax.jit(hard_one)
     theta0 = to_unconstrained(PAPER, bounds)
@@ -445,6 +446,11 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     data = estimation_set(k_data, n_profiles, n_periods, spec, vmax=setup.vmax)
     best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds)
+    # the design is chosen on validation motion of other kinds, not on training (docs/tuning.md)
+    chosen_gains, exported, val_set = gen.validation_stage(ol_stage, shortlist, spec, estimator, seed, n_periods,
+                                                          setup.vmax, MAPPING, bounds)
+    best = np.asarray(to_unconstrained(chosen_gains, bounds))
+    n_estimation = len(shortlist)
     if tune_controller:
         from tuning.optim.controller_tune import tune_controller_run
 
@@ -477,13 +483,14 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
             loop_lae = (float(chosen.wb_hz), float(chosen.zeta))
     if target == "loop":  # the loop design keeps the paper's thresholds: Ka acts on the LAE alone
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
-    if estimator == "lae":
+    if estimator == "lae" or exported == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
-    held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
+    held = evaluate(tuned, exported, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
                     loop_lae=loop_lae, setup=setup)
     loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
     report = {
         "estimator": estimator,
+        "exported_estimator": exported,
         "target": target,
         "tuned": {k: float(v) for k, v in tuned._asdict().items()},
         "paper": {k: float(v) for k, v in obj.baseline_gains(setup)._asdict().items()},
@@ -499,10 +506,11 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         "open_loop_stage": ol_stage,
         "ka_stage": ka_stage,
         "held_out": held,
+        "generalisation": gen.generalisation_report(tuned, exported, data, val_set, spec, setup.vmax, MAPPING, bounds),
         "seconds": time.perf_counter() - started,
     }
     gains = make_gains(
-        estimator, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
+        exported, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
         controller=setup.controller, law=setup.law,
         loop_wb_hz=None if loop_lae is None else loop_lae[0], loop_zeta=None if loop_lae is None else loop_lae[1],
         provenance={"seed": seed, "target": target, "profile_family": report["setup"]["profile_family"],
@@ -514,7 +522,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     write_gains(out_dir / "gains.json", gains)
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
-    _plots(out_dir, report, held, spec, estimator, tuned, seed, setup.vmax)
+    _plots(out_dir, report, held, spec, exported, tuned, seed, setup.vmax)
     return report
 
 
