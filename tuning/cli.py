@@ -115,6 +115,8 @@ def _cmd_tune(args) -> int:
     from tuning.optim import registry
 
     registry.get(args.estimator)
+    if args.motion is None and args.motion_truth != "reference":
+        raise ValueError("--motion-truth applies to the windows of --motion FILE...; give the motion files")
     setup = _setup(args)
     report = tune(
         args.out, estimator=args.estimator, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration,
@@ -122,6 +124,7 @@ def _cmd_tune(args) -> int:
         ka_steps=args.ka_steps, eval_profiles=args.eval_profiles,
         eval_plants=_eval_plants(args), target=args.target, progress=not args.quiet, setup=setup,
         tune_controller=args.tune_controller,
+        **({"motion": args.motion, "motion_truth": args.motion_truth} if args.motion else {}),
     )
     if "ratios" not in report["held_out"]:  # a peer estimator
         for label, r in report["held_out"].items():
@@ -160,7 +163,8 @@ def _print_evaluation(held: dict) -> None:
             which = "a separate loop LAE (gains.json 'loop')" if loop["source"] == "loop" else "the estimation LAE"
             print(f"  {name} closed loop: Ka = {held[name]['gains']['Ka']:.4g} acts on {which}, "
                   f"wb = {loop['wb_hz']:.4g} Hz, zeta = {loop['zeta']:.4g}")
-    print("  ratios tuned/paper: " + ", ".join(f"{k} = {v:.3f}" for k, v in held["ratios"].items()))
+    print("  ratios tuned/paper: " + ", ".join(f"{k} = {v:.3f}" if v is not None else f"{k} = n/a (no stop)"
+                                              for k, v in held["ratios"].items()))
 
 
 def _cmd_evaluate(args) -> int:
@@ -310,6 +314,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
     p.add_argument("--eval-plants", action=_Given, type=int, default=None,
                    help="held-out plant draws (default: 32; 128 with --tune-controller)")
+    p.add_argument("--motion", nargs="+", default=None, metavar="FILE",
+                   help="your own logs (.npz, .csv, EMPS .mat with x_ref or v_ref): cut into windows of --duration, "
+                        "the first 70%% of each for training, the rest held out (replaces --profiles and "
+                        "--eval-profiles; see docs/tuning.md)")
+    p.add_argument("--motion-truth", choices=("reference", "closed_loop"), default="reference",
+                   help="truth of the --motion windows: the reference itself (default) or the rig model's closed "
+                        "loop driven by it")
     p.add_argument("--tune-controller", action="store_true",
                    help="tune the controller gains (Kp, Ki or kp, kv) jointly with Ka and the loop LAE instead of Ka "
                         "alone: p95 stop region subject to an RMS velocity error no worse than the rig's controller, "

@@ -238,5 +238,5 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
     tc, pc = out["tuned"]["closed_loop"], out["paper"]["closed_loop"]
     paper_stop = pc["stop_region_ms"]["p95"]  # 0 on a rig that never sticks (no Coulomb friction): no ratio
     out["ratios"]["stop_region_p95_tuned_over_paper"] = (tc["stop_region_ms"]["p95"] / paper_stop if paper_stop > 0
-                                                         else float("nan"))
+                                                         else None)
     return out
