@@ -189,7 +189,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
     return np.asarray(chosen), stage
 
 
-def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vmax=0.1):
+def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vmax=0.1, held_data=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -239,7 +239,8 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vm
     # estimates on one held-out profile
     from tuning.optim.evaluate import held_out_key
 
-    data = estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500, spec, vmax=vmax)
+    data = held_data if held_data is not None else estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500,
+                                                                  spec, vmax=vmax)
     t = np.arange(data.a_true.shape[0]) * spec.Ts
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, g in (("paper gains", PAPER), ("tuned gains", tuned)):
@@ -305,8 +306,23 @@ def _loop_shortlist(data, spec, estimator, bounds=None):
     return out
 
 
+#: Motion files' encoder phases come from PRNGKey(seed + MOTION_SALT): never a tuning or held-out key.
+MOTION_SALT = 2_000_003
+
+
+def _motion_sets(motion, truth, setup, duration_s, seed):
+    """The user's training and held-out windows (:mod:`lae_jax.motion_files`), read before any work."""
+    from lae_jax.motion_files import motion_sets
+
+    sets = motion_sets(motion, setup.spec, duration_s, jax.random.PRNGKey(seed + MOTION_SALT), truth,
+                       plant=setup.rig, controller=setup.controller, config=obj.loop_config(setup))
+    names = ", ".join(log["name"] for log in sets.info["logs"])
+    label = f"motion files {names} ({truth} truth, windows of {duration_s:g} s, split by time)"
+    return sets, label
+
+
 def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, grad_steps=60, eval_profiles=64,
-              progress=True, setup=None) -> dict:
+              progress=True, setup=None, motion=None) -> dict:
     """Tune a peer estimator with the same data and budget as the LAE, evaluate and export it.
 
     Parameters
@@ -317,6 +333,9 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         Registered peer (see :mod:`tuning.optim.registry`).
     seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress, setup
         As in :func:`tune`.
+    motion : tuple, optional
+        ``(MotionSets, label)`` of :func:`tune`'s ``motion`` files: their windows replace the
+        training and held-out profiles.
 
     Returns
     -------
@@ -336,10 +355,15 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     n_periods = int(round(duration_s / spec.Ts))
     started = time.perf_counter()
     k_data, _ = jax.random.split(jax.random.PRNGKey(seed))
-    data = registry.prepare(entry, estimation_set(k_data, n_profiles, n_periods, spec, vmax=vmax), spec)
+    family = f"lae_jax.profiles.random_family (vmax {vmax:g} m/s)"
+    if motion is None:
+        train = estimation_set(k_data, n_profiles, n_periods, spec, vmax=vmax)
+        held = estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods, spec, vmax=vmax)
+    else:  # the user's windows
+        (train, held), family = motion[0][:2], motion[1]
+    data = registry.prepare(entry, train, spec)
     tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
-    held = registry.prepare(entry, estimation_set(jax.random.split(held_out_key(seed))[0], eval_profiles, n_periods,
-                                                  spec, vmax=vmax), spec)
+    held = registry.prepare(entry, held, spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
         a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
@@ -347,11 +371,11 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
                                                          map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
-    report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(),
-              "seconds": time.perf_counter() - started}
+    report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(), "profiles": family,
+              "motion": None if motion is None else motion[0].info, "seconds": time.perf_counter() - started}
     gains = {"schema_version": GAINS_SCHEMA_VERSION, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
              "clock_period": spec.clock_period, "substeps": spec.substeps, "params": tuned["values"],
-             "provenance": {"seed": seed, "profile_family": f"lae_jax.profiles.random_family (vmax {vmax:g} m/s)",
+             "provenance": {"seed": seed, "profile_family": family,
                             "objective": "rms_all + rms_low_velocity + rms_low_acceleration (pooled), hard",
                             "metrics": out["tuned"]["pooled"]}}
     out_dir = Path(out_dir)
@@ -363,7 +387,8 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
 def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0,
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
          eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True,
-         setup=None, spread: float | None = None, tune_controller: bool = False) -> dict:
+         setup=None, spread: float | None = None, tune_controller: bool = False, motion=None,
+         motion_truth: str = "reference") -> dict:
     """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
 
     Parameters
@@ -410,6 +435,12 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         Tune the controller gains jointly with Ka and the loop LAE
         (:mod:`tuning.optim.controller_stage`, ``budget // 2`` random-search candidates,
         ``ka_steps`` gradient steps) instead of the Ka stage; ``target`` must be ``"both"``.
+    motion : sequence of str or Path, optional
+        The user's logs (:mod:`lae_jax.motion_files`): windows of ``duration_s`` from the first
+        70 % of each replace the training profiles, those from the rest the held-out profiles of
+        the open-loop evaluation (``n_profiles`` and ``eval_profiles`` are then unused).
+    motion_truth : {"reference", "closed_loop"}
+        Truth of the windows: the reference, or the rig model's closed loop driven by it.
 
     Returns
     -------
@@ -428,9 +459,15 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     from tuning.optim import registry
 
     registry.get(estimator)  # a clear error for unknown names
+    if motion is not None and tune_controller:
+        raise ValueError("motion files with tune_controller are not supported: the controller stage evaluates on "
+                         "the embedded profiles; leave out one of them")
+    # motion files are read and checked before any work, so a bad file writes nothing
+    user_motion = None if motion is None else _motion_sets(motion, motion_truth, with_spread(setup or paper_setup(),
+                                                                                               spread), duration_s, seed)
     if estimator not in ESTIMATOR_PARAMS:
         return tune_peer(out_dir, estimator, seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress,
-                         setup=with_spread(setup or paper_setup(), spread))
+                         setup=with_spread(setup or paper_setup(), spread), motion=user_motion)
     for name, val in (("n_profiles", n_profiles), ("budget", budget), ("grad_steps", grad_steps), ("n_plants", n_plants),
                       ("ka_grid", ka_grid), ("ka_steps", ka_steps), ("eval_profiles", eval_profiles),
                       ("eval_plants", eval_plants)):
@@ -444,7 +481,11 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     total = 2 * budget + 2 * grad_steps + ka_grid + ka_steps
     bar = tqdm(total=total, desc=f"tune {estimator}", disable=not progress)
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
-    data = estimation_set(k_data, n_profiles, n_periods, spec, vmax=setup.vmax)
+    family = f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s)"
+    if user_motion is None:
+        data = estimation_set(k_data, n_profiles, n_periods, spec, vmax=setup.vmax)
+    else:  # the user's training windows replace the family's training batch
+        data, family = user_motion[0].train, user_motion[1]
     best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds)
     # the design is chosen on validation motion of other kinds, not on training (docs/tuning.md)
     chosen_gains, exported, val_set = gen.validation_stage(ol_stage, shortlist, spec, estimator, seed, n_periods,
@@ -486,7 +527,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     if estimator == "lae" or exported == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     held = evaluate(tuned, exported, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
-                    loop_lae=loop_lae, setup=setup)
+                    loop_lae=loop_lae, setup=setup,
+                    held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]))
     loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
     report = {
         "estimator": estimator,
@@ -500,7 +542,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
                                 else "estimation LAE")},
         "setup": {"seed": seed, "n_profiles": n_profiles, "duration_s": duration_s, "budget": budget,
                   "grad_steps": grad_steps, "n_plants": n_plants, "ka_grid": ka_grid, "ka_steps": ka_steps,
-                  "mapping": MAPPING, "profile_family": f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s)",
+                  "mapping": MAPPING, "profile_family": family,
+                  "motion": None if user_motion is None else user_motion[0].info,
                   "rig": "lae_jax.plant.rig.paper_rig" if setup.name == "paper" else setup.name,
                   "bounds": {k: list(v[:2]) for k, v in bounds.items()}, "rig_setup": setup.describe()},
         "open_loop_stage": ol_stage,
@@ -522,7 +565,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     write_gains(out_dir / "gains.json", gains)
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
-    _plots(out_dir, report, held, spec, exported, tuned, seed, setup.vmax)
+    _plots(out_dir, report, held, spec, exported, tuned, seed, setup.vmax,
+           held_data=None if user_motion is None else user_motion[0].held_out)
     return report
 
 

@@ -1,0 +1,64 @@
+"""``lae-tune tune --motion FILE``: the user's windows as the training and held-out open-loop sets."""
+import json
+
+import numpy as np
+import pytest
+
+from lae_jax.params import encoder_spec
+
+SPEC = encoder_spec()
+
+
+def _write_log(path, n=3000, with_reference=True):
+    t = np.arange(n) * SPEC.Ts
+    v = 0.05 * np.sin(2 * np.pi * 1.3 * t) + 0.02 * np.sin(2 * np.pi * 4.1 * t)
+    x = np.floor(np.cumsum(v) * SPEC.Ts / SPEC.resolution) * SPEC.resolution
+    cols = {"t": t, "x": x, "u": np.zeros(n)}
+    if with_reference:
+        cols["v_ref"] = v
+    np.savez(path, **cols)
+    return path
+
+
+def test_tune_with_motion_trains_and_scores_on_the_windows(tmp_path, monkeypatch):
+    from tuning.cli import main
+    from tuning.optim import tune as tune_module
+
+    monkeypatch.setattr(tune_module, "LOOP_BANDWIDTHS_HZ", (30.0,))
+    monkeypatch.setattr(tune_module, "LOOP_DAMPINGS", (1.0,))
+    log = _write_log(tmp_path / "moves.npz", n=3600)
+    out = tmp_path / "out"
+    args = ["tune", "--out", str(out), "--quiet", "--motion", str(log), "--duration", "0.2", "--budget", "8",
+            "--grad-steps", "2", "--plants", "2", "--ka-grid", "3", "--ka-steps", "1", "--eval-plants", "2"]
+    assert main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    motion = report["setup"]["motion"]
+    assert motion["truth"] == "reference" and motion["logs"][0]["name"] == "moves.npz"
+    n_train = motion["logs"][0]["train_windows"]
+    n_held = motion["logs"][0]["held_out_windows"]
+    assert (n_train, n_held) == (5, 2)  # 3599 periods: 2519 of training, 1079 held out, windows of 500
+    assert "moves.npz" in report["setup"]["profile_family"]
+    setup = report["held_out"]["setup"]
+    assert "moves.npz" in setup["open_loop_profiles"] and setup["n_profiles"] == n_held
+
+
+def test_tune_refuses_motion_without_a_reference_and_writes_nothing(tmp_path, capsys):
+    from tuning.cli import main
+
+    log = _write_log(tmp_path / "measured.npz", with_reference=False)
+    out = tmp_path / "out"
+    assert main(["tune", "--out", str(out), "--quiet", "--motion", str(log), "--duration", "0.2"]) == 2
+    assert "measured.npz: the log has no x_ref or v_ref column; measured x holds" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
+    assert main(["tune", "--out", str(out), "--quiet", "--motion-truth", "closed_loop"]) == 2
+    assert "--motion-truth applies to the windows of --motion" in capsys.readouterr().err
+
+
+def test_tune_refuses_a_motion_file_at_another_time_step(tmp_path):
+    from tuning.optim.tune import tune
+
+    t = np.arange(3000) * 1e-3
+    np.savez(tmp_path / "slow.npz", t=t, x=np.zeros_like(t), u=np.zeros_like(t), v_ref=0.01 * np.sin(t))
+    with pytest.raises(ValueError, match="slow.npz: the log's time step 0.001 s differs from the spec's Ts = 0.0004 s"):
+        tune(tmp_path / "out", motion=[tmp_path / "slow.npz"], duration_s=0.2, progress=False)
+    assert not (tmp_path / "out").exists()
