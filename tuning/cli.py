@@ -134,6 +134,8 @@ def _cmd_tune(args) -> int:
         print(f"wrote gains.json and report.json to {args.out} ({report['seconds']:.0f} s)")
         return 0
     _print_evaluation(report["held_out"])
+    if report["setup"].get("motion"):  # say which held-out profiles the open-loop rows are
+        print(f"  open-loop training and held-out profiles: {report['setup']['profile_family']}")
     if report.get("tune_controller"):
         _print_targets(report)
     print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out} ({report['seconds']:.0f} s)")

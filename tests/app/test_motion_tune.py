@@ -20,7 +20,7 @@ def _write_log(path, n=3000, with_reference=True):
     return path
 
 
-def test_tune_with_motion_trains_and_scores_on_the_windows(tmp_path, monkeypatch):
+def test_tune_with_motion_trains_and_scores_on_the_windows(tmp_path, monkeypatch, capsys):
     from tuning.cli import main
     from tuning.optim import tune as tune_module
 
@@ -31,6 +31,7 @@ def test_tune_with_motion_trains_and_scores_on_the_windows(tmp_path, monkeypatch
     args = ["tune", "--out", str(out), "--quiet", "--motion", str(log), "--duration", "0.2", "--budget", "8",
             "--grad-steps", "2", "--plants", "2", "--ka-grid", "3", "--ka-steps", "1", "--eval-plants", "2"]
     assert main(args) == 0
+    assert "open-loop training and held-out profiles: motion files moves.npz" in capsys.readouterr().out
     report = json.loads((out / "report.json").read_text())
     motion = report["setup"]["motion"]
     assert motion["truth"] == "reference" and motion["logs"][0]["name"] == "moves.npz"
