@@ -63,3 +63,16 @@ def test_tune_refuses_a_motion_file_at_another_time_step(tmp_path):
     with pytest.raises(ValueError, match="slow.npz: the log's time step 0.001 s differs from the spec's Ts = 0.0004 s"):
         tune(tmp_path / "out", motion=[tmp_path / "slow.npz"], duration_s=0.2, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_peer_is_tuned_and_scored_on_the_windows(tmp_path):
+    from tuning.cli import main
+
+    log = _write_log(tmp_path / "moves.npz", n=3600)
+    out = tmp_path / "peer"
+    assert main(["tune", "--estimator", "kalman", "--out", str(out), "--quiet", "--motion", str(log), "--duration",
+                 "0.2", "--budget", "4", "--grad-steps", "1"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert "moves.npz" in report["profiles"] and report["motion"]["logs"][0]["held_out_windows"] == 2
+    gains = json.loads((out / "gains.json").read_text())
+    assert "moves.npz" in gains["provenance"]["profile_family"]
