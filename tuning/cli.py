@@ -34,7 +34,12 @@ class _Given(argparse.Action):
 
 
 def _check_tune(parser, args) -> None:
-    """Refuse loop options given with a peer estimator, which ``tune`` would silently ignore."""
+    """Refuse options that ``tune`` would silently ignore: loop options with a peer, profile counts with --motion."""
+    if args.motion is not None:
+        counts = [f for f in ("--profiles", "--eval-profiles") if f in getattr(args, "given", ())]
+        if counts:
+            parser.error(f"{counts[0]} does not apply with --motion: the training and held-out windows come from the "
+                         "motion files (cut with --duration)")
     if args.estimator in LOOP_ESTIMATORS:
         if args.tune_controller and args.target != "both":
             parser.error(f"--tune-controller tunes the loop LAE beside the estimation LAE: leave out --target "
@@ -306,14 +311,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "
                         "gives the best closed loop; estimation: one LAE, the best estimate, and the Ka it allows; "
                         "loop: one LAE, the best closed loop with Ka (the two conflict; see docs/tuning.md)")
-    p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
+    p.add_argument("--profiles", action=_Given, type=int, default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")
     p.add_argument("--grad-steps", type=int, default=60, help="gradient steps (default: 60)")
     p.add_argument("--plants", action=_Given, type=int, default=8, help="training plant draws for Ka (default: 8)")
     p.add_argument("--ka-grid", action=_Given, type=int, default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
     p.add_argument("--ka-steps", action=_Given, type=int, default=8, help="gradient steps refining Ka (default: 8)")
-    p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--eval-profiles", action=_Given, type=int, default=64, help="held-out profiles (default: 64)")
     p.add_argument("--eval-plants", action=_Given, type=int, default=None,
                    help="held-out plant draws (default: 32; 128 with --tune-controller)")
     p.add_argument("--motion", nargs="+", default=None, metavar="FILE",

@@ -34,6 +34,15 @@ def test_tune_refuses_loop_options_for_a_peer(flag, capsys):
     assert flag[0] in err and "--estimator kalman" in err and "open loop only" in err
 
 
+@pytest.mark.parametrize("flag", [["--profiles", "4"], ["--eval-profiles", "4"]])
+def test_tune_refuses_profile_counts_with_motion_files(flag, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", "--motion", str(tmp_path / "log.npz"), *flag, "--out", str(tmp_path / "out"), "--quiet"])
+    assert exc.value.code == 2
+    assert flag[0] in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
 def test_tune_takes_loop_options_for_the_lae_and_peers_without_them():
     from tuning.cli import _check_tune
 
