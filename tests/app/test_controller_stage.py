@@ -14,6 +14,7 @@ from lae_jax.estimators.gains import lae_gains
 from lae_jax.params import encoder_spec
 from lae_jax.plant.axis import plant_params
 from lae_jax.plant.rig import Reference, paper_controller, paper_rig
+from lae_jax.rig_setup import controller_kind
 from tuning.optim import controller_stage as cs
 from tuning.optim import objectives as obj
 
@@ -31,7 +32,7 @@ def _short_problem(n_plants=2):
 
 def test_unknown_controller_kind_is_refused():
     with pytest.raises(ValueError, match="PIVelocity or PDPosition"):
-        cs.controller_kind(obj.TunableGains(50.0, 0.7, 1e-3, 0.05, 25.0))
+        controller_kind(obj.TunableGains(50.0, 0.7, 1e-3, 0.05, 25.0))
     problem = _short_problem()._replace(nominal=(60.0, 2000.0, 25.0, 10.0))
     with pytest.raises(ValueError, match="PIVelocity or PDPosition"):
         cs.controller_stage(problem, budget=4, population=4, grad_steps=0)

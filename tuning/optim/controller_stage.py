@@ -37,6 +37,7 @@ from lae_jax.control.scores import LIMITS, RIPPLE_WINDOW, SETTLE_S, loop_scores,
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.params import SwitchParams
+from lae_jax.rig_setup import controller_kind
 
 from tuning.optim.gradient import gradient_tune
 from tuning.optim.search import cross_entropy, random_search
@@ -54,30 +55,6 @@ COORDINATES = ("gain_1", "gain_2", "Ka", "wb_hz", "zeta")
 INFEASIBLE = 1000.0
 #: Weight of each unit of relative violation (it only ranks infeasible candidates).
 VIOLATION_WEIGHT = 100.0
-
-
-def controller_kind(controller) -> str:
-    """The law of a controller: ``"pi_velocity"`` or ``"pd_position"``.
-
-    Parameters
-    ----------
-    controller : PIVelocity or PDPosition
-
-    Returns
-    -------
-    str
-
-    Raises
-    ------
-    ValueError
-        For any other controller type (the loop knows these two laws only).
-    """
-    if isinstance(controller, PDPosition):
-        return "pd_position"
-    if isinstance(controller, PIVelocity):
-        return "pi_velocity"
-    raise ValueError(f"controller must be PIVelocity or PDPosition (the laws the loop knows), "
-                     f"got {type(controller).__name__}")
 
 
 class Candidate(NamedTuple):
