@@ -1,4 +1,6 @@
 """Test configuration: float64 on, and JAX's strict dtype promotion where a test asks for it."""
+import gc
+
 import jax
 import pytest
 
@@ -18,3 +20,17 @@ def spec():
     from lae_jax.params import encoder_spec
 
     return encoder_spec()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def release_compiled_programs():
+    """Drop JAX's compiled programs after each test module.
+
+    Every executable XLA compiles on the CPU keeps its own memory mappings; the whole suite compiles
+    thousands, and past the kernel's limit on mappings per process (``vm.max_map_count``, 65530 by
+    default) the next compilation crashes the interpreter.  Within a module the caches stay, so the
+    no-recompilation tests see what they test.
+    """
+    yield
+    jax.clear_caches()
+    gc.collect()
