@@ -196,6 +196,7 @@ def prepare(t, x, u, Ts, u_law=None, cutoff_hz: float = CUTOFF_HZ, moving_fracti
 LINEAR = {
     "mass": ("mass",), "viscous": ("viscous",), "coulomb": ("coulomb",), "offset": ("offset",),
     "stribeck": ("hump",), "cogging": ("c_sin", "c_cos"), "encoder_cyclic": ("c_sin", "c_cos"),
+    "position_force": ef.Legendre._fields,
 }
 #: The parameter of each term that enters nonlinearly (found by grid and gradient).
 NONLINEAR = {"stribeck": "velocity", "cogging": "period", "encoder_cyclic": "period", "input_delay": "delay",
@@ -219,6 +220,9 @@ def _columns(x, v, a, term: str, phi, kin):
         return [jnp.ones_like(v)]
     if term == "stribeck":
         return [jnp.sign(v) * jnp.exp(-jnp.square(v / phi))]
+    if term == "position_force":  # a force on the mover, like cogging; phi = (center, half_range)
+        s = jnp.clip((x - phi[0]) / phi[1], -1.0, 1.0)
+        return [-p for p in ef.legendre_basis(s)]
     theta = 2 * math.pi * x / phi
     if term == "cogging":  # a force on the mover: Kf u = ... - cogging(x)
         return [-jnp.sin(theta), -jnp.cos(theta)]
@@ -253,10 +257,11 @@ def design_of(rig: ef.RigModel) -> Design:
     Design
     """
     terms = tuple(n for n in ("mass", "viscous", "coulomb", "offset", "stribeck", "cogging", "encoder_cyclic",
-                              "input_delay", "input_disturbance") if ef.has_effect(rig, n))
+                              "position_force", "input_delay", "input_disturbance") if ef.has_effect(rig, n))
     phi = {"stribeck": float(rig.stribeck.velocity), "cogging": float(rig.cogging.period),
            "encoder_cyclic": float(rig.encoder_cyclic.period), "input_delay": float(rig.input_delay),
-           "input_disturbance": float(rig.input_disturbance.frequency)}
+           "input_disturbance": float(rig.input_disturbance.frequency),
+           "position_force": (float(rig.position_force.center), float(rig.position_force.half_range))}
     return Design(terms, phi)
 
 
@@ -285,7 +290,24 @@ def _arrays(prep: Prepared):
 
 
 def _phi(phi: dict):
-    return {k: jnp.asarray(phi[k], float) for k in NONLINEAR}
+    return {k: jnp.asarray(phi[k], float) for k in (*NONLINEAR, "position_force")}
+
+
+def position_range(prep: Prepared):
+    """Center and half width of the training block's positions: the range a position force is fitted on.
+
+    Parameters
+    ----------
+    prep : Prepared
+
+    Returns
+    -------
+    tuple of float
+        ``(center, half_range)`` in m (``half_range`` > 0).
+    """
+    x = np.asarray(prep.x)[np.asarray(prep.train)]
+    lo, hi = float(np.min(x)), float(np.max(x))
+    return 0.5 * (lo + hi), max(0.5 * (hi - lo), 1e-12)
 
 
 @partial(jax.jit, static_argnames=("terms", "Ts", "cutoff_hz"))
@@ -403,6 +425,8 @@ def _coefficient(rig: ef.RigModel, term: str, name: str) -> float:
         return float(getattr(rig, term))
     if term == "stribeck":
         return max(float(rig.stribeck.static) - float(rig.coulomb), 0.0)
+    if term == "position_force":
+        return float(getattr(rig.position_force.coefficients, name))
     # A sin(th + ph) = (A cos ph) sin th + (A sin ph) cos th, for the cogging force and the encoder error alike
     p = getattr(rig, term)
     return float(p.amplitude) * (math.cos(float(p.phase)) if name == "c_sin" else math.sin(float(p.phase)))
@@ -429,6 +453,10 @@ def _apply(rig: ef.RigModel, names, beta, phi, terms) -> ef.RigModel:
         if term in vals:
             cs, cc = vals[term]["c_sin"], vals[term]["c_cos"]
             out = out._replace(**{term: ef.Periodic(math.hypot(cs, cc), phi[term], math.atan2(cc, cs))})
+    if "position_force" in vals:
+        center, half_range = phi["position_force"]
+        coefficients = ef.Legendre(*(vals["position_force"][c] for c in ef.Legendre._fields))
+        out = out._replace(position_force=ef.PositionForce(coefficients, float(center), float(half_range)))
     if "input_delay" in terms:
         out = out._replace(input_delay=phi["input_delay"])
     return out
@@ -560,6 +588,8 @@ def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:
     d = design_of(rig)
     terms = d.terms + ((add,) if add is not None and add not in d.terms and add != "mass" else ())
     phi = dict(d.phi)
+    if add == "position_force" and add not in d.terms:
+        phi[add] = position_range(prep)
     w = jnp.asarray(prep.train, float)
     new = add if add in NONLINEAR and add != "input_disturbance" and add not in d.terms else None
     if new is not None:

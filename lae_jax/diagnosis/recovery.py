@@ -6,12 +6,14 @@ import math
 #: Tolerance of each recovered parameter: relative, or absolute in rad for phases.  Strengths and
 #: periods are identified from the force they make; the Stribeck curve is seen over the few slow
 #: samples only, so it gets a wider band, and so does the delay, whose force is small beside the
-#: quantisation jitter of u.
+#: quantisation jitter of u.  A position force is held to its RMS over its range
+#: (:func:`lae_jax.plant.effects.position_force_rms`): its Legendre coefficients trade off.
 TOLERANCE = {
     "coulomb": {"coulomb": 0.05}, "viscous": {"viscous": 0.02}, "mass": {"mass": 0.02}, "offset": {"offset": 0.05},
     "stribeck": {"static": 0.10, "velocity": 0.15},
     "cogging": {"amplitude": 0.05, "period": 0.01, "phase": 0.1},
     "encoder_cyclic": {"amplitude": 0.05, "period": 0.01, "phase": 0.1},
+    "position_force": {"rms_force": 0.10},
     "input_delay": {"delay": 0.25},
     "input_disturbance": {"bias": 0.05, "amplitude": 0.05, "frequency": 0.01, "phase": 0.1},
 }

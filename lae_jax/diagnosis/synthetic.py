@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lae_jax.diagnosis.identify import TRAIN_FRACTION
 from lae_jax.plant import effects as ef
 from lae_jax.plant import rigsim as rs
 from lae_jax.io.logs import Log
@@ -77,7 +78,7 @@ DELAY_BISECTIONS = 12
 
 #: A trial strength per effect (the first simulation; it is rescaled from there).
 TRIAL = {"coulomb": 0.3, "viscous": 5.0, "mass": 0.2, "offset": 0.3, "stribeck": 0.5, "cogging": 0.3,
-         "encoder_cyclic": 1e-4, "input_disturbance": 0.2}
+         "encoder_cyclic": 1e-4, "input_disturbance": 0.2, "position_force": 0.3}
 
 
 class HiddenCase(NamedTuple):
@@ -186,7 +187,7 @@ def effect_force(effect: str, trace, truth, nominal) -> np.ndarray:
     -------
     numpy.ndarray [T]
         coulomb, stribeck: the friction the truth adds over the nominal (hard sign, 0 at rest);
-        viscous: ``dFv * v``; offset: the offset; cogging: the cogging force; mass:
+        viscous: ``dFv * v``; offset: the offset; cogging, position_force: that force; mass:
         ``dm * a``; encoder_cyclic: the apparent force ``m (e''(x) v^2 + e'(x) a)`` of the
         cyclic error along the true path; input_delay: ``Kf (u_plant - u)``;
         input_disturbance: ``Kf * disturbance(t)``; none: zeros.
@@ -202,6 +203,8 @@ def effect_force(effect: str, trace, truth, nominal) -> np.ndarray:
         return np.full_like(x, float(truth.offset))
     if effect == "cogging":
         return np.asarray(ef.periodic(x, truth.cogging), dtype=float)
+    if effect == "position_force":
+        return np.asarray(ef.position_force(x, truth.position_force), dtype=float)
     if effect == "mass":
         return (float(truth.mass) - float(nominal.mass)) * a
     if effect == "encoder_cyclic":
@@ -222,9 +225,19 @@ def _rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def _shape(effect, rng):
-    """The effect's parameters other than its strength, drawn once."""
+def _shape(effect, rng, x_ref):
+    """The effect's parameters other than its strength, drawn once (``x_ref``: the reference)."""
     sign = 1.0 if rng.uniform() < 0.5 else -1.0
+    if effect == "position_force":
+        # each degree an equal share of the force on average; unit RMS over the range, so that
+        # the strength is the RMS (:func:`lae_jax.plant.effects.position_force_rms`); the range is
+        # the training block's, where the diagnosis fits the series
+        k = np.arange(1, ef.POSITION_DEGREE + 1)
+        c = rng.standard_normal(k.size) * np.sqrt(2 * k + 1)
+        train = x_ref[: round(TRAIN_FRACTION * x_ref.size)]
+        lo, hi = float(np.min(train)), float(np.max(train))
+        return {"direction": c / ef.position_force_rms(ef.PositionForce(ef.Legendre(*c))), "center": 0.5 * (lo + hi),
+                "half_range": 0.5 * (hi - lo)}
     if effect == "stribeck":
         return {"velocity": rng.uniform(*STRIBECK_VELOCITY)}
     if effect in ("cogging", "encoder_cyclic"):
@@ -257,6 +270,9 @@ def _truth(effect, base, shape, s):
         return base._replace(**{effect: p}), p._asdict()
     if effect == "input_delay":
         return base._replace(input_delay=s), {"delay": s}
+    if effect == "position_force":
+        p = ef.position_force_params(tuple(s * shape["direction"]), shape["center"], shape["half_range"])
+        return base._replace(position_force=p), ef.position_force_summary(p)
     d = ef.Disturbance(s * shape["bias"], s * shape["amplitude"], shape["frequency"], shape["phase"])
     return base._replace(input_disturbance=d), d._asdict()
 
@@ -325,7 +341,7 @@ def hidden_case(seed: int, effect: str, duration_s: float = 8.0, fraction: float
     else:
         target = effect_rng.uniform(*FRACTION)  # drawn even when given, so the shape is the same draw
         target = target if fraction is None else float(fraction)
-        shape = _shape(effect, effect_rng)
+        shape = _shape(effect, effect_rng, x_ref)
         truth, params, trace, frac = _scale(run, effect, shape, target, effect_rng)
     log = Log(t, np.asarray(trace.x_m), np.asarray(trace.u), None, x_ref, PAPER_TS,
               {"synthetic": True, "effect": effect, "seed": int(seed)})

@@ -15,6 +15,7 @@ velocity keys), read with the later keys at their defaults.  Version 2::
     [controller] kind ("pi_velocity": Kp, Ki, Ka | "pd_position": kp, kv, Ka), u_max;
                  velocity ("mt" | "central" | "backward"), ka ("reference" | "measured")
     [effects.NAME] one table per effect of lae_jax.plant.effects.VOCABULARY
+                 (position_force: coefficients = [c1, .., c4] (1 to 4 numbers), center, half_range)
 
 A key the schema does not know is refused, naming the nearest known key.  A file of the diagnosis
 lumps the back-EMF into ``viscous`` (its defaults: ``back_emf_law = "lumped"``, ``input_law =
@@ -24,6 +25,8 @@ Version 3 (:data:`SCHEMA_VERSION`) adds what tuning needs (:mod:`lae_jax.rig_set
 
     [encoder]    clock_period (s; default Ts/1000, a stated choice for rigs without a capture clock)
     [sampling]   substeps (an integer, default 10)
+    [controller] velocity_filter_hz (Hz, >= 0, below 1/(2 Ts); 0: none): first-order low-pass on the
+                 difference velocity (:class:`lae_jax.control.law.ControllerLaw`)
     [tuning]     ripple_window_s (s), ripple_fraction (of u_max), saturation_fraction,
                  gain_margin_db, phase_margin_deg, spread (relative plant spread of the draws),
                  vmax (m/s, peak speed of the profile family), wb_max_hz (upper search bound)
@@ -77,6 +80,7 @@ SCHEMA[3] = {
     **SCHEMA[2],
     "encoder": SCHEMA[2]["encoder"] + ("clock_period",),
     "sampling": SCHEMA[2]["sampling"] + ("substeps",),
+    "controller": SCHEMA[2]["controller"] + ("velocity_filter_hz",),
     "tuning": TUNING_KEYS,
 }
 POSITIVE = {("plant", "mass"), ("plant", "force_constant"), ("encoder", "resolution"), ("sampling", "Ts"),
@@ -85,7 +89,7 @@ POSITIVE = {("plant", "mass"), ("plant", "force_constant"), ("encoder", "resolut
             ("tuning", "spread"), ("tuning", "vmax"), ("tuning", "wb_max_hz")}
 NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"), ("friction", "stribeck_velocity"),
                ("plant", "back_emf"), ("plant", "amplifier_hz"), ("friction", "sigma1"),
-               ("tuning", "saturation_fraction")}
+               ("tuning", "saturation_fraction"), ("controller", "velocity_filter_hz")}
 
 
 def _refuse_unknown(where: str, keys, known, name: str) -> None:
@@ -213,6 +217,17 @@ def check_model(model: dict, name: str = "model") -> dict:
         for key in ("velocity", "ka"):
             if key in ctrl:
                 ctrl[key] = _choice("controller", key, ctrl[key], name)
+        if "velocity_filter_hz" in ctrl:
+            ctrl["velocity_filter_hz"] = f = _number("controller", "velocity_filter_hz", ctrl["velocity_filter_hz"])
+            if f < 0:  # NONNEGATIVE, checked here with the other controller keys
+                raise ValueError(f"{name}: [controller] velocity_filter_hz must be >= 0 (0: no filter), got {f!r}")
+            nyquist = 0.5 / model["sampling"]["Ts"]
+            if f > 0 and not f < nyquist:
+                raise ValueError(f"{name}: [controller] velocity_filter_hz = {f!r} Hz must lie below the Nyquist "
+                                 f"frequency 1/(2 Ts) = {nyquist!r} Hz")
+            if f > 0 and ctrl.get("velocity") == "mt":
+                raise ValueError(f"{name}: [controller] velocity_filter_hz filters a difference velocity: it needs "
+                                 "velocity = 'central' or 'backward', not 'mt'")
     return model
 
 
@@ -230,7 +245,12 @@ EFFECT_TABLES = {
     "encoder_cyclic": ("amplitude", "period", "phase"),
     "input_delay": ("delay",),
     "input_disturbance": ("bias", "amplitude", "frequency", "phase"),
+    "position_force": ("coefficients", "center", "half_range"),
 }
+#: Optional keys of a defining ``[effects.NAME]`` table: the disturbance's waveform
+#: (``"sine"``, the default, or ``"square"``) and the square wave's duty cycle in (0, 1) (default 0.5).
+EFFECT_OPTIONAL = {"input_disturbance": ("waveform", "duty")}
+WAVEFORMS = ("sine", "square")
 #: ``[effects.NAME]`` tables that only record a fitted value, and their keys.
 RECORDS = {"coulomb": ("coulomb",), "viscous": ("viscous",), "offset": ("offset",), "mass": ("mass",),
            "stribeck": ("static", "velocity")}
@@ -243,17 +263,49 @@ def _effect_table(model: dict, name: str, name_of_file: str) -> dict:
     if not isinstance(table, dict):
         raise ValueError(f"{name_of_file}: [effects.{name}] must be a table")
     keys = EFFECT_TABLES[name]
-    _refuse_unknown(f"[effects.{name}]", table, keys, name_of_file)
+    _refuse_unknown(f"[effects.{name}]", table, keys + EFFECT_OPTIONAL.get(name, ()), name_of_file)
     missing = [k for k in keys if k not in table]
     if missing:
         raise ValueError(f"{name_of_file}: [effects.{name}] is missing {missing}")
-    out = {k: _number(f"effects.{name}", k, table[k]) for k in keys}
+    out = {k: _coefficients(name_of_file, table[k]) if k == "coefficients" else _number(f"effects.{name}", k, table[k])
+           for k in keys}
+    if out.get("half_range", 1.0) <= 0:
+        raise ValueError(f"{name_of_file}: [effects.{name}] half_range must be > 0, got {out['half_range']!r}")
     for key in ("period", "frequency"):
         if key in out and not out[key] > 0:
             raise ValueError(f"{name_of_file}: [effects.{name}] {key} must be > 0, got {out[key]!r}")
     if out.get("delay", 0.0) < 0:
         raise ValueError(f"{name_of_file}: [effects.{name}] delay must be >= 0, got {out['delay']!r}")
+    if name == "input_disturbance":
+        out.update(_waveform(table, name_of_file))
     return out
+
+
+def _waveform(table: dict, name_of_file: str) -> dict:
+    """``square`` and ``duty`` of :class:`lae_jax.plant.effects.Disturbance` from ``waveform``/``duty``."""
+    waveform = table.get("waveform", "sine")
+    if waveform not in WAVEFORMS:
+        raise ValueError(f"{name_of_file}: [effects.input_disturbance] waveform must be one of {WAVEFORMS}, "
+                         f"got {waveform!r}")
+    if "duty" not in table:
+        return {"square": float(waveform == "square")}
+    if waveform != "square":
+        raise ValueError(f"{name_of_file}: [effects.input_disturbance] duty is the square wave's: it needs "
+                         "waveform = 'square'")
+    duty = _number("effects.input_disturbance", "duty", table["duty"])
+    if not 0 < duty < 1:
+        raise ValueError(f"{name_of_file}: [effects.input_disturbance] duty must lie in (0, 1), got {duty!r}")
+    return {"square": 1.0, "duty": duty}
+
+
+def _coefficients(name_of_file: str, value) -> list:
+    """The Legendre coefficients of ``[effects.position_force]``: a list of 1 to 4 finite numbers."""
+    from lae_jax.plant.effects import POSITION_DEGREE
+
+    if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= POSITION_DEGREE:
+        raise ValueError(f"{name_of_file}: [effects.position_force] coefficients must be a list of 1 to "
+                         f"{POSITION_DEGREE} numbers (degrees 1..{POSITION_DEGREE}), got {value!r}")
+    return [_number("effects.position_force", f"coefficients[{i}]", c) for i, c in enumerate(value)]
 
 
 def rig_model(model: dict, name: str = "model"):
@@ -293,6 +345,7 @@ def rig_model(model: dict, name: str = "model"):
         input_disturbance=ef.Disturbance(**parts["input_disturbance"]) if parts["input_disturbance"] else ef.Disturbance(),
         back_emf=plant.get("back_emf", 0.0), amplifier_hz=plant.get("amplifier_hz", 0.0),
         lugre=ef.LuGre(friction.get("sigma0", ef.LuGre().sigma0), friction.get("sigma1", ef.LuGre().sigma1)),
+        position_force=ef.position_force_params(**parts["position_force"]) if parts["position_force"] else ef.PositionForce(),
     )
 
 
@@ -346,7 +399,8 @@ def controller(model: dict):
     else:
         gains = cl.PIVelocity(ctrl["Kp"], ctrl["Ki"], ctrl["Ka"], ctrl["u_max"])
     default = cl.default_law(gains)
-    return gains, cl.ControllerLaw(ctrl.get("velocity", default.velocity), ctrl.get("ka", default.ka))
+    return gains, cl.ControllerLaw(ctrl.get("velocity", default.velocity), ctrl.get("ka", default.ka),
+                                   float(ctrl.get("velocity_filter_hz", 0.0)))
 
 
 def model_tables(rig, base: dict, added=()) -> dict:
@@ -361,7 +415,7 @@ def model_tables(rig, base: dict, added=()) -> dict:
         :data:`SCHEMA_VERSION`).
     added : sequence of str
         Effects a diagnosis added, each written as an ``[effects.NAME]`` table (the defining
-        table for cogging, encoder_cyclic, input_delay, input_disturbance; a record of the
+        table for cogging, encoder_cyclic, position_force, input_delay, input_disturbance; a record of the
         fitted value for the others, whose values live in ``[plant]``/``[friction]``).
 
     Returns
@@ -388,7 +442,15 @@ def model_tables(rig, base: dict, added=()) -> dict:
     for name in list(base.get("effects", {})) + [n for n in added if n not in base.get("effects", {})]:
         if name in EFFECT_TABLES:
             part = getattr(rig, name)
-            effects[name] = {"delay": f(part)} if name == "input_delay" else {k: f(getattr(part, k)) for k in EFFECT_TABLES[name]}
+            if name == "input_delay":
+                effects[name] = {"delay": f(part)}
+            elif name == "position_force":
+                effects[name] = {"coefficients": [f(c) for c in part.coefficients], "center": f(part.center),
+                                 "half_range": f(part.half_range)}
+            else:
+                effects[name] = {k: f(getattr(part, k)) for k in EFFECT_TABLES[name]}
+            if name == "input_disturbance":
+                effects[name].update(_waveform_keys(part))
         elif name == "stribeck":
             effects[name] = {"static": f(rig.stribeck.static), "velocity": f(rig.stribeck.velocity)}
         else:
@@ -396,6 +458,14 @@ def model_tables(rig, base: dict, added=()) -> dict:
     if effects:
         out["effects"] = effects
     return out
+
+
+def _waveform_keys(d) -> dict:
+    """``waveform``/``duty`` keys of a disturbance (none for a sine, the default)."""
+    square = float(d.square)
+    if square not in (0.0, 1.0):
+        raise ValueError(f"input_disturbance.square = {square!r}: a model file holds a sine (0) or a square wave (1)")
+    return {"waveform": "square", "duty": float(d.duty)} if square == 1.0 else {}
 
 
 def write_model(path, tables: dict):

@@ -5,7 +5,7 @@ input ``u_j`` of the sub-step (docs/rig_model.md)::
 
     u_amp = u_amp + (1 - exp(-2 pi amplifier_hz h)) (u_j - u_amp)    (input_law "lag")
     u_amp = u_j                                                     (input_law "delay")
-    force = Ku*u_amp - Kb*v + cogging(x) - offset + disturbance - w
+    force = Ku*u_amp - Kb*v + cogging(x) + position_force(x) - offset + disturbance - w
     v_new = implicit friction step of m dv/dt = force - F_friction(v)   (Moreau or LuGre)
     x_new = x + h (v + v_new) / 2                                    (trapezoidal position)
 
@@ -201,7 +201,7 @@ def _substep(state: PlantState, u, rig, options: RigOptions, h, friction, distur
     force = rig.force_constant * u_amp
     if options.back_emf_law == "explicit":
         force = force - rig.back_emf * state.v
-    force = force + ef.periodic(state.x, rig.cogging) - rig.offset
+    force = force + ef.periodic(state.x, rig.cogging) + ef.position_force(state.x, rig.position_force) - rig.offset
     if disturbance is not None:
         force = force + disturbance
     if noise is not None:

@@ -8,14 +8,20 @@ input path and count rounding a simulation uses is a static choice,
 :class:`lae_jax.plant.axis.RigOptions` (docs/rig_model.md).  Sign conventions (the inverse
 dynamics of the EMPS reference model)::
 
-    force_constant * u_plant(t) = mass * a + (viscous + back_emf) * v + friction(v) + offset - cogging(x) + w(t)
+    force_constant * u_plant(t) = mass * a + (viscous + back_emf) * v + friction(v) + offset - cogging(x)
+                                  - position_force(x) + w(t)
     friction(v) = sign(v) * (coulomb + (static - coulomb) * exp(-(v / stribeck_velocity)^2))
     cogging(x) = amplitude * sin(2 pi x / period + phase)                    (a force on the mover)
+    position_force(x) = sum_k c_k P_k(clip((x - center) / half_range, -1, 1)), k = 1..4  (one too)
     x_measured = x + amplitude * sin(2 pi x / period + phase)                 (encoder cyclic error)
     u_plant(t) = u_logged(t - delay)                                          (input delay)
-    u_logged = u_law + bias + amplitude * sin(2 pi frequency t + phase)       (input disturbance)
+    u_logged = u_law + bias + amplitude * ((1 - square) sin(2 pi frequency t + phase) + square s(t))
+    s(t) = +1 while frac(frequency t + phase / 2 pi) < duty, else -1           (input disturbance)
 
-``w`` is force noise.  The input disturbance is what the logged controller output holds beyond
+``P_k`` is the Legendre polynomial of degree k (``P_0``, a constant, is the offset's business); the
+position force is held at its end values beyond ``center +- half_range`` (the range it was fitted
+on), so that a polynomial never grows without bound where no data constrained it.  ``w`` is force
+noise.  The input disturbance is what the logged controller output holds beyond
 the controller law (an injected signal, an amplifier offset ahead of the log); it reaches the plant
 with ``u_logged`` and shows only as ``u`` differing from the law.
 """
@@ -30,8 +36,10 @@ from lae_jax.plant import friction as fr
 from lae_jax.validation import check_finite_array, check_nonnegative, check_positive
 
 #: Effects a diagnosis can name (besides ``"none"``), in the order they are tried.
-VOCABULARY = ("coulomb", "viscous", "stribeck", "offset", "cogging", "encoder_cyclic", "input_delay",
-              "input_disturbance", "mass")
+VOCABULARY = ("coulomb", "viscous", "stribeck", "offset", "cogging", "encoder_cyclic", "position_force",
+              "input_delay", "input_disturbance", "mass")
+#: Highest Legendre degree of the position force.
+POSITION_DEGREE = 4
 #: Effects that are keys of the ``[plant]`` table rather than tables of their own.
 NOMINAL = ("mass", "viscous", "coulomb", "offset")
 
@@ -54,6 +62,39 @@ class Periodic(NamedTuple):
     phase: object = 0.0
 
 
+class Legendre(NamedTuple):
+    """Coefficients in N of the Legendre polynomials P_1 .. P_4 of a position force.
+
+    Four scalar leaves rather than one array, so that a model stays a pytree of scalars (every
+    consumer of :class:`RigModel` validates, draws and compares scalar leaves) of fixed shape.
+    """
+
+    p1: object = 0.0
+    p2: object = 0.0
+    p3: object = 0.0
+    p4: object = 0.0
+
+
+class PositionForce(NamedTuple):
+    """A slowly varying force on the mover, a Legendre series in the normalised position.
+
+    ``F(x) = sum_k c_k P_k(s)``, ``s = clip((x - center) / half_range, -1, 1)``.
+
+    Parameters
+    ----------
+    coefficients : Legendre
+        ``c_1 .. c_4`` in N; all zero when absent.
+    center : array
+        m, the middle of the position range the series is defined on.
+    half_range : array
+        m, > 0, half its width.
+    """
+
+    coefficients: Legendre = Legendre()
+    center: object = 0.0
+    half_range: object = 1.0
+
+
 class Stribeck(NamedTuple):
     """Stribeck hump of the friction curve.
 
@@ -70,24 +111,35 @@ class Stribeck(NamedTuple):
 
 
 class Disturbance(NamedTuple):
-    """Input disturbance ``bias + amplitude * sin(2 pi frequency t + phase)`` in units of u.
+    """Input disturbance in units of u: a sine or a square (pulse) wave on a bias.
+
+    ``bias + amplitude * ((1 - square) sin(2 pi frequency t + phase) + square s(t))`` with the
+    square wave ``s(t) = +1`` while ``frac(frequency t + phase / 2 pi) < duty``, else ``-1``: one
+    pytree for both shapes, so one compiled kernel serves them (a 0/5 V pulse train is bias 2.5,
+    amplitude 2.5, square 1, duty the fraction of each period at 5 V).
 
     Parameters
     ----------
     bias : array
         Constant part.
     amplitude : array
-        Sine amplitude.
+        Sine amplitude, or half the step of the square wave.
     frequency : array
         Hz, > 0.
     phase : array
         rad.
+    square : array
+        0: sine, 1: square wave (in [0, 1]).
+    duty : array
+        Fraction of each period the square wave is high, in (0, 1).
     """
 
     bias: object = 0.0
     amplitude: object = 0.0
     frequency: object = 1.0
     phase: object = 0.0
+    square: object = 0.0
+    duty: object = 0.5
 
 
 class LuGre(NamedTuple):
@@ -136,6 +188,8 @@ class RigModel(NamedTuple):
         Amplifier bandwidth in Hz; 0 for an ideal amplifier.
     lugre : LuGre
         Bristles of the LuGre law (ignored by the static friction law).
+    position_force : PositionForce
+        Force in N, slowly varying in position (zero coefficients when absent).
     """
 
     mass: object
@@ -151,6 +205,7 @@ class RigModel(NamedTuple):
     back_emf: object = 0.0
     amplifier_hz: object = 0.0
     lugre: LuGre = LuGre()
+    position_force: PositionForce = PositionForce()
 
 
 def cogging_params(amplitude=0.0, period=1e-3, phase=0.0) -> Periodic:
@@ -173,6 +228,125 @@ def cogging_params(amplitude=0.0, period=1e-3, phase=0.0) -> Periodic:
     fr._each(check_positive, "period", period, "m")
     check_finite_array("phase", phase)
     return Periodic(amplitude, period, phase)
+
+
+def position_force_params(coefficients=(), center=0.0, half_range=1.0) -> PositionForce:
+    """Build a validated :class:`PositionForce`.
+
+    Parameters
+    ----------
+    coefficients : sequence of float
+        ``c_1 ..`` in N, 0 to :data:`POSITION_DEGREE` finite numbers (the missing ones are 0).
+    center : float
+        m, finite.
+    half_range : float
+        m, > 0.
+
+    Returns
+    -------
+    PositionForce
+    """
+    coefficients = tuple(coefficients)
+    if len(coefficients) > POSITION_DEGREE:
+        raise ValueError(f"coefficients must hold at most {POSITION_DEGREE} numbers (degrees 1..{POSITION_DEGREE}), "
+                         f"got {len(coefficients)}")
+    for i, c in enumerate(coefficients):
+        check_finite_array(f"coefficients[{i}]", c)
+    check_finite_array("center", center)
+    fr._each(check_positive, "half_range", half_range, "m")
+    return PositionForce(Legendre(*coefficients), center, half_range)
+
+
+def legendre_basis(s):
+    """``P_1(s) .. P_4(s)``, the Legendre polynomials by Bonnet's recursion.
+
+    Parameters
+    ----------
+    s : array
+        Normalised position (any shape).
+
+    Returns
+    -------
+    list of array
+        Four arrays shaped like ``s``.
+    """
+    out, prev, cur = [], jnp.ones_like(s), s
+    for n in range(1, POSITION_DEGREE + 1):
+        out.append(cur)
+        prev, cur = cur, ((2 * n + 1) * s * cur - n * prev) / (n + 1)
+    return out
+
+
+def position_coordinate(x, p: PositionForce):
+    """``clip((x - center) / half_range, -1, 1)``.
+
+    Parameters
+    ----------
+    x : array
+        Position in m.
+    p : PositionForce
+
+    Returns
+    -------
+    array
+    """
+    x = jnp.asarray(x, fr._float_dtype(x))
+    return jnp.clip((x - jnp.asarray(p.center, x.dtype)) / jnp.asarray(p.half_range, x.dtype), -1.0, 1.0)
+
+
+def position_force(x, p: PositionForce):
+    """The position force ``sum_k c_k P_k(s)`` at ``x`` (see :class:`PositionForce`).
+
+    Parameters
+    ----------
+    x : array
+        Position in m.
+    p : PositionForce
+        Cast to the floating dtype of ``x``.
+
+    Returns
+    -------
+    array
+        N, shaped like ``x``.
+    """
+    x = jnp.asarray(x, fr._float_dtype(x))
+    basis = legendre_basis(position_coordinate(x, p))
+    return sum(jnp.asarray(c, x.dtype) * b for c, b in zip(p.coefficients, basis))
+
+
+def position_force_rms(p: PositionForce) -> float:
+    """RMS of the position force over its range, uniform in position: ``sqrt(sum_k c_k^2 / (2k + 1))``.
+
+    The Legendre polynomials are orthogonal on [-1, 1] with mean square ``1 / (2k + 1)``, so this
+    is the size of the force whatever the trade-off between its coefficients.
+
+    Parameters
+    ----------
+    p : PositionForce
+
+    Returns
+    -------
+    float
+        N.
+    """
+    return math.sqrt(sum(float(c) ** 2 / (2 * k + 1) for k, c in enumerate(p.coefficients, 1)))
+
+
+def position_force_summary(p: PositionForce) -> dict:
+    """A position force's parameters as flat floats: ``p1 .. p4``, ``center``, ``half_range`` and
+    ``rms_force`` (:func:`position_force_rms`, the size that recovery is judged by, since the
+    coefficients trade off against each other and against the other terms).
+
+    Parameters
+    ----------
+    p : PositionForce
+
+    Returns
+    -------
+    dict
+    """
+    return {**{k: float(c) for k, c in zip(Legendre._fields, p.coefficients)}, "center": float(p.center),
+            "half_range": float(p.half_range), "rms_force": position_force_rms(p)}
 
 
 def rig_friction(model: RigModel, lumped_back_emf: bool = False) -> fr.FrictionParams:
@@ -233,8 +407,27 @@ def friction_force(v, model: RigModel):
     return jnp.sign(v) * fr.stribeck_magnitude(v, rig_friction(model))
 
 
+def square_wave(t, frequency, phase, duty):
+    """``+1`` while ``frac(frequency t + phase / 2 pi) < duty``, else ``-1``.
+
+    Parameters
+    ----------
+    t : array
+        s.
+    frequency, phase, duty : array
+        Hz, rad, fraction of the period high.
+
+    Returns
+    -------
+    array
+    """
+    cycles = jnp.mod(frequency * t + phase / (2 * math.pi), 1.0)
+    one = jnp.ones_like(cycles)
+    return jnp.where(cycles < duty, one, -one)
+
+
 def disturbance(t, p: Disturbance):
-    """Input disturbance at times ``t`` in units of u.
+    """Input disturbance at times ``t`` in units of u (see :class:`Disturbance`).
 
     Parameters
     ----------
@@ -246,7 +439,8 @@ def disturbance(t, p: Disturbance):
     -------
     array
     """
-    return p.bias + p.amplitude * jnp.sin(2 * math.pi * p.frequency * t + p.phase)
+    sine = jnp.sin(2 * math.pi * p.frequency * t + p.phase)
+    return p.bias + p.amplitude * ((1 - p.square) * sine + p.square * square_wave(t, p.frequency, p.phase, p.duty))
 
 
 def has_effect(model: RigModel, name: str) -> bool:
@@ -270,6 +464,8 @@ def has_effect(model: RigModel, name: str) -> bool:
         return float(model.stribeck.static) > float(model.coulomb)
     if name in ("cogging", "encoder_cyclic"):
         return float(getattr(model, name).amplitude) != 0.0
+    if name == "position_force":
+        return any(float(c) != 0.0 for c in model.position_force.coefficients)
     if name == "input_disturbance":
         d = model.input_disturbance
         return float(d.bias) != 0.0 or float(d.amplitude) != 0.0

@@ -4,9 +4,10 @@ Sample ``k`` is taken at ``t_k = t0 + k*Ts``.  Per period, following the sign co
 :mod:`lae_jax.plant.effects`:
 
 1. measurement ``x_m[k] = round((x(t_k) + encoder_cyclic(x(t_k))) / R) * R`` on the encoder grid;
-2. controller law ``u_law[k]`` from the measured positions (:class:`PDPosition` on the "central"
-   velocity, :class:`PIVelocity` on the "backward" one, both with ``-Ka a_m``, see
-   :mod:`lae_jax.control.law` and :func:`controller_law`), saturated at ``+-u_max``;
+2. controller law ``u_law[k]`` from the measured positions (by default :class:`PDPosition` on the
+   "central" velocity, :class:`PIVelocity` on the "backward" one, both with ``-Ka a_m``; a
+   :class:`lae_jax.control.law.ControllerLaw` picks the difference and an optional first-order
+   low-pass on it, see :mod:`lae_jax.control.law` and :func:`controller_law`), saturated at ``+-u_max``;
 3. logged input ``u[k] = clip(u_law[k] + disturbance(t_k), -u_max, u_max)``;
 4. the plant over ``[t_k, t_k+1)`` in ``substeps`` sub-steps of ``h = Ts/substeps``.  It receives
    the logged input delayed by ``input_delay`` (continuous, zero-order hold): at time ``tau`` it
@@ -171,6 +172,12 @@ def _check_model(model, spec, max_delay_periods):
     check_positive("model.cogging.period", model.cogging.period, "m")
     check_positive("model.encoder_cyclic.period", model.encoder_cyclic.period, "m")
     check_positive("model.input_disturbance.frequency", model.input_disturbance.frequency, "Hz")
+    dist = model.input_disturbance
+    if is_concrete(dist.square) and not 0.0 <= float(dist.square) <= 1.0:
+        raise ValueError(f"model.input_disturbance.square must lie in [0, 1] (0: sine, 1: square), got {float(dist.square)!r}")
+    if is_concrete(dist.duty) and not 0.0 < float(dist.duty) < 1.0:
+        raise ValueError(f"model.input_disturbance.duty must lie in (0, 1), got {float(dist.duty)!r}")
+    check_positive("model.position_force.half_range", model.position_force.half_range, "m")
     ec = model.encoder_cyclic
     if is_concrete(ec.amplitude) and is_concrete(ec.period):
         slope = 2 * math.pi * abs(float(ec.amplitude)) / float(ec.period)
@@ -187,10 +194,10 @@ def _check_model(model, spec, max_delay_periods):
                          f"{max_delay_periods} * {spec.Ts!r} s; raise max_delay_periods")
 
 
-def _check_controller(controller, law):
+def _check_controller(controller, law, Ts):
     cl.check_controller(controller, "controller.", scalar=True)
     law = cl.default_law(controller) if law is None else law
-    cl.check_law(law, ("central", "backward"))
+    cl.check_law(law, ("central", "backward"), Ts)
     return law
 
 
@@ -234,18 +241,23 @@ def _measure(x, model, spec):
 
 
 def _law_step(controller, law, Ts, u_max):
-    """Scan body of the controller: carry ``(x_m[k-1], x_m[k-2], I)``, input ``(x_m[k], ref[k])``."""
+    """Scan body of the controller: carry ``(x_m[k-1], x_m[k-2], I, v_f[k-1])``, input ``(x_m[k], ref[k])``.
+
+    ``v_f`` is the fed-back velocity: the difference, low-passed when the law has a velocity filter."""
     u_max = jnp.minimum(controller.u_max, u_max)
+    alpha = cl.filter_alpha(law, Ts)
 
     def step(carry, inputs):
-        xm1, xm2, integ = carry
+        xm1, xm2, integ, vf = carry
         xm, ref = inputs
         v, a = cl.differences(xm, xm1, xm2, Ts, law.velocity)
+        if law.velocity_filter_hz:
+            v = vf + alpha * (v - vf)
         if isinstance(controller, PDPosition):
             u = cl.pd_position(controller, ref, xm, v, 0.0, a, law, u_max)
         else:
             u, _, integ = cl.pi_velocity(controller, ref, v, 0.0, a, integ, Ts, law, u_max)
-        return (xm, xm1, integ), u
+        return (xm, xm1, integ, v), u
 
     return step
 
@@ -290,7 +302,7 @@ def _closed_core(model, controller, ref, noise, x0, t0, *, spec, law, max_delay_
         return (nxt, ctrl, buf), out
 
     buf0 = jnp.zeros(max_delay_periods + 2, dtype)
-    carry = (axis.PlantState(x0, zero, zero, zero), (xm0, xm0, zero), buf0)
+    carry = (axis.PlantState(x0, zero, zero, zero), (xm0, xm0, zero, zero), buf0)
     ks = jnp.arange(ref.shape[0]).astype(dtype)
     _, trace = jax.lax.scan(step, carry, (ks, ref, noise))
     return trace
@@ -381,8 +393,8 @@ def controller_law(controller, x_m, ref, Ts, u_max=math.inf, law=None):
     array [T]
         ``u_law`` (saturated), in the floating dtype of ``x_m`` and ``ref``.
     """
-    law = _check_controller(controller, law)
     sim_spec(Ts, 1.0, 1, u_max)
+    law = _check_controller(controller, law, float(Ts))
     x_m = _signal("x_m", x_m)
     ref = _signal("ref", ref, x_m.shape[0])
     dtype = _dtype(x_m, ref)
@@ -393,12 +405,12 @@ def controller_law(controller, x_m, ref, Ts, u_max=math.inf, law=None):
 def _law_core(controller, x_m, ref, Ts, u_max, law):
     zero = jnp.zeros((), x_m.dtype)
     step = _law_step(controller, law, Ts, u_max)
-    if isinstance(controller, PDPosition):  # vectorised: no state beyond x_m[k-2]
+    if isinstance(controller, PDPosition) and not law.velocity_filter_hz:  # vectorised: no state beyond x_m[k-2]
         xm1 = jnp.concatenate([x_m[:1], x_m[:-1]])
         xm2 = jnp.concatenate([jnp.full(2, x_m[0]), x_m[:-2]])[: x_m.shape[0]]
-        _, u = step((xm1, xm2, zero), (x_m, ref))
+        _, u = step((xm1, xm2, zero, zero), (x_m, ref))
         return u
-    _, u = jax.lax.scan(step, (x_m[0], x_m[0], zero), (x_m, ref))
+    _, u = jax.lax.scan(step, (x_m[0], x_m[0], zero, zero), (x_m, ref))
     return u
 
 
@@ -434,7 +446,7 @@ def simulate_closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0
     """
     _check_spec(spec)
     _check_model(model, spec, max_delay_periods)
-    law = _check_controller(controller, law)
+    law = _check_controller(controller, law, spec.Ts)
     ref = _signal("ref", ref)
     T = ref.shape[0]
     noise = jnp.zeros(T, ref.dtype) if noise is None else _signal("noise", noise, T)

@@ -3,8 +3,9 @@
 Written from the contract in the docstring of :mod:`lae_jax.plant.rigsim` and the sign conventions of
 :mod:`lae_jax.plant.effects`: per sample ``k`` the encoder reading ``round((x + e(x))/R)*R``, the
 controller law, the logged input ``clip(u_law + disturbance(t_k))``, then ``substeps`` implicit
-(Moreau) friction steps, each under the mean over the sub-step of the delayed zero-order-hold
-input, found here by summing the overlap of the sub-step with every sampling period.
+(Moreau) friction steps (cogging and position force on the mover), each under the mean over the
+sub-step of the delayed zero-order-hold input, found here by summing the overlap of the sub-step
+with every sampling period.
 """
 from __future__ import annotations
 
@@ -23,6 +24,13 @@ def _sign(x):
 
 def _sin_term(x, p):
     return float(p.amplitude) * math.sin(2 * math.pi * x / float(p.period) + float(p.phase))
+
+
+def _position_term(x, p):
+    """``sum_k c_k P_k(s)``, the Legendre polynomials written out, ``s`` clipped to [-1, 1]."""
+    s = min(max((x - float(p.center)) / float(p.half_range), -1.0), 1.0)
+    basis = (s, (3 * s * s - 1) / 2, (5 * s ** 3 - 3 * s) / 2, (35 * s ** 4 - 30 * s * s + 3) / 8)
+    return sum(float(c) * b for c, b in zip(p.coefficients, basis))
 
 
 def _moreau(v, force, m, h, coulomb, viscous, static, vs):
@@ -60,7 +68,7 @@ def _period(x, v, u, k, w, model, spec):
     for j in range(S):
         u_sub = _delayed_mean(u, k, j, S, Ts, float(model.input_delay))
         u_means.append(u_sub)
-        force = kf * u_sub + _sin_term(x, model.cogging) - float(model.offset) - w
+        force = kf * u_sub + _sin_term(x, model.cogging) + _position_term(x, model.position_force) - float(model.offset) - w
         v_new = _moreau(v, force, m, h, *fr)
         x = x + 0.5 * h * (v + v_new)
         v = v_new
@@ -72,10 +80,13 @@ def _measure(x, model, R):
 
 
 def _disturbance(t, d):
-    return float(d.bias) + float(d.amplitude) * math.sin(2 * math.pi * float(d.frequency) * t + float(d.phase))
+    f, ph, sq = float(d.frequency), float(d.phase), float(d.square)
+    high = (f * t + ph / (2 * math.pi)) % 1.0 < float(d.duty)
+    wave = (1 - sq) * math.sin(2 * math.pi * f * t + ph) + sq * (1.0 if high else -1.0)
+    return float(d.bias) + float(d.amplitude) * wave
 
 
-def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0):
+def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0, law=None):
     """Closed-loop rig, one sample at a time.
 
     Parameters
@@ -94,6 +105,9 @@ def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0):
         Start position (default ``ref[0]`` for PD, 0 for PI), at rest.
     t0 : float
         Time of sample 0.
+    law : ControllerLaw, optional
+        Its ``velocity`` ("central" or "backward"; default central for PD, backward for PI) and
+        ``velocity_filter_hz`` (first-order low-pass on that difference, starting from 0).
 
     Returns
     -------
@@ -111,18 +125,24 @@ def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0):
     u_log = np.zeros(T)
     xm_hist = []
     integ = 0.0
+    velocity = ("central" if pd else "backward") if law is None else law.velocity
+    f_hz = 0.0 if law is None else float(law.velocity_filter_hz)
+    alpha = 1.0 - math.exp(-2 * math.pi * f_hz * Ts)
+    v_fed = 0.0
     for k in range(T):
         t = t0 + k * Ts
         xm = _measure(x, model, R)
         xm_hist.append(xm)
         xm1 = xm_hist[k - 1] if k >= 1 else xm_hist[0]
         xm2 = xm_hist[k - 2] if k >= 2 else xm_hist[0]
+        vm, vm1 = (xm - xm1) / Ts, (xm1 - xm2) / Ts
+        v_diff = (xm - xm2) / (2 * Ts) if velocity == "central" else vm
+        v_fed = v_fed + alpha * (v_diff - v_fed) if f_hz > 0 else v_diff
         if pd:
             kp, kv = float(controller.kp), float(controller.kv)
-            raw = kp * kv * (ref[k] - xm) - kv * (xm - xm2) / (2 * Ts)
+            raw = kp * kv * (ref[k] - xm) - kv * v_fed
         else:
-            vm, vm1 = (xm - xm1) / Ts, (xm1 - xm2) / Ts
-            e = ref[k] - vm
+            e = ref[k] - v_fed
             raw = float(controller.Kp) * e + float(controller.Ki) * integ - float(controller.Ka) * (vm - vm1) / Ts
             if abs(raw) <= u_max:
                 integ += Ts * e

@@ -17,6 +17,8 @@ LEAVES = {
     "stribeck": {"stribeck.static", "stribeck.velocity"},
     "cogging": {"cogging.amplitude", "cogging.period", "cogging.phase"},
     "encoder_cyclic": {"encoder_cyclic.amplitude", "encoder_cyclic.period", "encoder_cyclic.phase"},
+    "position_force": {f"position_force.coefficients.{k}" for k in ef.Legendre._fields}
+    | {"position_force.center", "position_force.half_range"},
     "input_delay": {"input_delay"},
     "input_disturbance": {"input_disturbance.bias", "input_disturbance.amplitude", "input_disturbance.frequency",
                           "input_disturbance.phase"},
@@ -25,6 +27,7 @@ PARAMS = {
     "none": set(), "coulomb": {"coulomb"}, "viscous": {"viscous"}, "mass": {"mass"}, "offset": {"offset"},
     "stribeck": {"static", "velocity"}, "cogging": {"amplitude", "period", "phase"},
     "encoder_cyclic": {"amplitude", "period", "phase"}, "input_delay": {"delay"},
+    "position_force": {"p1", "p2", "p3", "p4", "center", "half_range", "rms_force"},
     "input_disturbance": {"bias", "amplitude", "frequency", "phase"},
 }
 
@@ -62,6 +65,9 @@ def test_fraction_in_range_and_only_the_effect_is_hidden(seed, effect):
         assert not ef.has_effect(nominal, effect)
     assert nominal.mass == hd.MASS and nominal.viscous == hd.VISCOUS
     # the parameters reported are the truth's
+    if effect == "position_force":
+        assert c.params == ef.position_force_summary(c.truth.position_force)
+        return
     names = {"delay": "input_delay"}
     for key, value in c.params.items():
         part = getattr(c.truth, effect) if len(PARAMS[effect]) > 1 else c.truth

@@ -38,7 +38,7 @@ def _numpy_columns(x, v, a, term, phi, mass, viscous):
     """Per-sample columns of each term, written out with math."""
     cols = []
     for xi, vi, ai in zip(x, v, a):
-        th = 2 * math.pi * xi / phi if phi else 0.0
+        th = 2 * math.pi * xi / phi if isinstance(phi, float) else 0.0
         if term == "mass":
             row = [ai]
         elif term == "viscous":
@@ -51,6 +51,9 @@ def _numpy_columns(x, v, a, term, phi, mass, viscous):
             row = [(math.copysign(1.0, vi) if vi != 0 else 0.0) * math.exp(-(vi / phi) ** 2)]
         elif term == "cogging":
             row = [-math.sin(th), -math.cos(th)]
+        elif term == "position_force":  # phi = (center, half_range); P_1..P_4 written out, clipped
+            s = min(max((xi - phi[0]) / phi[1], -1.0), 1.0)
+            row = [-s, -(3 * s * s - 1) / 2, -(5 * s ** 3 - 3 * s) / 2, -(35 * s ** 4 - 30 * s * s + 3) / 8]
         else:  # encoder cyclic: e = sin(th) and cos(th); de/dt and d2e/dt2 along (v, a)
             w = 2 * math.pi / phi
             de_s, de_c = math.cos(th) * w * vi, -math.sin(th) * w * vi
@@ -62,7 +65,8 @@ def _numpy_columns(x, v, a, term, phi, mass, viscous):
 
 
 @pytest.mark.parametrize("term,phi", [("mass", None), ("viscous", None), ("coulomb", None), ("offset", None),
-                                      ("stribeck", 3e-3), ("cogging", 7e-3), ("encoder_cyclic", 21e-3)])
+                                      ("stribeck", 3e-3), ("cogging", 7e-3), ("encoder_cyclic", 21e-3),
+                                      ("position_force", (0.01, 0.03))])
 def test_columns_match_a_per_sample_reference(term, phi):
     rng = np.random.default_rng(1)
     x, v, a = rng.uniform(-0.05, 0.05, 200), rng.uniform(-0.1, 0.1, 200), rng.normal(size=200)

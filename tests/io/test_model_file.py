@@ -66,8 +66,10 @@ def test_rig_model_round_trips_through_an_extended_model_file(tmp_path):
     rig = rig_model(base)._replace(
         coulomb=20.0, offset=-3.0, stribeck=ef.Stribeck(25.0, 0.004), cogging=ef.Periodic(1.5, 0.02, 0.3),
         encoder_cyclic=ef.Periodic(2e-5, 0.03, -1.0), input_delay=0.002,
-        input_disturbance=ef.Disturbance(0.1, 0.2, 7.0, 0.5))
-    added = ["coulomb", "offset", "stribeck", "cogging", "encoder_cyclic", "input_delay", "input_disturbance"]
+        input_disturbance=ef.Disturbance(0.1, 0.2, 7.0, 0.5),
+        position_force=ef.position_force_params((0.4, -0.2, 0.1, 0.05), 0.01, 0.03))
+    added = ["coulomb", "offset", "stribeck", "cogging", "encoder_cyclic", "position_force", "input_delay",
+             "input_disturbance"]
     path = write_model(tmp_path / "extended.toml", model_tables(rig, base, added))
     back = read_model(path)
     assert set(back["effects"]) == set(added)
@@ -80,12 +82,27 @@ def test_rig_model_round_trips_through_an_extended_model_file(tmp_path):
     ("[effects.cogging]\namplitude = 1.0\nphase = 0.0\n", r"missing \['period'\]"),
     ("[effects.cogging]\namplitude = 1.0\nperiod = 0.0\nphase = 0.0\n", "period must be > 0"),
     ("[effects.input_delay]\ndelay = -0.001\n", "delay must be >= 0"),
+    ("[effects.position_force]\ncoefficients = [1, 2, 3, 4, 5]\ncenter = 0.0\nhalf_range = 0.1\n", "1 to 4 numbers"),
+    ("[effects.position_force]\ncoefficients = []\ncenter = 0.0\nhalf_range = 0.1\n", "1 to 4 numbers"),
+    ("[effects.position_force]\ncoefficients = 1.0\ncenter = 0.0\nhalf_range = 0.1\n", "must be a list"),
+    ("[effects.position_force]\ncoefficients = [1.0, nan]\ncenter = 0.0\nhalf_range = 0.1\n",
+     r"coefficients\[1\] must be a finite number"),
+    ("[effects.position_force]\ncoefficients = [1.0]\ncenter = 0.0\nhalf_range = 0.0\n", "half_range must be > 0"),
+    ("[effects.position_force]\ncoefficients = [1.0]\nhalf_range = 0.1\n", r"missing \['center'\]"),
 ])
 def test_bad_effect_tables_raise(tmp_path, table, match):
     from lae_jax.io.model_file import rig_model
 
     with pytest.raises(ValueError, match=match):
         rig_model(read_model(_write(tmp_path, GOOD + table)))
+
+
+def test_a_short_coefficient_list_fills_the_higher_degrees_with_zeros(tmp_path):
+    from lae_jax.io.model_file import rig_model
+
+    table = "[effects.position_force]\ncoefficients = [0.5, -0.25]\ncenter = 0.02\nhalf_range = 0.04\n"
+    p = rig_model(read_model(_write(tmp_path, GOOD + table))).position_force
+    assert tuple(p.coefficients) == (0.5, -0.25, 0.0, 0.0) and (p.center, p.half_range) == (0.02, 0.04)
 
 
 def test_write_model_refuses_a_wrong_suffix_and_a_bad_model(tmp_path):

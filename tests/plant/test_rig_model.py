@@ -102,3 +102,20 @@ def test_schema_round_trip(tmp_path):
     assert rig_model(back) == rig
     assert rig_options(back) == axis.RigOptions(friction_law="lugre")
     assert back["controller"] == base["controller"]
+
+
+def test_position_force_is_the_legendre_series_and_its_rms_the_uniform_mean_over_its_range():
+    from numpy.polynomial import legendre as npl
+
+    coefficients = (0.3, -0.7, 0.2, 0.45)
+    p = ef.position_force_params(coefficients, center=0.01, half_range=0.04)
+    x = np.linspace(-0.03, 0.05, 20001)  # exactly the range
+    want = npl.legval((x - 0.01) / 0.04, (0.0, *coefficients))
+    np.testing.assert_allclose(np.asarray(ef.position_force(x, p)), want, rtol=1e-12, atol=1e-12)
+    # beyond the range the series holds its end values
+    assert float(ef.position_force(0.2, p)) == pytest.approx(npl.legval(1.0, (0.0, *coefficients)), rel=1e-12)
+    assert float(ef.position_force(-0.2, p)) == pytest.approx(npl.legval(-1.0, (0.0, *coefficients)), rel=1e-12)
+    mid = 0.5 * (want[1:] ** 2 + want[:-1] ** 2)  # trapezoid mean square over the range
+    assert ef.position_force_rms(p) == pytest.approx(np.sqrt(np.mean(mid)), rel=1e-6)
+    assert ef.has_effect(ef.RigModel(1.0, 1.0, position_force=p), "position_force")
+    assert not ef.has_effect(ef.RigModel(1.0, 1.0), "position_force")

@@ -31,6 +31,8 @@ ALONE = {
     "input_delay": {"input_delay": 2.37 * TS},
     "input_disturbance": {"input_disturbance": ef.Disturbance(0.05, 0.1, 13.0, 0.4)},
     "mass": {"mass": 6.5},
+    # half_range below the travel of X_REF: the series is held at its ends beyond it
+    "position_force": {"position_force": ef.position_force_params((0.3, -0.2, 0.15, 0.1), 0.021, 0.009)},
 }
 ALL = BASE._replace(**{k: v for change in ALONE.values() for k, v in change.items()})
 CASES = {**{name: BASE._replace(**change) for name, change in ALONE.items()}, "all": ALL}
@@ -61,7 +63,7 @@ def test_closed_loop_pi_matches_reference(name):
     assert_matches(trace, rr.closed_loop(model, PI, SPEC, V_REF, NOISE, x0=0.01, t0=0.3))
 
 
-@pytest.mark.parametrize("name", ["none", "stribeck", "cogging", "encoder_cyclic", "input_delay", "all"])
+@pytest.mark.parametrize("name", ["none", "stribeck", "cogging", "encoder_cyclic", "position_force", "input_delay", "all"])
 def test_open_loop_matches_reference(name):
     model = CASES[name]
     u = np.asarray(rs.simulate_closed_loop(ALL, PD, SPEC, X_REF, NOISE).u)
@@ -184,6 +186,20 @@ def test_sign_conventions_of_cogging_offset_and_encoder():
     assert tr.x_m[0] == pytest.approx(round((x0 + 2e-5) / R) * R, abs=1e-15)
 
 
+def test_sign_and_ends_of_the_position_force():
+    """A force on the mover like cogging; P_k(1) = 1, P_k(-1) = (-1)^k, held beyond the ends; P_k(0)."""
+    at_zero = (0.0, -0.5, 0.0, 0.375)
+    for k in range(4):
+        coefficients = [0.0] * 4
+        coefficients[k] = 0.4
+        model = ef.RigModel(5.0, 2.0, position_force=ef.position_force_params(coefficients, 0.01, 0.005))
+        for x0, p in ((0.0151, 1.0), (0.0049, (-1.0) ** (k + 1)), (0.03, 1.0), (-0.02, (-1.0) ** (k + 1))):
+            tr = rs.simulate_open_loop(model, SPEC, np.zeros(20), x0, 0.0)
+            assert tr.a[0] == pytest.approx(0.4 * p / 5.0, rel=1e-12), (k, x0)
+        tr = rs.simulate_open_loop(model, SPEC, np.zeros(20), 0.01, 0.0)
+        assert tr.a[0] == pytest.approx(0.4 * at_zero[k] / 5.0, rel=1e-4, abs=1e-9), k
+
+
 def test_integer_delay_shifts_the_input():
     """A delay of n periods is the input shifted by n samples (u[0] before the log starts)."""
     u = np.asarray(rs.simulate_closed_loop(ALL, PD, SPEC, X_REF, NOISE).u)
@@ -221,6 +237,10 @@ def test_saturation():
         (lambda: rs.simulate_closed_loop(ALL._replace(cogging=ef.Periodic(0.1, 0.0, 0.0)), PD, SPEC, X_REF),
          "model.cogging.period"),
         (lambda: rs.simulate_closed_loop(ALL._replace(coulomb=np.ones(2)), PD, SPEC, X_REF), "model.coulomb must be a scalar"),
+        (lambda: rs.simulate_closed_loop(ALL._replace(position_force=ef.PositionForce(half_range=0.0)), PD, SPEC, X_REF),
+         "model.position_force.half_range"),
+        (lambda: ef.position_force_params((1.0,) * 5), "at most 4 numbers"),
+        (lambda: ef.position_force_params((1.0, np.nan)), r"coefficients\[1\] must be finite"),
         (lambda: rs.simulate_closed_loop({"mass": 5.0}, PD, SPEC, X_REF), "model must be a lae_jax.plant.effects.RigModel"),
         (lambda: rs.simulate_open_loop(ALL, SPEC, NOISE, np.nan, 0.0), "x0 must be finite"),
         (lambda: rs.open_loop_windows(ALL, SPEC, NOISE, X_REF[:-1], NOISE, 10), r"x_start must have shape \(1500,\)"),
