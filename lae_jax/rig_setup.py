@@ -232,6 +232,9 @@ def rig_setup(model: dict, name: str = "model", spread: float | None = None) -> 
     if isinstance(spread, bool) or not 0.0 < float(spread) < 1.0:
         raise ValueError(f"{name}: [tuning] spread (relative plant spread) must lie in (0, 1), got {spread!r}")
     gains, law = mf.controller(model)
+    if law.velocity_filter_hz:
+        raise ValueError(f"{name}: [controller] velocity_filter_hz = {law.velocity_filter_hz!r} Hz: tuning's loop "
+                         "feeds back the unfiltered difference only (the diagnosis reads the key)")
     if not float(gains.u_max) < float("inf"):
         raise ValueError(f"{name}: [controller] u_max must be finite: the ripple limit is a fraction of it")
     return RigSetup(

@@ -9,7 +9,8 @@ Two laws, each with an acceleration (Ka) term, saturated at ``+-u_max`` (docs/ri
 gain and ``kp`` (1/s) the position-loop gain, the bandwidth of the position loop in rad/s when the
 velocity loop is fast; ``kp*kv`` is the position stiffness (units of u per m).  Which velocity ``v``
 and acceleration ``a`` the law sees is a static choice, :class:`ControllerLaw`: the M/T velocity
-or a difference of the measured positions, with the estimator's acceleration in the paper loop
+or a difference of the measured positions (in the rig simulation optionally low-passed, as drive
+firmware filters it), with the estimator's acceleration in the paper loop
 (:mod:`lae_jax.control.loop`, every velocity) and the differences' in the rig simulation.  The
 gains are pytrees; the choices are static.
 """
@@ -85,10 +86,19 @@ class ControllerLaw(NamedTuple):
     ka : {"reference", "measured"}
         ``Ka (a_ref - a)`` with the reference acceleration (paper eq. 13), or ``-Ka a`` on the
         measured acceleration alone (``a_ref = 0``).
+    velocity_filter_hz : float
+        Cut-off ``f`` in Hz of a first-order low-pass on the difference velocity ``v_d`` (0: none),
+        as drive firmware filters its difference::
+
+            v_f[k] = v_f[k-1] + alpha (v_d[k] - v_f[k-1]),   alpha = 1 - exp(-2 pi f Ts),   v_f[-1] = 0
+
+        (the rig starts at rest).  Only with ``"central"`` or ``"backward"``; the acceleration of
+        the Ka term stays the unfiltered difference.
     """
 
     velocity: str = "mt"
     ka: str = "reference"
+    velocity_filter_hz: float = 0.0
 
 
 #: The paper loop: PI on the M/T velocity, ``Ka (a_r - a_e)``.
@@ -109,8 +119,8 @@ def default_law(gains) -> ControllerLaw:
     return ControllerLaw("central" if isinstance(gains, PDPosition) else "backward", "measured")
 
 
-def check_law(law: ControllerLaw, allowed=VELOCITIES) -> None:
-    """Refuse an unknown velocity or Ka convention.
+def check_law(law: ControllerLaw, allowed=VELOCITIES, Ts=None) -> None:
+    """Refuse an unknown velocity or Ka convention, or a bad velocity filter.
 
     Parameters
     ----------
@@ -118,6 +128,9 @@ def check_law(law: ControllerLaw, allowed=VELOCITIES) -> None:
         Choices to check.
     allowed : tuple of str
         Velocities the caller can provide.
+    Ts : float, optional
+        Sampling period in s: when given, the velocity filter must lie below its Nyquist
+        frequency ``1 / (2 Ts)``.
     """
     if not isinstance(law, ControllerLaw):
         raise ValueError(f"law must be a ControllerLaw, got {type(law).__name__}")  # noqa: TRY004 (the project's bad inputs are ValueErrors)
@@ -125,6 +138,32 @@ def check_law(law: ControllerLaw, allowed=VELOCITIES) -> None:
         raise ValueError(f"law.velocity must be one of {allowed} here, got {law.velocity!r}")
     if law.ka not in KA_TERMS:
         raise ValueError(f"law.ka must be one of {KA_TERMS}, got {law.ka!r}")
+    f = law.velocity_filter_hz
+    if isinstance(f, bool) or not isinstance(f, (int, float, np.floating, np.integer)) or not math.isfinite(f) or f < 0:
+        raise ValueError(f"law.velocity_filter_hz must be a finite number >= 0 Hz (0: no filter), got {f!r}")
+    if f > 0 and law.velocity == "mt":
+        raise ValueError("law.velocity_filter_hz filters a difference velocity: it needs velocity 'central' or "
+                         f"'backward', got 'mt' with a {f!r} Hz filter")
+    if Ts is not None and f > 0 and not f < 0.5 / Ts:
+        raise ValueError(f"law.velocity_filter_hz = {f!r} Hz must lie below the Nyquist frequency "
+                         f"1/(2 Ts) = {0.5 / Ts:g} Hz")
+
+
+def filter_alpha(law: ControllerLaw, Ts: float) -> float:
+    """Gain ``alpha = 1 - exp(-2 pi f Ts)`` of the law's velocity filter (1: no filter).
+
+    Parameters
+    ----------
+    law : ControllerLaw
+    Ts : float
+        Sampling period in s.
+
+    Returns
+    -------
+    float
+    """
+    f = float(law.velocity_filter_hz)
+    return 1.0 if f == 0 else 1.0 - math.exp(-2 * math.pi * f * Ts)
 
 
 def check_controller(gains, prefix: str = "", scalar: bool = False) -> None:

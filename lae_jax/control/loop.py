@@ -185,7 +185,8 @@ class LoopConfig(NamedTuple):
         count with half a count of extra phase).
     law : lae_jax.control.law.ControllerLaw
         The controller's velocity (``"mt"``: the M/T velocity; ``"central"``, ``"backward"``:
-        differences of the measured positions) and Ka convention; Ka always acts on ``a_e``.
+        differences of the measured positions) and Ka convention; Ka always acts on ``a_e``.  No
+        velocity filter (``velocity_filter_hz = 0``; a nonzero one is refused).
     """
 
     estimator: str = "lae"
@@ -583,7 +584,11 @@ def closed_loop(
     check_finite_array("a_ref", a_ref)
     check_controller(controller)
     check_options(config.plant)
-    check_law(config.law)
+    check_law(config.law, Ts=spec.Ts)
+    if config.law.velocity_filter_hz:  # the loop carries no filter state; the rig simulation does
+        raise ValueError(f"config.law.velocity_filter_hz = {config.law.velocity_filter_hz!r} Hz: the tuning loop "
+                         "feeds back the unfiltered difference only; a filtered velocity is simulated by "
+                         "lae_jax.plant.rigsim.simulate_closed_loop")
     if config.plant.count == "round":  # round(x/R) = floor(x/R + 1/2): half a count more phase
         offset = offset + 0.5 * spec.resolution
     v_ref = jnp.asarray(v_ref)

@@ -114,3 +114,57 @@ def test_write_model_refuses_a_wrong_suffix_and_a_bad_model(tmp_path):
     with pytest.raises(ValueError, match="mass must be > 0"):
         write_model(tmp_path / "m.toml", {**good, "plant": {**good["plant"], "mass": 0.0}})
     assert not (tmp_path / "m.toml").exists()
+
+
+V3 = "schema_version = 3\n" + GOOD.replace('kind = "pd_position"', 'kind = "pd_position"\nvelocity = "backward"')
+
+
+def test_velocity_filter_is_read_into_the_controller_law(tmp_path):
+    from lae_jax.io.model_file import controller
+
+    gains, law = controller(read_model(_write(tmp_path, V3 + "velocity_filter_hz = 150.0\n")))
+    assert (law.velocity, law.velocity_filter_hz) == ("backward", 150.0) and gains.kv == 243.45
+    assert controller(read_model(_write(tmp_path, V3)))[1].velocity_filter_hz == 0.0
+
+
+@pytest.mark.parametrize("text, match", [
+    (V3 + "velocity_filter_hz = -1.0\n", "velocity_filter_hz must be >= 0"),
+    (V3 + "velocity_filter_hz = 500.0\n", r"below the Nyquist frequency 1/\(2 Ts\) = 500"),
+    (V3.replace('"backward"', '"mt"') + "velocity_filter_hz = 100.0\n", "not 'mt'"),
+    (GOOD + "velocity_filter_hz = 100.0\n", "unknown key 'velocity_filter_hz'"),  # a version-1 file
+])
+def test_bad_velocity_filters_raise(tmp_path, text, match):
+    with pytest.raises(ValueError, match=match):
+        read_model(_write(tmp_path, text))
+
+
+def test_a_square_disturbance_round_trips_and_a_sine_stays_without_waveform_keys(tmp_path):
+    from lae_jax.io.model_file import model_tables, rig_model, write_model
+    from lae_jax.plant import effects as ef
+
+    base = read_model(_write(tmp_path, GOOD))
+    square = ef.Disturbance(2.5, 2.5, 1.3, -0.4, 1.0, 0.35)
+    tables = model_tables(rig_model(base)._replace(input_disturbance=square), base, ["input_disturbance"])
+    assert tables["effects"]["input_disturbance"]["waveform"] == "square"
+    back = read_model(write_model(tmp_path / "square.toml", tables))
+    assert rig_model(back).input_disturbance == square
+    sine = model_tables(rig_model(base)._replace(input_disturbance=square._replace(square=0.0, duty=0.5)), base,
+                        ["input_disturbance"])
+    assert set(sine["effects"]["input_disturbance"]) == {"bias", "amplitude", "frequency", "phase"}
+    with pytest.raises(ValueError, match="a sine .0. or a square wave .1."):
+        model_tables(rig_model(base)._replace(input_disturbance=square._replace(square=0.5)), base,
+                     ["input_disturbance"])
+
+
+@pytest.mark.parametrize("keys, match", [
+    ('waveform = "triangle"\n', "waveform must be one of"),
+    ('waveform = "square"\nduty = 1.0\n', r"duty must lie in \(0, 1\)"),
+    ("duty = 0.3\n", "needs waveform = 'square'"),
+    ('wave = "square"\n', "did you mean 'waveform'"),
+])
+def test_bad_disturbance_waveforms_raise(tmp_path, keys, match):
+    from lae_jax.io.model_file import rig_model
+
+    table = "[effects.input_disturbance]\nbias = 0.0\namplitude = 1.0\nfrequency = 2.0\nphase = 0.0\n" + keys
+    with pytest.raises(ValueError, match=match):
+        rig_model(read_model(_write(tmp_path, GOOD + table)))
