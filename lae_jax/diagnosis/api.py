@@ -4,10 +4,13 @@
 2. The nominal model's force residual is computed from zero-phase velocity and acceleration
    estimates (:mod:`lae_jax.diagnosis.identify`); for a closed-loop log the controller law gives a
    second residual, ``Kf (u_logged - u_law)``.
-3. The greedy search (:mod:`lae_jax.diagnosis.search`) adds the effects whose held-out residual
-   reduction is significant (:mod:`lae_jax.diagnosis.significance`); the first kept effect is the
-   ``cause`` (``none`` if nothing was kept).
-4. Both models are re-simulated (:mod:`lae_jax.diagnosis.resimulate`) and the gain reported.
+3. The plain refit of the nominal parameters is the baseline; the greedy search
+   (:mod:`lae_jax.diagnosis.search`) adds the effects whose held-out residual reduction against it
+   is significant (:mod:`lae_jax.diagnosis.significance`).  The ``cause`` is the first kept effect,
+   else a nominal parameter changed beyond the tolerance, else ``none``.
+4. The final residual is compared with the noise floor of the log (:mod:`lae_jax.diagnosis.floor`):
+   ``explained`` or ``unexplained``.
+5. Both models are re-simulated (:mod:`lae_jax.diagnosis.resimulate`) and the gain reported.
 
 Nothing is written here; ``lae-tune diagnose`` writes the report files.
 """
@@ -20,8 +23,9 @@ import numpy as np
 
 from lae_jax.diagnosis import identify as idf
 from lae_jax.diagnosis.checks import check_log_against_model
+from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, verdict
 from lae_jax.diagnosis.resimulate import controller_of, controller_output, resimulate
-from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, search
+from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, cause_params, search
 from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP
 from lae_jax.diagnosis.summary import summary_text
 from lae_jax.io.model_file import model_tables, rig_model
@@ -71,12 +75,13 @@ def plant_summary(rig: ef.RigModel) -> dict:
 
 
 def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
-                  max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None) -> Diagnosis:
+                  max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None,
+                  parameter_tolerance: float = PARAMETER_TOLERANCE) -> Diagnosis:
     """Diagnose a log against a model, keeping the fits and re-simulations.
 
     Parameters
     ----------
-    log, model, cutoff_hz, min_gain, max_effects, seed, progress
+    log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance
         As in :func:`diagnose`.
 
     Returns
@@ -89,9 +94,13 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     controller = controller_of(model)
     u_max = math.inf if controller is None else controller.u_max
     prep = idf.prepare(log.t, log.x, log.u, log.Ts, u_law=u_law, cutoff_hz=cutoff_hz, u_max=u_max)
-    found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress)
+    found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress,
+                   parameter_tolerance=parameter_tolerance)
     before, final = found["before"], found["final"]
     kept = [e["name"] for e in found["effects"] if e["significant"]]
+    named = found["named"]
+    rejected = [e["name"] for e in found["effects"] if not e["significant"]]
+    judged = verdict(prep, final, float(model["encoder"]["resolution"]), rejected[0] if rejected else None, seed)
     # each step's model refitted on every usable sample (to compare with a published model)
     everything = prep._replace(train=prep.train | prep.held, train_u=prep.train_u | prep.held_u)
     whole = []
@@ -105,7 +114,14 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     held = np.arange(log.t.shape[0]) >= int(round(idf.TRAIN_FRACTION * log.t.shape[0]))
     pos = lambda xs: float(np.sqrt(np.mean((xs - log.x)[held] ** 2)))  # noqa: E731
     report = {
-        "cause": kept[0] if kept else "none",
+        "cause": named[0] if named else "none",
+        "cause_params": cause_params(named[0], found) if named else {},
+        "named": named,
+        "verdict": judged["verdict"],
+        "noise_floor": judged,
+        "refit": {"significant": found["refit_significant"], "rmse_held": found["refit"].rmse_held,
+                  "ratio_ci95": found["refit_ratio_ci95"]},
+        "changed_parameters": found["changed"],
         "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
         "rmse_before": before.rmse_held,
         "rmse_after": final.rmse_held,
@@ -116,7 +132,8 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         "model_before": plant_summary(rig),
         "model_after": plant_summary(final.rig),
         "whole_record_fits": whole,
-        "settings": {"cutoff_hz": cutoff_hz, "min_gain": min_gain, "train_fraction": idf.TRAIN_FRACTION,
+        "settings": {"cutoff_hz": cutoff_hz, "min_gain": min_gain, "parameter_tolerance": parameter_tolerance,
+                     "unexplained_factor": UNEXPLAINED_FACTOR, "train_fraction": idf.TRAIN_FRACTION,
                      "bootstrap": BOOTSTRAP, "block_s": BLOCK_S, "moving_fraction": idf.MOVING_FRACTION,
                      "controller_residual": u_law is not None},
         "rounds": found["rounds"],
@@ -127,7 +144,8 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
 
 
 def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
-             max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None) -> dict:
+             max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None,
+             parameter_tolerance: float = PARAMETER_TOLERANCE) -> dict:
     """Diagnose a log against a model: the report, without writing files.
 
     Parameters
@@ -146,12 +164,16 @@ def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float
         Bootstrap seed.
     progress : callable, optional
         Called with a short text after each fit.
+    parameter_tolerance : float
+        Relative change of a nominal parameter beyond which it is named as a cause; smaller
+        significant changes are listed in ``changed_parameters`` only.
 
     Returns
     -------
     dict
-        Content of ``diagnosis.json``: ``cause``, ``effects``, ``rmse_before/after``, ``gain``,
+        Content of ``diagnosis.json``: ``cause``, ``cause_params``, ``named``, ``verdict``,
+        ``noise_floor``, ``refit``, ``changed_parameters``, ``effects``, ``rmse_before/after``, ``gain``,
         ``position_rmse_before/after``, ``simulation``, ``model_before/after``,
         ``whole_record_fits``, ``settings``, ``rounds``, ``units``, ``summary``.
     """
-    return run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress).report
+    return run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance).report

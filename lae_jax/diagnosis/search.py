@@ -1,15 +1,24 @@
 """Greedy search for the effects a rig model misses on a measured log.
 
-In each round every effect the current model lacks is fitted together with the model's own
-parameters on the training block (the first 70 % of the log), plus a plain refit (named after
-the nominal parameter it moves most: ``mass``, ``viscous``, ...).  The candidate with the lowest
-held-out RMS residual is kept when its reduction is *significant*: the upper end of a 95 %
+The baseline is the plain refit of the model's own parameters on the training block (the first
+70 % of the log): whatever a refit explains is a *changed parameter* (listed with its change),
+never the credit of a new effect.  In each round every effect the current model lacks is fitted
+together with the model's own parameters, and the candidate with the lowest held-out RMS residual
+is kept when its reduction against the current model is *significant*: the upper end of a 95 %
 block-bootstrap interval of ``rmse_candidate / rmse_current`` on the held-out block lies below
 ``1 - min_gain`` (:func:`lae_jax.diagnosis.significance.bootstrap_ratio`).  A candidate with
-fewer parameters that the best one does not beat significantly is preferred (parsimony).  The
-search stops when nothing significant is left.
+fewer parameters that the best one does not beat significantly is preferred (ties go to the
+simpler explanation).  The search stops when nothing significant is left.
+
+A changed nominal parameter (``mass``, ``viscous``, ``coulomb``, ``offset``) is *named* as a
+cause, after the new effects, when its change is significant (the final model with that one
+parameter put back to the model's value is significantly worse on the held-out block) and larger
+than ``parameter_tolerance`` (relative): smaller changes are what a nominal model is expected to
+be off by, and are listed as changed parameters only.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -19,8 +28,10 @@ from lae_jax.plant import effects as ef
 
 MIN_GAIN = 0.02  # a kept effect lowers the held-out RMS residual by at least 2 % (95 % bootstrap bound)
 MAX_EFFECTS = 4
-#: Nominal parameters a plain refit can be named after.
-REFIT_NAMES = ("mass", "viscous", "coulomb", "offset")
+#: A nominal parameter changed by more than this (relative) is named as a cause (see the module docstring).
+PARAMETER_TOLERANCE = 0.2
+#: Parameters of the ``[plant]`` table every fit refits; a change of one is a changed parameter.
+NOMINAL_PARAMETERS = ef.NOMINAL
 
 #: Parameters reported for each effect, as in the ``[effects.NAME]`` tables.
 EFFECT_PARAMS = {
@@ -31,6 +42,7 @@ EFFECT_PARAMS = {
     "stribeck": lambda r: {"static": float(r.stribeck.static), "velocity": float(r.stribeck.velocity)},
     "cogging": lambda r: dict(zip(("amplitude", "period", "phase"), map(float, r.cogging))),
     "encoder_cyclic": lambda r: dict(zip(("amplitude", "period", "phase"), map(float, r.encoder_cyclic))),
+    "position_force": lambda r: ef.position_force_summary(r.position_force),
     "input_delay": lambda r: {"delay": float(r.input_delay)},
     "input_disturbance": lambda r: dict(zip(("bias", "amplitude", "frequency", "phase"), map(float, r.input_disturbance))),
 }
@@ -54,46 +66,27 @@ def effect_params(name: str, rig: ef.RigModel) -> dict:
     return EFFECT_PARAMS[name](rig)
 
 
-def refit_name(before: ef.RigModel, after: ef.RigModel, prep: idf.Prepared) -> str:
-    """The nominal parameter whose change moves the most force (RMS over the training block).
-
-    Parameters
-    ----------
-    before, after : RigModel
-        The model before and after a plain refit.
-    prep : Prepared
-
-    Returns
-    -------
-    str
-        A name of :data:`REFIT_NAMES`.
-    """
-    w = np.asarray(prep.train)
-    scale = {"mass": np.sqrt(np.mean(prep.a[w] ** 2)), "viscous": np.sqrt(np.mean(prep.v[w] ** 2)),
-             "coulomb": 1.0, "offset": 1.0}
-    moved = {k: abs(float(getattr(after, k)) - float(getattr(before, k))) * scale[k] for k in REFIT_NAMES
-             if k == "mass" or ef.has_effect(before, k)}
-    return max(moved, key=moved.get)
-
-
-def candidates(prep: idf.Prepared, rig: ef.RigModel) -> list:
-    """The effects one search round tries on ``rig`` (None: the plain refit).
+def candidates(prep: idf.Prepared, rig: ef.RigModel, exclude=()) -> list:
+    """The effects one search round tries on ``rig``.
 
     Parameters
     ----------
     prep : Prepared
     rig : RigModel
         The current model.
+    exclude : iterable of str
+        Effects not to offer (e.g. ``input_disturbance`` when the logged command shows that the
+        model's controller is wrong, :mod:`lae_jax.diagnosis.command`).
 
     Returns
     -------
-    list
-        None, then names of :data:`lae_jax.plant.effects.VOCABULARY` that ``rig`` lacks.
+    list of str
+        Names of :data:`lae_jax.plant.effects.VOCABULARY` that ``rig`` lacks.
     """
-    out = [None]  # the plain refit
+    out = []
     for name in ef.VOCABULARY:
-        if name == "mass" or ef.has_effect(rig, name):
-            continue
+        if name == "mass" or ef.has_effect(rig, name) or name in exclude:
+            continue  # what the model has is refitted, and reported as a changed parameter
         if name == "input_disturbance" and prep.u_law is None:
             continue
         if name == "stribeck" and not ef.has_effect(rig, "coulomb"):
@@ -102,8 +95,54 @@ def candidates(prep: idf.Prepared, rig: ef.RigModel) -> list:
     return out
 
 
+def _force_scale(prep: idf.Prepared) -> dict:
+    """Force per unit of each nominal parameter (RMS over the training block)."""
+    w = np.asarray(prep.train)
+    return {"mass": float(np.sqrt(np.mean(prep.a[w] ** 2))), "viscous": float(np.sqrt(np.mean(prep.v[w] ** 2))),
+            "coulomb": 1.0, "offset": 1.0}
+
+
+def changed_parameters(before: ef.RigModel, after: ef.RigModel, prep: idf.Prepared) -> list:
+    """The nominal parameters a refit moved, and the parameters of the effects the model already had.
+
+    Parameters
+    ----------
+    before : RigModel
+        The model as given.
+    after : RigModel
+        The final model.
+    prep : Prepared
+
+    Returns
+    -------
+    list of dict
+        ``name`` (``mass``, ... or ``effect.parameter``), ``before``, ``after``, ``relative``
+        (change over ``|before|``; inf from zero) and, for the nominal parameters, ``force`` (N
+        moved, RMS over the training block), largest force first; :func:`search` adds
+        ``significant`` and ``ratio_ci95`` (the final model against itself with this parameter put
+        back).
+    """
+    scale, out = _force_scale(prep), []
+    for name in NOMINAL_PARAMETERS:
+        if name != "mass" and not ef.has_effect(before, name):
+            continue
+        b, a = float(getattr(before, name)), float(getattr(after, name))
+        out.append({"name": name, "before": b, "after": a, "relative": abs(a - b) / abs(b) if b else math.inf,
+                    "force": abs(a - b) * scale[name]})
+    out.sort(key=lambda c: -c["force"])
+    for effect in EFFECT_PARAMS:
+        if effect in NOMINAL_PARAMETERS or not ef.has_effect(before, effect):
+            continue
+        old, new = EFFECT_PARAMS[effect](before), EFFECT_PARAMS[effect](after)
+        for k in old:
+            out.append({"name": f"{effect}.{k}", "before": old[k], "after": new[k],
+                        "relative": abs(new[k] - old[k]) / abs(old[k]) if old[k] else math.inf})
+    return out
+
+
 def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max_effects: int = MAX_EFFECTS,
-           n_boot: int = BOOTSTRAP, seed: int = 0, progress=None):
+           n_boot: int = BOOTSTRAP, seed: int = 0, progress=None, parameter_tolerance: float = PARAMETER_TOLERANCE,
+           exclude=()):
     """Greedy search for the effects a model misses (see the module docstring).
 
     Parameters
@@ -119,49 +158,98 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         Bootstrap resamples and seed.
     progress : callable, optional
         Called with a short text after each fit.
+    parameter_tolerance : float
+        Relative change of a nominal parameter beyond which it is named as a cause.
+    exclude : iterable of str
+        Effects not to offer (:func:`candidates`).
 
     Returns
     -------
     dict
-        ``before`` (Fit of the model as given), ``final`` (Fit), ``effects`` (list of dicts,
-        kept ones first, then the best rejected candidate of the last round), ``rounds``
+        ``before`` (Fit of the model as given), ``refit`` (Fit of the plain refit, the baseline),
+        ``refit_ratio_ci95``, ``refit_significant``, ``final`` (Fit), ``effects`` (list of dicts,
+        kept new effects first, then the best rejected candidate of the last round),
+        ``changed`` (:func:`changed_parameters` of the final model), ``named`` (causes in order:
+        the kept effects, then the nominal parameters changed beyond the tolerance), ``rounds``
         (every candidate of every round).
     """
     if not 0 < min_gain < 1:
         raise ValueError(f"min_gain must lie in (0, 1), got {min_gain!r}")
+    if not (isinstance(max_effects, int) and max_effects >= 0):
+        raise ValueError(f"max_effects must be an integer >= 0, got {max_effects!r}")
+    if not (math.isfinite(parameter_tolerance) and parameter_tolerance >= 0):
+        raise ValueError(f"parameter_tolerance must be a finite number >= 0, got {parameter_tolerance!r}")
     before = idf.evaluate(prep, rig)
-    current, effects, rounds = before, [], []
+    refit = idf.fit(prep, rig)
+    refit_stat = bootstrap_ratio(prep, refit, before, n_boot, seed)
+    if progress:
+        progress("refit of the nominal parameters")
+    current, effects, rounds = refit, [], []
     for r in range(max_effects):
         fits = {}
-        for add in candidates(prep, current.rig):
+        for add in candidates(prep, current.rig, exclude):
             f = idf.fit(prep, current.rig, add)
             if add == "stribeck" and not ef.has_effect(f.rig, "stribeck"):
                 continue  # the best fit is friction that *falls* at low speed: not a Stribeck hump
-            name = add if add is not None else refit_name(current.rig, f.rig, prep)
-            if name in fits and fits[name][0].rmse_held <= f.rmse_held:
-                continue
-            fits[name] = (f, add)
+            fits[add] = f
             if progress:
-                progress(f"round {r + 1}: {name}")
-        stats = {n: bootstrap_ratio(prep, f, current, n_boot, seed + r) for n, (f, _) in fits.items()}
-        rounds.append([{"name": n, "rmse_held": f.rmse_held, "ratio": stats[n][0], "ci": stats[n][1:],
-                        "n_params": f.n_params} for n, (f, _) in fits.items()])
-        significant = [n for n in fits if stats[n][2] < 1 - min_gain]
-        best = min(fits, key=lambda n: fits[n][0].rmse_held)
-        if not significant:
-            effects.append(_entry(best, fits[best][0], current, stats[best], False))
+                progress(f"round {r + 1}: {add}")
+        if not fits:
             break
-        best = min(significant, key=lambda n: fits[n][0].rmse_held)
-        for simpler in sorted(significant, key=lambda n: fits[n][0].n_params):
-            if fits[simpler][0].n_params >= fits[best][0].n_params:
+        stats = {n: bootstrap_ratio(prep, f, current, n_boot, seed + r) for n, f in fits.items()}
+        rounds.append([{"name": n, "rmse_held": f.rmse_held, "ratio": stats[n][0], "ci": stats[n][1:],
+                        "n_params": f.n_params} for n, f in fits.items()])
+        significant = [n for n in fits if stats[n][2] < 1 - min_gain]
+        best = min(fits, key=lambda n: fits[n].rmse_held)
+        if not significant:
+            effects.append(_entry(best, fits[best], current, stats[best], False))
+            break
+        best = min(significant, key=lambda n: fits[n].rmse_held)
+        for simpler in sorted(significant, key=lambda n: fits[n].n_params):
+            if fits[simpler].n_params >= fits[best].n_params:
                 break
-            _, _, hi = bootstrap_ratio(prep, fits[best][0], fits[simpler][0], n_boot, seed + 100 + r)
+            _, _, hi = bootstrap_ratio(prep, fits[best], fits[simpler], n_boot, seed + 100 + r)
             if hi >= 1 - min_gain:  # the richer model is not significantly better: keep the simpler
                 best = simpler
                 break
-        effects.append(_entry(best, fits[best][0], current, stats[best], True))
-        current = fits[best][0]
-    return {"before": before, "final": current, "effects": effects, "rounds": rounds}
+        effects.append(_entry(best, fits[best], current, stats[best], True))
+        current = fits[best]
+    refit_significant = refit_stat[2] < 1 - min_gain
+    if current is refit and not refit_significant:
+        current = before  # nothing resolvable to change: the model stays as given
+    changed = changed_parameters(rig, current.rig, prep)
+    for k, c in enumerate(changed):
+        if c["name"] in NOMINAL_PARAMETERS and c["before"] == c["after"]:
+            c.update(significant=False, ratio_ci95=[1.0, 1.0])
+        elif c["name"] in NOMINAL_PARAMETERS:  # can the test resolve this change? put it back and compare
+            back = idf.evaluate(prep, current.rig._replace(**{c["name"]: c["before"]}))
+            _, lo, hi = bootstrap_ratio(prep, current, back, n_boot, seed + 200 + k)
+            c.update(significant=bool(hi < 1 - min_gain), ratio_ci95=[lo, hi])
+    named = [e["name"] for e in effects if e["significant"]]
+    named += [c["name"] for c in changed if c.get("significant") and c["relative"] > parameter_tolerance]
+    return {"before": before, "refit": refit, "refit_ratio_ci95": [refit_stat[1], refit_stat[2]],
+            "refit_significant": bool(refit_significant), "final": current, "effects": effects,
+            "changed": changed, "named": named, "rounds": rounds}
+
+
+def cause_params(name: str, found: dict) -> dict:
+    """The parameters of a named cause: a kept effect's fit, or a changed parameter's final value.
+
+    Parameters
+    ----------
+    name : str
+        A name of ``found["named"]``.
+    found : dict
+        Output of :func:`search`.
+
+    Returns
+    -------
+    dict
+    """
+    for e in found["effects"]:
+        if e["name"] == name and e["significant"]:
+            return dict(e["params"])
+    return EFFECT_PARAMS[name](found["final"].rig)
 
 
 def _entry(name, fit: idf.Fit, base: idf.Fit, stat, significant: bool) -> dict:

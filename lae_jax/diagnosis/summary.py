@@ -16,6 +16,16 @@ WHAT = {
 }
 
 
+def _changes(report: dict) -> list:
+    lines = []
+    for c in report.get("changed_parameters", []):
+        if c["before"] == c["after"]:
+            continue
+        rel = "" if c["relative"] == float("inf") else f" ({100 * (c['after'] - c['before']) / abs(c['before']):+.1f} %)"
+        lines.append(f"   {c['name']}: {c['before']:.4g} -> {c['after']:.4g}{rel}")
+    return lines
+
+
 def summary_text(report: dict) -> str:
     """One-page text summary of a diagnosis.
 
@@ -30,21 +40,51 @@ def summary_text(report: dict) -> str:
     """
     lines = ["Diagnosis of the simulation against the measured log", ""]
     kept = [e for e in report["effects"] if e["significant"]]
-    if not kept:
-        lines.append("The model explains the log: no effect of the vocabulary lowers the held-out force residual "
-                     f"significantly (by at least {100 * report['settings']['min_gain']:.0f} % at 95 % confidence).")
+    tol = report["settings"].get("parameter_tolerance", 0.0)
+    floor = report.get("noise_floor")
     for i, e in enumerate(kept, 1):
         params = ", ".join(f"{k} = {v:.4g}" for k, v in e["params"].items())
         lines.append(f"{i}. {e['name']}: {WHAT[e['name']]}.")
         lines.append(f"   Fitted {params}. Held-out RMS force residual {e['rmse_before']:.4g} -> {e['rmse_after']:.4g} N "
                      f"({100 * e['gain']:.1f} % lower; 95 % interval of the ratio {e['ratio_ci95'][0]:.3f}"
                      f"-{e['ratio_ci95'][1]:.3f}).")
+    changes = {c["name"]: c for c in report.get("changed_parameters", [])}
+    for i, name in enumerate(report.get("named", [])[len(kept):], len(kept) + 1):
+        c = changes[name]
+        lines.append(f"{i}. {name}: {WHAT[name]}: {c['before']:.4g} -> {c['after']:.4g} "
+                     f"({100 * c['relative']:.1f} %, more than the {100 * tol:g} % a nominal value may be off by).")
+    refit = report.get("refit")
+    if refit is not None and refit["significant"]:
+        lines.append("Changed parameters (the plain refit of the model's own parameters, the baseline every new "
+                     f"effect had to beat; held-out residual {report['rmse_before']:.4g} -> {refit['rmse_held']:.4g} N):")
+        lines += _changes(report)
+    if not report.get("named"):
+        lines.append("No new effect of the vocabulary lowers the held-out force residual significantly beyond the "
+                     f"refit (by at least {100 * report['settings']['min_gain']:.0f} % at 95 % confidence).")
     rejected = [e for e in report["effects"] if not e["significant"]]
-    if rejected and kept:
+    if rejected:
         e = rejected[0]
         change = (f"would lower the residual by {100 * e['gain']:.1f} % only" if e["gain"] > 0.0005
                   else "would not lower the residual")
-        lines.append(f"Nothing significant is left: the best further candidate, {e['name']}, {change}.")
+        lines.append(f"The best further candidate, {e['name']}, {change}.")
+    if floor is not None:
+        fl = floor["floor"]
+        lines.append("")
+        if floor["verdict"] == "unexplained":
+            shape = floor["shape"]
+            lines.append(f"UNEXPLAINED: the final held-out residual, {floor['rmse_held']:.4g} N (95 % interval "
+                         f"{floor['rmse_ci95'][0]:.4g}-{floor['rmse_ci95'][1]:.4g}), is {floor['ratio']:.1f}x the noise "
+                         f"floor of this log ({fl['floor']:.3g} N: quantisation {fl['quantisation']:.3g}, broadband "
+                         f"{fl['broadband']:.3g}), above the {floor['factor']:g}x a complete model leaves.")
+            lines.append(f"   It follows {shape['dominant']} most (share of its variance explained by time "
+                         f"{shape['time']:.2f}, velocity {shape['velocity']:.2f}, position {shape['position']:.2f}); "
+                         f"the closest candidate was {floor.get('closest_candidate') or 'none'}. The model misses "
+                         "something the vocabulary does not hold, or holds in another form.")
+        else:
+            lines.append(f"The model explains the log: the final held-out residual, {floor['rmse_held']:.4g} N, is "
+                         f"{floor['ratio']:.2f}x the noise floor of this log ({fl['floor']:.3g} N: quantisation "
+                         f"{fl['quantisation']:.3g}, broadband {fl['broadband']:.3g}), within {floor['factor']:g}x at "
+                         "95 % confidence.")
     lines += ["", f"Overall: held-out RMS force residual {report['rmse_before']:.4g} N -> {report['rmse_after']:.4g} N "
               f"(gain {100 * report['gain']:.1f} %).",
               f"Re-simulated ({report['simulation'].replace('_', ' ')}): RMS position error on the held-out block "

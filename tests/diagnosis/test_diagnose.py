@@ -13,7 +13,7 @@ from lae_jax.io.logs import Log, emps_model_path, emps_path, read_log
 from lae_jax.io.model_file import check_model, read_model
 from lae_jax import diagnosis as dg
 from lae_jax.diagnosis import TOLERANCE, parameter_errors
-from lae_jax.diagnosis.synthetic import EFFECTS, hidden_case
+from lae_jax.diagnosis.synthetic import EFFECTS, PARAMETER_TOLERANCE, hidden_case
 from tuning.diagnose.bench import summarise
 from tuning.diagnose.run import diagnose as diagnose_to_files
 
@@ -26,7 +26,7 @@ LOOK_ALIKE = {"cogging": "encoder_cyclic", "encoder_cyclic": "cogging", "offset"
 @cache
 def _case(effect):
     case = hidden_case(SEED, effect)
-    return case, dg.diagnose(case.log, check_model(case.model), seed=SEED)
+    return case, dg.diagnose(case.log, check_model(case.model), seed=SEED, parameter_tolerance=PARAMETER_TOLERANCE)
 
 
 @pytest.mark.parametrize("effect", [e for e in EFFECTS if e != "none"])
@@ -34,19 +34,21 @@ def test_a_hidden_effect_is_named_and_its_parameters_recovered(effect):
     case, report = _case(effect)
     assert 0.05 <= case.fraction <= 0.30
     assert report["cause"] == effect, [(e["name"], e["gain"]) for e in report["effects"]]
-    errors = parameter_errors(effect, case.params, report["effects"][0]["params"])
+    assert report["named"] == [effect], report["named"]
+    errors = parameter_errors(effect, case.params, report["cause_params"])
     for key, err in errors.items():
-        assert err <= TOLERANCE[effect][key], (key, err, case.params, report["effects"][0]["params"])
+        assert err <= TOLERANCE[effect][key], (key, err, case.params, report["cause_params"])
     assert report["gain"] > 0.1
+    assert report["verdict"] == "explained", report["summary"]
     if effect in LOOK_ALIKE:
         assert LOOK_ALIKE[effect] not in [e["name"] for e in report["effects"] if e["significant"]]
 
 
 def test_nothing_hidden_gives_none():
     _, report = _case("none")
-    assert report["cause"] == "none"
+    assert report["cause"] == "none" and report["named"] == []
     assert not any(e["significant"] for e in report["effects"])
-    assert report["gain"] == 0.0
+    assert report["verdict"] == "explained", report["summary"]
 
 
 def test_bench_plan_hides_each_effect_in_turn_beside_a_none_log():

@@ -31,7 +31,8 @@ def test_a_fit_against_itself_has_ratio_one_and_a_better_fit_a_ratio_below(case)
 def test_candidates_add_stribeck_only_on_a_coulomb_level(case):
     _, model, prep = case
     rig = rig_model(model)._replace(coulomb=0.0)
-    assert dg.candidates(prep, rig)[0] is None
+    assert None not in dg.candidates(prep, rig)  # the plain refit is the baseline, never a candidate
+    assert "input_disturbance" not in dg.candidates(prep, rig, exclude=("input_disturbance",))
     assert "stribeck" not in dg.candidates(prep, rig) and "coulomb" in dg.candidates(prep, rig)
     assert "stribeck" in dg.candidates(prep, rig._replace(coulomb=0.2))
     assert "mass" not in dg.candidates(prep, rig)
