@@ -11,10 +11,10 @@ equation is passed through the same filter ("parallel filtering"), so that the r
 (``Ts/2``: the zero-order hold.)
 holds in the band where the estimates are good.  Parameters that enter linearly are solved by
 least squares; a parameter that does not (a Stribeck velocity, a cogging or encoder period, a
-delay, a disturbance frequency) is found by a vmapped grid of the projected objective and refined
-by gradient descent (optax) through the same computation.  When the log is closed loop, the
-controller law gives a second residual, ``Kf (u_logged - u_law)``, where an input disturbance
-shows (and only there).
+delay) is found by a vmapped grid of the projected objective and refined by gradient descent
+(optax) through the same computation.  When the log is closed loop, the controller law gives a
+second residual, ``Kf (u_logged - u_law)``, where an input disturbance shows (and only there); its
+waveform, a sine or a square wave, is fitted there (:mod:`lae_jax.diagnosis.waveform`).
 
 Every fit refits the nominal parameters of the model jointly with the extension; the force
 constant is the scale of the equation and is kept.
@@ -358,10 +358,6 @@ def _mse(r, w):
     return jnp.sum(w * r * r) / jnp.sum(w)
 
 
-def _disturbance_columns(t, frequency):
-    return jnp.stack([jnp.ones_like(t), jnp.sin(2 * math.pi * frequency * t), jnp.cos(2 * math.pi * frequency * t)], 1)
-
-
 class Fit(NamedTuple):
     """A fitted model and its residuals.
 
@@ -463,24 +459,110 @@ def _apply(rig: ef.RigModel, names, beta, phi, terms) -> ef.RigModel:
 
 
 # -- nonlinear parameters ---------------------------------------------------------------------
-GRID_POINTS = 1024  # periods (log-spaced): the objective is sharp in a period over many cycles
+#: Percentile of the moving speeds a period must be sampled at, twice per period or more, to be
+#: observable: a high one, so that a period called observable is seen unaliased on all but the
+#: fastest tenth of the moving samples (the median would leave half of them aliased).
+TYPICAL_SPEED_PERCENTILE = 90.0
+#: The longest period searched, in units of the travel: beyond two travels a sine over the log is
+#: a near-constant plus a near-linear force, which the offset and the position force describe.
+LONGEST_TRAVELS = 2.0
+GRID_PER_PEAK = 4  # period grid points per width of the objective's peak in 1/period
+GRID_MAX_STEP = 0.02  # and at most 2 % apart, where the peak is broad
+GRID_MAX_POINTS = 8192
+SCREEN_BATCH = 64  # grid values screened at once
+SCREEN_BUCKET = 512
 SCREEN_TOP = 6  # grid maxima of the screening score checked with the exact objective
 REFINE_STEPS = 25
+
+
+def observable_periods(prep: Prepared):
+    """The range of spatial periods the log can show: sampled twice per period, at most twice the travel.
+
+    At speed ``v`` the log samples the position every ``v Ts``, so a period shorter than
+    ``2 v Ts`` is aliased there.  The shortest observable period is that limit at a high
+    percentile (:data:`TYPICAL_SPEED_PERCENTILE`) of the moving speeds; the longest is
+    :data:`LONGEST_TRAVELS` times the travel.  These are physical limits, not the band of the
+    force residual: a period whose passing frequency exceeds the cut-off at most speeds is still
+    seen on the slow samples, and the screening models that attenuation.
+
+    Parameters
+    ----------
+    prep : Prepared
+
+    Returns
+    -------
+    tuple of float
+        ``(p_min, p_max)`` in m.
+    """
+    moving = np.asarray(prep.train) | np.asarray(prep.held)
+    v_typ = float(np.percentile(np.abs(np.asarray(prep.v)[moving]), TYPICAL_SPEED_PERCENTILE))
+    travel = float(np.ptp(np.asarray(prep.x)))
+    return 2.0 * v_typ * prep.Ts, LONGEST_TRAVELS * travel
+
+
+def observable_report(prep: Prepared) -> dict:
+    """:func:`observable_periods` for a report (JSON-able).
+
+    Parameters
+    ----------
+    prep : Prepared
+
+    Returns
+    -------
+    dict
+        ``shortest_observable_m``, ``longest_m`` and ``reason``.
+    """
+    p_min, p_max = observable_periods(prep)
+    return {"shortest_observable_m": p_min, "longest_m": p_max,
+            "reason": (f"a shorter period is sampled less than twice per period at the {TYPICAL_SPEED_PERCENTILE:g}th "
+                       f"percentile of the moving speeds (2 v Ts) and is reported as unobservable; a longer one "
+                       f"than {LONGEST_TRAVELS:g} travels is a constant and a slope over the log")}
+
+
+def _period_grid(prep: Prepared) -> np.ndarray:
+    """Periods from :func:`observable_periods`, spaced by the resolving power of the log.
+
+    In the spatial frequency ``k = 1/P`` the objective's peak is about ``1/L`` wide, ``L`` the
+    longer of the path on which period ``1/k`` passes the low-pass (the training block's path
+    weighted by the filter's gain at ``|v| k``, as in the screening) and the span of positions
+    (samples that see the period far apart must agree on its phase, so short periods seen only
+    on a few slow passes still have peaks 1 / travel narrow).  Steps are ``1 / (GRID_PER_PEAK L)``,
+    at most :data:`GRID_MAX_STEP` of ``k``, the density scaled down to :data:`GRID_MAX_POINTS`.
+    """
+    p_min, p_max = observable_periods(prep)
+    speed = np.abs(np.asarray(prep.v)[np.asarray(prep.train)])
+    counts, edges = np.histogram(speed, bins=256)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    path = counts * mid * prep.Ts  # path length per speed bin
+    span = float(np.ptp(np.asarray(prep.x)[np.asarray(prep.train)]))
+
+    def seen(k):  # path length on which period 1/k passes the filter
+        return float(np.sum(path / (1.0 + (mid * k / prep.cutoff_hz) ** (2 * FILTER_ORDER))))
+
+    def grid(density):
+        k, ks = 1.0 / p_max, []
+        while k < 1.0 / p_min:
+            ks.append(k)
+            k += min(1.0 / (density * max(seen(k), span)), GRID_MAX_STEP * k)
+        return np.r_[ks, 1.0 / p_min]
+
+    ks = grid(GRID_PER_PEAK)
+    if ks.size > GRID_MAX_POINTS:
+        ks = grid(GRID_PER_PEAK * GRID_MAX_POINTS / ks.size)
+    return np.sort(1.0 / ks)
 
 
 def _grid(prep: Prepared, term: str):
     """Grid of the nonlinear parameter of ``term`` (ranges from the log's own scales).
 
-    Stribeck velocity: from the moving threshold to half the top speed.  Periods: from the one
-    whose passing frequency at the median moving speed is 0.8 of the cut-off (shorter ones are
-    filtered out of the residual) to two thirds of the travel.  Delay: 0 to 20 Ts.
+    Stribeck velocity: from the moving threshold to half the top speed.  Periods: the observable
+    range (:func:`observable_periods`, spaced by :func:`_period_grid`).  Delay: 0 to 20 Ts.
     """
     speed = float(np.percentile(np.abs(prep.v), 99))
     if term == "stribeck":
         return np.geomspace(max(MOVING_FRACTION * speed, 1e-9), 0.5 * speed, 48)
     if term in ("cogging", "encoder_cyclic"):
-        vmed = float(np.median(np.abs(prep.v[prep.train])))
-        return np.geomspace(max(vmed / (0.8 * prep.cutoff_hz), 1e-9), float(np.ptp(prep.x)) / 1.5, GRID_POINTS)
+        return _period_grid(prep)
     if term == "input_delay":
         return np.linspace(0.0, 20 * prep.Ts, 81)
     raise ValueError(f"term {term!r} has no grid")
@@ -490,18 +572,27 @@ def _grid(prep: Prepared, term: str):
 def _screen(grid, arrays, kin, r, w, term, cutoff_hz):
     """Cheap score of each grid value: the drop of the weighted SSE when the base residual ``r``
     is regressed on the term's columns, filtered by the quasi-static gain of the low-pass at the
-    column's instantaneous frequency (|v| / period) instead of the FFT filter."""
-    x, v, a = arrays[:3]
+    column's instantaneous frequency (|v| / period) instead of the FFT filter.
 
-    def one(p):
-        cols = jnp.stack(_columns(x, v, a, term, p, kin), 1)
-        if term in ("cogging", "encoder_cyclic"):
-            cols = cols / (1.0 + (jnp.abs(v) / (p * cutoff_hz)) ** 8)[:, None]
-        A = (cols * w[:, None]).T @ cols
-        b = (cols * w[:, None]).T @ r
-        return b @ jnp.linalg.solve(A + 1e-12 * jnp.trace(A) * jnp.eye(A.shape[0]), b)
+    In single precision (four times faster; it only ranks the grid, the exact objective decides),
+    on the position relative to its start: a sine and a cosine with free coefficients do not
+    depend on where the phase is counted from, and the phase stays small enough for float32."""
+    f32 = jnp.float32
+    x, v, a = (jnp.asarray(arrays[0] - arrays[0][0], f32), jnp.asarray(arrays[1], f32), jnp.asarray(arrays[2], f32))
+    kin = tuple(jnp.asarray(k, f32) for k in kin)
+    r, w = jnp.asarray(r, f32), jnp.asarray(w, f32)
 
-    return jax.lax.map(one, grid)
+    def one(p):  # both terms have two columns: the 2x2 normal equations written out
+        p = jnp.asarray(p, f32)
+        gain = 1.0 / (1.0 + (jnp.abs(v) / (p * cutoff_hz)) ** 8)
+        c1, c2 = (c * gain for c in _columns(x, v, a, term, p, kin))
+        wc1, wc2 = w * c1, w * c2
+        a11, a12, a22, b1, b2 = wc1 @ c1, wc1 @ c2, wc2 @ c2, wc1 @ r, wc2 @ r
+        ridge = 1e-6 * (a11 + a22)
+        a11, a22 = a11 + ridge, a22 + ridge
+        return (a22 * b1 * b1 - 2 * a12 * b1 * b2 + a11 * b2 * b2) / (a11 * a22 - a12 * a12)
+
+    return jax.lax.map(one, grid, batch_size=SCREEN_BATCH)
 
 
 def _local_maxima(score, k):
@@ -550,7 +641,10 @@ def _search(prep: Prepared, rig: ef.RigModel, terms, phi, term, base_residual, s
     elif term in ("input_delay", "stribeck"):  # short grids: every point exactly
         candidates = grid
     else:
-        score = _screen(jnp.asarray(grid), arrays, kin, jnp.asarray(base_residual), w, term, prep.cutoff_hz)
+        # padded to a multiple of SCREEN_BUCKET (with its last value), so that logs of another
+        # grid length reuse the compiled screening
+        padded = np.r_[grid, np.full(-grid.size % SCREEN_BUCKET, grid[-1])]
+        score = _screen(jnp.asarray(padded), arrays, kin, jnp.asarray(base_residual), w, term, prep.cutoff_hz)[:grid.size]
         candidates = grid[_local_maxima(score, SCREEN_TOP)]
     exact = [float(_projected(jnp.asarray(p), **fixed, **static)) for p in candidates]
     best = float(candidates[int(np.nanargmin(exact))])
@@ -618,29 +712,21 @@ def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:
     return Fit(out, terms, r, r_u, _rmse(prep, r, r_u, "train"), _rmse(prep, r, r_u, "held"), n_params)
 
 
-@jax.jit
-def _disturbance_mse(frequency, t, e, w):
-    X = _disturbance_columns(t, frequency)
-    return _mse(e - X @ _solve(e, X, w), w)
-
-
-_disturbance_grad = jax.jit(jax.value_and_grad(_disturbance_mse.__wrapped__))
-
-
 def _fit_disturbance(prep: Prepared, rig: ef.RigModel, search: bool):
-    """Least squares of the controller residual on bias + sine; frequency from the spectrum, refined."""
-    t, e = jnp.asarray(prep.t, float), jnp.asarray(prep.u - prep.u_law, float)
-    w = jnp.asarray(prep.train_u, float)
-    frequency = float(rig.input_disturbance.frequency)
+    """The controller residual's waveform: a sine or a square (pulse) wave on a bias.
+
+    With ``search`` both are fitted (:mod:`lae_jax.diagnosis.waveform`) and the square kept only
+    when its training error is clearly lower (ties to the sine); the held-out block stays for the
+    search's test.  Without it the model's waveform keeps its frequency (phase and duty for the
+    square) and its levels are solved again."""
+    from lae_jax.diagnosis import waveform as wf
+
+    t, e, train = np.asarray(prep.t, float), np.asarray(prep.u - prep.u_law, float), np.asarray(prep.train_u, bool)
+    current = rig.input_disturbance
     if search:
-        k = np.asarray(prep.train_u)
-        seg = np.where(k, np.asarray(e) - np.asarray(e)[k].mean(), 0.0)
-        spectrum = np.abs(np.fft.rfft(seg, n=4 * len(seg)))
-        freqs = np.fft.rfftfreq(4 * len(seg), prep.Ts)
-        spectrum[freqs < 2.0 / (prep.t[-1] - prep.t[0])] = 0.0  # slower than two cycles: the bias's business
-        f0 = float(freqs[int(np.argmax(spectrum))])
-        frequency = _refine(_disturbance_grad, f0, 0.9 * f0, 1.1 * f0, (t, e, w), {})
-    X = _disturbance_columns(t, frequency)
-    b, s, c = (float(val) for val in _solve(e, X, w))
-    dist = ef.Disturbance(b, math.hypot(s, c), frequency, math.atan2(c, s))
-    return rig._replace(input_disturbance=dist), 3 + (1 if search else 0)
+        fits = {name: wf.fit(t, e, train, prep.Ts, name) for name in ("sine", "square")}
+        name = wf.choose(fits, e, train)
+        return rig._replace(input_disturbance=fits[name].disturbance), wf.N_PARAMS[name]
+    name = "square" if float(current.square) == 1.0 else "sine"
+    dist = wf.from_coefficients(name, current, wf.lstsq(wf.columns(t, name, current), e, train))
+    return rig._replace(input_disturbance=dist), {"sine": 3, "square": 2}[name]

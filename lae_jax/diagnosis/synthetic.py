@@ -51,6 +51,12 @@ KV = 215.0  # V s/m
 #: references below.
 NOISE_SIGMA = 0.015  # N
 
+#: The synthetic nominal model is exact but for the hidden effect, yet its fits trade a few tenths of
+#: a per cent between the viscous and the friction terms: a nominal parameter is named as a cause
+#: beyond 2 % (``parameter_tolerance`` of :func:`lae_jax.diagnosis.diagnose`).  The smallest hidden
+#: change of a nominal parameter (5 % of the drive force) is several times that.
+PARAMETER_TOLERANCE = 0.02
+
 # -- the reference x_ref ---------------------------------------------------------------------
 PEAK_SPEED = (0.06, 0.10)  # m/s, peak of |dx_ref/dt|
 BASE_HZ = (0.2, 0.3)  # the dominant sine: 2-3 reversals in 8 s, travel 5-12 cm (median 8)
@@ -274,7 +280,7 @@ def _truth(effect, base, shape, s):
         p = ef.position_force_params(tuple(s * shape["direction"]), shape["center"], shape["half_range"])
         return base._replace(position_force=p), ef.position_force_summary(p)
     d = ef.Disturbance(s * shape["bias"], s * shape["amplitude"], shape["frequency"], shape["phase"])
-    return base._replace(input_disturbance=d), d._asdict()
+    return base._replace(input_disturbance=d), {k: getattr(d, k) for k in ("bias", "amplitude", "frequency", "phase")}
 
 
 def _limit(effect, shape):
@@ -318,13 +324,8 @@ def hidden_case(seed: int, effect: str, duration_s: float = 8.0, fraction: float
         raise ValueError(f"duration_s must be a finite number > 0.5 s, got {duration_s!r}")
     if fraction is not None and not (isinstance(fraction, (int, float)) and FRACTION[0] <= fraction <= FRACTION[1]):
         raise ValueError(f"fraction must be a number in {FRACTION}, got {fraction!r}")
-    seq = np.random.SeedSequence(int(seed))
-    ref_seq, noise_seq = seq.spawn(2)
     effect_rng = np.random.default_rng([int(seed), EFFECTS.index(effect)])
-    T = round(duration_s / PAPER_TS)
-    t = np.arange(T) * PAPER_TS
-    x_ref = reference_profile(np.random.default_rng(ref_seq), t)
-    noise = NOISE_SIGMA * np.random.default_rng(noise_seq).standard_normal(T)
+    t, x_ref, noise = seed_signals(seed, duration_s)
     spec = rs.sim_spec(PAPER_TS, PAPER_RESOLUTION, SUBSTEPS, U_MAX)
     ctrl = rs.PDPosition(KP, KV)
     tables = nominal_tables(0.0 if effect == "coulomb" else COULOMB)
@@ -346,6 +347,65 @@ def hidden_case(seed: int, effect: str, duration_s: float = 8.0, fraction: float
     log = Log(t, np.asarray(trace.x_m), np.asarray(trace.u), None, x_ref, PAPER_TS,
               {"synthetic": True, "effect": effect, "seed": int(seed)})
     return HiddenCase(log, tables, truth, effect, {k: float(v) for k, v in params.items()}, float(frac))
+
+
+def seed_signals(seed: int, duration_s: float = 8.0):
+    """The times, reference and force noise of a seed (the same for every effect).
+
+    Parameters
+    ----------
+    seed : int
+        Non-negative.
+    duration_s : float
+        Length in s.
+
+    Returns
+    -------
+    tuple of numpy.ndarray [T]
+        ``(t, x_ref, noise)``.
+    """
+    ref_seq, noise_seq = np.random.SeedSequence(int(seed)).spawn(2)
+    T = round(duration_s / PAPER_TS)
+    t = np.arange(T) * PAPER_TS
+    x_ref = reference_profile(np.random.default_rng(ref_seq), t)
+    return t, x_ref, NOISE_SIGMA * np.random.default_rng(noise_seq).standard_normal(T)
+
+
+def case_with_truth(seed: int, effect: str, truth: ef.RigModel, duration_s: float = 8.0) -> HiddenCase:
+    """Simulate a given truth on a seed's reference and noise; the nominal model lacks ``effect``.
+
+    For a truth outside the drawn ranges (a cogging period longer than the travel, a strong
+    Stribeck hump): everything but ``effect`` must be the nominal model's.
+
+    Parameters
+    ----------
+    seed : int
+        Fixes the reference and the noise (:func:`seed_signals`).
+    effect : str
+        The effect ``truth`` adds, a name of :data:`lae_jax.plant.effects.VOCABULARY`.
+    truth : RigModel
+    duration_s : float
+        Length in s.
+
+    Returns
+    -------
+    HiddenCase
+        ``params`` as :data:`lae_jax.diagnosis.search.EFFECT_PARAMS` reports the effect (flat
+        floats); ``fraction`` as :func:`hidden_case` measures it.
+    """
+    if effect not in ef.VOCABULARY:
+        raise ValueError(f"unknown effect {effect!r}; expected one of {ef.VOCABULARY}")
+    from lae_jax.diagnosis.search import EFFECT_PARAMS
+
+    t, x_ref, noise = seed_signals(seed, duration_s)
+    tables = nominal_tables(0.0 if effect == "coulomb" else COULOMB)
+    nominal = rig_model(check_model(tables))
+    trace = rs.simulate_closed_loop(truth, rs.PDPosition(KP, KV), rs.sim_spec(PAPER_TS, PAPER_RESOLUTION, SUBSTEPS, U_MAX),
+                                    x_ref, noise)
+    frac = _rms(effect_force(effect, trace, truth, nominal)) / _rms(FORCE_CONSTANT * np.asarray(trace.u))
+    log = Log(t, np.asarray(trace.x_m), np.asarray(trace.u), None, x_ref, PAPER_TS,
+              {"synthetic": True, "effect": effect, "seed": int(seed)})
+    return HiddenCase(log, tables, truth, effect, EFFECT_PARAMS[effect](truth), float(frac))
 
 
 def _scale(run, effect, shape, target, rng):
