@@ -11,6 +11,8 @@ WHAT = {
     "cogging": "a cogging force, periodic in position, acting on the mover",
     "encoder_cyclic": "a cyclic error of the encoder: the measured position is off by a periodic error, "
                       "which shows in the acceleration estimate growing with v^2",
+    "position_force": "a force that varies slowly with position and is not periodic within the travel "
+                      "(a cable, a spring, gravity on an uneven guide)",
     "input_delay": "a delay between the controller output and the force",
     "input_disturbance": "a signal in the logged controller output that the controller law does not produce",
 }
