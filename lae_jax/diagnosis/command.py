@@ -16,7 +16,8 @@ c. **Decision** (held-out block, RMS; ``better`` means at least :data:`SIGNIFICA
    than a competitor lying above the floor, :data:`FLOOR_FRACTION` of RMS(u)):
 
    * ``controller_mismatch``: even the best hypothesis leaves most of var(u) unexplained
-     (explained fraction below :data:`EXPLAINED_MIN`);
+     (explained fraction below :data:`EXPLAINED_MIN`); a refit counts only with gains >= 0 (a
+     negative gain is no controller a model file can hold: it is positive feedback);
    * ``velocity_mismatch`` / ``gains_mismatch``: a refit is better than the model's gains (with
      their best waveform) and uses another velocity convention, or gains more than
      :data:`GAIN_TOLERANCE` away from the model's;
@@ -351,8 +352,9 @@ def analyse_command(log, model: dict, prep: idf.Prepared, train_fraction: float 
             if (v, f) not in conventions:
                 conventions.append((v, f))
     refits = tuple(_refit(ctx, columns(v, f), kind, with_ka, v, f, seeds) for v, f in conventions)
-    best = refits[0]
-    for h in refits[1:]:
+    admissible = [h for h in refits if _admissible(h)]
+    best = admissible[0] if admissible else None
+    for h in admissible[1:]:
         if _better(h, best, ctx.floor):
             best = h
     verdict, chosen = _decide(given, best, model_gains, ctx.floor)
@@ -360,9 +362,15 @@ def analyse_command(log, model: dict, prep: idf.Prepared, train_fraction: float 
     return analysis._replace(message=_message(analysis, law))
 
 
-def _decide(given: Hypothesis, best: Hypothesis, model_gains: dict, floor: float):
-    if max(given.explained, best.explained) < EXPLAINED_MIN:
-        return "controller_mismatch", best if best.explained > given.explained else given
+def _admissible(h: Hypothesis) -> bool:
+    """Whether a refit is a controller at all: finite gains >= 0, as a model file holds them (a
+    negative velocity gain, say, is positive feedback that no stable loop runs)."""
+    return all(math.isfinite(v) and v >= 0 for v in h.gains.values())
+
+
+def _decide(given: Hypothesis, best, model_gains: dict, floor: float):
+    if best is None or max(given.explained, best.explained) < EXPLAINED_MIN:
+        return "controller_mismatch", best if best is not None and best.explained > given.explained else given
     other = (best.velocity, best.velocity_filter_hz) != (given.velocity, given.velocity_filter_hz)
     if _better(best, given, floor) and (other or _differs(best.gains, model_gains)):
         return ("velocity_mismatch" if other else "gains_mismatch"), best
@@ -384,7 +392,7 @@ def _message(a: CommandAnalysis, law) -> str:
     convention = ("u = kp kv (x_ref - x) - kv v" if a.kind == "pd_position"
                   else "u = Kp (v_ref - v) + Ki integral(v_ref - v)")
     if a.verdict == "controller_mismatch":
-        return (f"the model's controller does not produce this u (at best {100 * c.explained:.0f} % of var(u) "
+        return (f"the model's controller does not produce this u (at best {max(0.0, 100 * c.explained):.0f} % of var(u) "
                 f"explained): check the kind ({a.kind}), the gains' convention ({convention}), the velocity")
     if a.verdict == "gains_mismatch":
         return (f"u follows the model's law with other gains: {_gains_text(c.gains)} (model: "

@@ -115,6 +115,15 @@ def test_a_backward_velocity_log_against_a_central_model_is_a_velocity_mismatch(
     assert analysis.chosen.rms < 1e-6 * analysis.model.rms_law
 
 
+def test_a_law_on_another_reference_is_a_controller_mismatch():
+    log, tables, _ = simulate(seed=8)
+    lag = round(0.25 / log.Ts)  # the drive tracked the logged reference a quarter second late
+    late = log._replace(x_ref=np.r_[np.full(lag, log.x_ref[0]), log.x_ref[:-lag]])
+    analysis, _ = analyse(late, tables)
+    assert analysis.verdict == "controller_mismatch" and not cmd.disturbance_allowed(analysis)
+    assert analysis.chosen.explained < cmd.EXPLAINED_MIN
+
+
 def test_a_clean_log_is_consistent():
     log, tables, _ = simulate(seed=6)
     analysis, _ = analyse(log, tables)
