@@ -74,14 +74,45 @@ def plant_summary(rig: ef.RigModel) -> dict:
             "offset": float(rig.offset)}
 
 
+def _prepared(log, model: dict, cutoff_hz: float) -> idf.Prepared:
+    controller = controller_of(model)
+    u_max = math.inf if controller is None else controller.u_max
+    return idf.prepare(log.t, log.x, log.u, log.Ts, u_law=controller_output(log, model), cutoff_hz=cutoff_hz,
+                       u_max=u_max)
+
+
+def cross_validation(log, model: dict, nominal: ef.RigModel, extended: ef.RigModel, cutoff_hz: float) -> dict:
+    """Force residual of the nominal and the extended model on a second record, nothing refitted.
+
+    Parameters
+    ----------
+    log : Log
+        A record the diagnosis did not see (checked against ``model``).
+    model : dict
+        The model tables (controller, encoder, sampling).
+    nominal, extended : RigModel
+        The model as given and the diagnosed one.
+    cutoff_hz : float
+
+    Returns
+    -------
+    dict
+        ``rmse_before``, ``rmse_after`` (N, RMS over every usable sample of the record) and ``gain``.
+    """
+    prep = _prepared(log, model, cutoff_hz)
+    prep = prep._replace(held=prep.train | prep.held, held_u=prep.train_u | prep.held_u)
+    before, after = idf.evaluate(prep, nominal).rmse_held, idf.evaluate(prep, extended).rmse_held
+    return {"rmse_before": before, "rmse_after": after, "gain": 1.0 - after / before, "samples": int(prep.held.sum())}
+
+
 def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
                   max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None,
-                  parameter_tolerance: float = PARAMETER_TOLERANCE) -> Diagnosis:
+                  parameter_tolerance: float = PARAMETER_TOLERANCE, validation_log=None) -> Diagnosis:
     """Diagnose a log against a model, keeping the fits and re-simulations.
 
     Parameters
     ----------
-    log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance
+    log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance, validation_log
         As in :func:`diagnose`.
 
     Returns
@@ -89,11 +120,10 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     Diagnosis
     """
     check_log_against_model(log, model)
+    if validation_log is not None:
+        check_log_against_model(validation_log, model, "validation log")
     rig = rig_model(model)
-    u_law = controller_output(log, model)
-    controller = controller_of(model)
-    u_max = math.inf if controller is None else controller.u_max
-    prep = idf.prepare(log.t, log.x, log.u, log.Ts, u_law=u_law, cutoff_hz=cutoff_hz, u_max=u_max)
+    prep = _prepared(log, model, cutoff_hz)
     found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress,
                    parameter_tolerance=parameter_tolerance)
     before, final = found["before"], found["final"]
@@ -135,17 +165,19 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         "settings": {"cutoff_hz": cutoff_hz, "min_gain": min_gain, "parameter_tolerance": parameter_tolerance,
                      "unexplained_factor": UNEXPLAINED_FACTOR, "train_fraction": idf.TRAIN_FRACTION,
                      "bootstrap": BOOTSTRAP, "block_s": BLOCK_S, "moving_fraction": idf.MOVING_FRACTION,
-                     "controller_residual": u_law is not None},
+                     "controller_residual": prep.u_law is not None},
         "rounds": found["rounds"],
         "units": {"rmse": "N (held-out block, the last 30 % of the log)", "position_rmse": "m"},
     }
+    if validation_log is not None:
+        report["cross_validation"] = cross_validation(validation_log, model, rig, final.rig, cutoff_hz)
     report["summary"] = summary_text(report)
     return Diagnosis(report, prep, before, final, x_before, x_after, model_tables(final.rig, model, kept))
 
 
 def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
              max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None,
-             parameter_tolerance: float = PARAMETER_TOLERANCE) -> dict:
+             parameter_tolerance: float = PARAMETER_TOLERANCE, validation_log=None) -> dict:
     """Diagnose a log against a model: the report, without writing files.
 
     Parameters
@@ -167,6 +199,9 @@ def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float
     parameter_tolerance : float
         Relative change of a nominal parameter beyond which it is named as a cause; smaller
         significant changes are listed in ``changed_parameters`` only.
+    validation_log : Log, optional
+        A second record of the same rig: the report's ``cross_validation`` gives the nominal and the
+        extended model's force residual on it (:func:`cross_validation`).
 
     Returns
     -------
@@ -176,4 +211,5 @@ def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float
         ``position_rmse_before/after``, ``simulation``, ``model_before/after``,
         ``whole_record_fits``, ``settings``, ``rounds``, ``units``, ``summary``.
     """
-    return run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance).report
+    return run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance,
+                         validation_log).report

@@ -87,6 +87,11 @@ def summary_text(report: dict) -> str:
                          f"{floor['ratio']:.2f}x the noise floor of this log ({fl['floor']:.3g} N: quantisation "
                          f"{fl['quantisation']:.3g}, broadband {fl['broadband']:.3g}), within {floor['factor']:g}x at "
                          "95 % confidence.")
+    cv = report.get("cross_validation")
+    if cv is not None:
+        lines += ["", f"Cross-validation on the second record ({cv['samples']} samples, nothing refitted): RMS force "
+                      f"residual {cv['rmse_before']:.4g} N (model as given) -> {cv['rmse_after']:.4g} N (extended), "
+                      f"gain {100 * cv['gain']:.1f} %."]
     lines += ["", f"Overall: held-out RMS force residual {report['rmse_before']:.4g} N -> {report['rmse_after']:.4g} N "
               f"(gain {100 * report['gain']:.1f} %).",
               f"Re-simulated ({report['simulation'].replace('_', ' ')}): RMS position error on the held-out block "

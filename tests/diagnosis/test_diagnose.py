@@ -181,3 +181,18 @@ def test_bench_refuses_no_seeds_and_unknown_effects(tmp_path):
         bench(tmp_path, seeds=[], progress=False)
     with pytest.raises(ValueError, match="unknown effect"):
         bench(tmp_path, seeds=[0], effects=("none", "backlash"), progress=False)
+
+
+def test_a_second_record_cross_validates_the_extended_model():
+    from lae_jax.diagnosis.synthetic import case_with_truth
+
+    case, _ = _case("offset")
+    second = case_with_truth(SEED + 1, "offset", case.truth, 6.0).log  # the same rig on another reference
+    model = check_model(case.model)
+    report = dg.diagnose(case.log, model, seed=SEED, max_effects=1, validation_log=second)
+    cv = report["cross_validation"]
+    assert report["cause"] == "offset"
+    assert cv["rmse_after"] < 0.2 * cv["rmse_before"] and cv["gain"] == pytest.approx(1 - cv["rmse_after"] / cv["rmse_before"])
+    assert "Cross-validation on the second record" in report["summary"]
+    with pytest.raises(ValueError, match="validation log"):
+        dg.diagnose(case.log, model, max_effects=1, validation_log=_log(case, t=case.log.t * 2, Ts=case.log.Ts * 2))

@@ -21,7 +21,7 @@ from lae_jax.io.model_file import write_model
 
 def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
              max_effects: int = MAX_EFFECTS, seed: int = 0, plots: bool = True, progress=None,
-             parameter_tolerance: float = PARAMETER_TOLERANCE) -> dict:
+             parameter_tolerance: float = PARAMETER_TOLERANCE, validation_log=None) -> dict:
     """Diagnose a log against a model; write the report files when ``out_dir`` is given.
 
     Parameters
@@ -33,7 +33,7 @@ def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, m
     out_dir : str or Path, optional
         Writes ``diagnosis.json``, ``residual.csv``, ``extended_model.toml``, ``summary.txt`` and
         PNGs there.
-    cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance
+    cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance, validation_log
         As in :func:`lae_jax.diagnosis.diagnose`.
     plots : bool
         Write the PNGs.
@@ -43,7 +43,8 @@ def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, m
     dict
         Content of ``diagnosis.json``.
     """
-    d = run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance)
+    d = run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance,
+                      validation_log)
     if out_dir is not None:
         out = Path(out_dir)
         write_json_atomic(out / "diagnosis.json", d.report)
