@@ -3,7 +3,9 @@
 1. The log is checked against the model (:mod:`lae_jax.diagnosis.checks`).
 2. The nominal model's force residual is computed from zero-phase velocity and acceleration
    estimates (:mod:`lae_jax.diagnosis.identify`); for a closed-loop log the controller law gives a
-   second residual, ``Kf (u_logged - u_law)``.
+   second residual, ``Kf (u_logged - u_law)``, read first by one rule
+   (:mod:`lae_jax.diagnosis.command`): a disturbance, or wrong gains, velocity or controller (then
+   ``input_disturbance`` is no cause).
 3. The plain refit of the nominal parameters is the baseline; the greedy search
    (:mod:`lae_jax.diagnosis.search`) adds the effects whose held-out residual reduction against it
    is significant (:mod:`lae_jax.diagnosis.significance`).  The ``cause`` is the first kept effect,
@@ -21,15 +23,17 @@ from typing import NamedTuple
 
 import numpy as np
 
+from lae_jax.diagnosis import command
 from lae_jax.diagnosis import identify as idf
 from lae_jax.diagnosis.checks import check_log_against_model
 from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, verdict
-from lae_jax.diagnosis.resimulate import controller_of, controller_output, resimulate
+from lae_jax.diagnosis.resimulate import controller_of, controller_output, reference_of, resimulate
 from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, cause_params, search
 from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP
 from lae_jax.diagnosis.summary import summary_text
 from lae_jax.io.model_file import model_tables, rig_model
 from lae_jax.plant import effects as ef
+from lae_jax.plant import rigsim as rs
 
 
 class Diagnosis(NamedTuple):
@@ -81,6 +85,24 @@ def _prepared(log, model: dict, cutoff_hz: float) -> idf.Prepared:
                        u_max=u_max)
 
 
+def _controller_residual_after(analysis, log, prep: idf.Prepared) -> idf.Prepared:
+    """The controller residual the search sees, once the logged command has been read.
+
+    After wrong gains or a wrong velocity the residual is taken against the refitted law (what the
+    drive runs), so that it does not swamp the force residual; when no reading of the model's
+    controller makes the logged u, there is no controller residual at all.
+    """
+    if analysis is None or analysis.verdict in ("consistent", "disturbance"):
+        return prep
+    if analysis.verdict == "controller_mismatch":
+        none = np.zeros_like(np.asarray(prep.train_u, bool))
+        return prep._replace(u_law=None, train_u=none, held_u=none)
+    gains, law = command.refitted_controller(analysis)
+    ref = reference_of(log, gains)
+    u_law = np.asarray(rs.controller_law(gains, log.x, ref, log.Ts, gains.u_max, law))
+    return prep._replace(u_law=u_law)
+
+
 def cross_validation(log, model: dict, nominal: ef.RigModel, extended: ef.RigModel, cutoff_hz: float) -> dict:
     """Force residual of the nominal and the extended model on a second record, nothing refitted.
 
@@ -124,8 +146,11 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         check_log_against_model(validation_log, model, "validation log")
     rig = rig_model(model)
     prep = _prepared(log, model, cutoff_hz)
+    analysis = command.analyse_command(log, model, prep)
+    prep = _controller_residual_after(analysis, log, prep)
+    exclude = () if command.disturbance_allowed(analysis) else ("input_disturbance",)
     found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress,
-                   parameter_tolerance=parameter_tolerance)
+                   parameter_tolerance=parameter_tolerance, exclude=exclude)
     before, final = found["before"], found["final"]
     kept = [e["name"] for e in found["effects"] if e["significant"]]
     named = found["named"]
@@ -152,6 +177,7 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         "refit": {"significant": found["refit_significant"], "rmse_held": found["refit"].rmse_held,
                   "ratio_ci95": found["refit_ratio_ci95"]},
         "changed_parameters": found["changed"],
+        "controller": None if analysis is None else command.analysis_report(analysis),
         "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
         "rmse_before": before.rmse_held,
         "rmse_after": final.rmse_held,

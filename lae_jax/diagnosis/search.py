@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from lae_jax.diagnosis import identify as idf
+from lae_jax.diagnosis import waveform as wf
 from lae_jax.diagnosis.significance import BOOTSTRAP, bootstrap_ratio
 from lae_jax.plant import effects as ef
 
@@ -44,7 +45,7 @@ EFFECT_PARAMS = {
     "encoder_cyclic": lambda r: dict(zip(("amplitude", "period", "phase"), map(float, r.encoder_cyclic))),
     "position_force": lambda r: ef.position_force_summary(r.position_force),
     "input_delay": lambda r: {"delay": float(r.input_delay)},
-    "input_disturbance": lambda r: dict(zip(("bias", "amplitude", "frequency", "phase"), map(float, r.input_disturbance))),
+    "input_disturbance": lambda r: wf.disturbance_params(r.input_disturbance),
 }
 
 
@@ -135,6 +136,8 @@ def changed_parameters(before: ef.RigModel, after: ef.RigModel, prep: idf.Prepar
             continue
         old, new = EFFECT_PARAMS[effect](before), EFFECT_PARAMS[effect](after)
         for k in old:
+            if isinstance(old[k], str) or isinstance(new.get(k), str) or k not in new:
+                continue  # a waveform name, not a number
             out.append({"name": f"{effect}.{k}", "before": old[k], "after": new[k],
                         "relative": abs(new[k] - old[k]) / abs(old[k]) if old[k] else math.inf})
     return out

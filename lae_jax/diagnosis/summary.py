@@ -45,7 +45,7 @@ def summary_text(report: dict) -> str:
     tol = report["settings"].get("parameter_tolerance", 0.0)
     floor = report.get("noise_floor")
     for i, e in enumerate(kept, 1):
-        params = ", ".join(f"{k} = {v:.4g}" for k, v in e["params"].items())
+        params = ", ".join(f"{k} = {v}" if isinstance(v, str) else f"{k} = {v:.4g}" for k, v in e["params"].items())
         lines.append(f"{i}. {e['name']}: {WHAT[e['name']]}.")
         lines.append(f"   Fitted {params}. Held-out RMS force residual {e['rmse_before']:.4g} -> {e['rmse_after']:.4g} N "
                      f"({100 * e['gain']:.1f} % lower; 95 % interval of the ratio {e['ratio_ci95'][0]:.3f}"
@@ -69,6 +69,9 @@ def summary_text(report: dict) -> str:
         change = (f"would lower the residual by {100 * e['gain']:.1f} % only" if e["gain"] > 0.0005
                   else "would not lower the residual")
         lines.append(f"The best further candidate, {e['name']}, {change}.")
+    ctrl = report.get("controller")
+    if ctrl is not None and ctrl["verdict"] != "consistent":
+        lines += ["", f"The logged command ({ctrl['verdict'].replace('_', ' ')}): {ctrl['message']}"]
     if floor is not None:
         fl = floor["floor"]
         lines.append("")
