@@ -9,7 +9,7 @@ random, that is everywhere but ``paper``, whose reproduction has no random draw)
 * ``compare``: every registered estimator tuned the same way and compared on held-out work;
 * ``paper``: reproduce the paper's figures and write ``DIR/results.json``;
 * ``diagnose``: what a rig model gets wrong on a measured log, why, and the gain of fixing it;
-* ``diagnose-bench``: hide effects in synthetic rigs and count how often ``diagnose`` names them;
+* ``diagnose-bench``: hide effects in generated rigs (synthetic, independent) and count how often ``diagnose`` names them;
 * ``bench``: print the throughput of the batched pipeline against the NumPy reference, as JSON.
 """
 from __future__ import annotations
@@ -231,26 +231,26 @@ def _cmd_diagnose(args) -> int:
         raise ValueError("--model MODEL.toml is required (only the built-in example `emps` has a default)")
     model = read_model(model_path)
     log = read_log(log_path, resolution=model["encoder"]["resolution"])
+    second = None if args.validate is None else read_log(args.validate, resolution=model["encoder"]["resolution"])
     from tqdm import tqdm
 
     with tqdm(desc="diagnose", unit="fit", disable=args.quiet) as bar:
         cutoff = args.cutoff_hz if args.cutoff_hz is not None else (20.0 if args.log == "emps" else 40.0)
         report = diagnose(log, model, args.out, cutoff_hz=cutoff, min_gain=args.min_gain,
-                          max_effects=args.max_effects, seed=args.seed,
-                          progress=lambda text: (bar.set_postfix_str(text), bar.update()))
+                          max_effects=args.max_effects, seed=args.seed, parameter_tolerance=args.parameter_tolerance,
+                          validation_log=second, progress=lambda text: (bar.set_postfix_str(text), bar.update()))
     print(report["summary"])
     print(f"wrote diagnosis.json, residual.csv, extended_model.toml, summary.txt and plots to {args.out}")
     return 0
 
 
 def _cmd_diagnose_bench(args) -> int:
-    from tuning.diagnose.bench import bench, markdown
-    from lae_jax.diagnosis.synthetic import EFFECTS
+    from tuning.diagnose.bench import bench, bench_markdown
 
-    effects = tuple(args.effects.split(",")) if args.effects else EFFECTS
+    effects = tuple(args.effects.split(",")) if args.effects else None
     out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, args.every_effect,
-                progress=not args.quiet)
-    print(markdown(out["summary"]))
+                progress=not args.quiet, generator=args.generator)
+    print(bench_markdown(out["by_generator"]))
     print(f"wrote bench.json and bench.md to {args.out}")
     return 0
 
@@ -379,13 +379,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--min-gain", type=float, default=0.02,
                    help="smallest significant reduction of the held-out residual (default: 0.02)")
     p.add_argument("--max-effects", type=int, default=4, help="most effects added (default: 4)")
+    p.add_argument("--parameter-tolerance", type=float, default=0.2,
+                   help="relative change of a nominal parameter (mass, viscous, coulomb, offset) beyond which a "
+                        "significant change is named as a cause; smaller ones are listed as changed parameters "
+                        "(default: 0.2)")
+    p.add_argument("--validate", default=None, metavar="LOG2",
+                   help="a second record of the same rig: report the nominal and the extended model's force "
+                        "residual on it (cross-validation, nothing refitted)")
     p.set_defaults(func=_cmd_diagnose)
 
-    p = sub.add_parser("diagnose-bench", help="hide each effect in synthetic rigs; rates of correct names and false alarms")
+    p = sub.add_parser("diagnose-bench", help="hide each effect in generated rigs; rates of correct names and false alarms")
     common(p, "out/diagnose-bench")
+    p.add_argument("--generator", choices=("synthetic", "independent", "both"), default="synthetic",
+                   help="the logs: `synthetic` (the diagnosis's own kernels, exact nominal model), `independent` "
+                        "(a separately written rig, nominal model off by up to 10 %%) or `both` (default: synthetic)")
     p.add_argument("--seeds", type=int, default=50, help="seeds, from --seed on (default: 50)")
     p.add_argument("--effects", default="", help="comma-separated effects to hide, `none` included (default: all)")
-    p.add_argument("--duration", type=float, default=8.0, help="seconds per synthetic log (default: 8)")
+    p.add_argument("--duration", type=float, default=8.0, help="seconds per generated log (default: 8)")
     p.add_argument("--every-effect", action="store_true",
                    help="hide every effect for every seed (default: per seed one effect, in turn, and one `none` log)")
     p.set_defaults(func=_cmd_diagnose_bench)
