@@ -30,10 +30,10 @@ position::
     pi_velocity: u = Kp (v_ref - v_f) + Ki I,  I += Ts (v_ref - v_f) unless |u| > u_max
 
 A seed fixes the rig, its controller (PD for seeds 0-1, PI for 2-3, and so on), the reference,
-the noise and the nominal model's errors (the same for every effect); the hidden effect's shape depends on the seed and the effect.  Each hidden
-effect's strength is scaled (simulate, measure, rescale) so that the RMS of its force along the
-trajectory is a drawn fraction of the RMS drive force ``Kf u``; :func:`effect_force` defines that
-force.  ``mass``, ``viscous`` and ``coulomb`` are hidden as changes of the nominal value by a
+the noise and the nominal model's errors (the same for every effect); the hidden effect's shape
+depends on the seed and the effect.  Each hidden effect's strength is scaled (simulate, measure,
+rescale) so that the RMS of its force along the trajectory is a drawn fraction of the RMS drive
+force ``Kf u``; :func:`effect_force` defines that force.  ``mass``, ``viscous`` and ``coulomb`` are hidden as changes of the nominal value by a
 relative amount in :data:`PARAMETER_CHANGE`.
 """
 from __future__ import annotations
@@ -670,12 +670,20 @@ def _scale(run, effect, base, shape, target):
     # the largest hump, 1 N (or 1 V) for the rest
     first = {"encoder_cyclic": 0.1 * hi, "stribeck": 0.5 * hi}
     s = 0.5 * (lo + hi) if effect in PARAMETER_EFFECTS else first.get(effect, 1.0)
-    tried = [run(s)]
+    tried, below, above = [run(s)], None, None
     for _ in range(SCALING_STEPS):
         frac = tried[-1][2]
         if frac <= 0 or abs(frac / target - 1) < FRACTION_RTOL:
             break
-        new = float(np.clip(s * target / frac, lo, top))
+        below, above = ((s, frac), above) if frac < target else (below, (s, frac))
+        if below is not None and above is not None and above[1] > below[1]:
+            # the fraction grows faster than the strength where the loop answers the effect (an
+            # encoder error): interpolate the bracket in log-log, where a power law is a line
+            w = math.log(target / below[1]) / math.log(above[1] / below[1])
+            new = below[0] * (above[0] / below[0]) ** w
+        else:
+            new = s * target / frac
+        new = float(np.clip(new, lo, top))
         if new == s:
             break  # at a bound
         s = new
