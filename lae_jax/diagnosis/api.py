@@ -150,7 +150,8 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     prep = _controller_residual_after(analysis, log, prep)
     exclude = () if command.disturbance_allowed(analysis) else ("input_disturbance",)
     found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress,
-                   parameter_tolerance=parameter_tolerance, exclude=exclude)
+                   parameter_tolerance=parameter_tolerance, exclude=exclude,
+                   resolution=float(model["encoder"]["resolution"]))
     before, final = found["before"], found["final"]
     kept = [e["name"] for e in found["effects"] if e["significant"]]
     named = found["named"]

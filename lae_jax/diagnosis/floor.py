@@ -106,6 +106,17 @@ def _held_blocks(prep: idf.Prepared, fit: idf.Fit, block_s: float):
 def rmse_interval(prep: idf.Prepared, fit: idf.Fit, n_boot: int = BOOT, seed: int = 0, block_s: float = 0.1):
     """95 % block-bootstrap interval of the held-out RMS residual of ``fit``.
 
+    Parameters
+    ----------
+    prep : Prepared
+    fit : Fit
+    n_boot : int
+        Bootstrap resamples.
+    seed : int
+        Resampling seed.
+    block_s : float
+        Block length in s.
+
     Returns
     -------
     tuple of float
@@ -128,6 +139,11 @@ def residual_shape(prep: idf.Prepared, fit: idf.Fit) -> dict:
 
     Each is the share of the variance explained by the residual's means in :data:`SHAPE_BINS`
     equally populated bins of that variable (an analysis of variance).
+
+    Parameters
+    ----------
+    prep : Prepared
+    fit : Fit
 
     Returns
     -------

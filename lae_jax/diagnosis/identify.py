@@ -294,7 +294,11 @@ def _phi(phi: dict):
 
 
 def position_range(prep: Prepared):
-    """Center and half width of the training block's positions: the range a position force is fitted on.
+    """Center and half width of the log's positions: the range a position force is defined on.
+
+    The whole log's range (every sample, stops included), not the training block's: the positions
+    are known everywhere, and a series held constant beyond the training block's range would
+    misjudge held-out samples that reach further.
 
     Parameters
     ----------
@@ -305,7 +309,7 @@ def position_range(prep: Prepared):
     tuple of float
         ``(center, half_range)`` in m (``half_range`` > 0).
     """
-    x = np.asarray(prep.x)[np.asarray(prep.train)]
+    x = np.asarray(prep.x)
     lo, hi = float(np.min(x)), float(np.max(x))
     return 0.5 * (lo + hi), max(0.5 * (hi - lo), 1e-12)
 
@@ -684,6 +688,8 @@ def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:
     phi = dict(d.phi)
     if add == "position_force" and add not in d.terms:
         phi[add] = position_range(prep)
+        if "offset" not in terms:  # a slowly varying force has a mean, and P1..P4 have none
+            terms = terms + ("offset",)
     w = jnp.asarray(prep.train, float)
     new = add if add in NONLINEAR and add != "input_disturbance" and add not in d.terms else None
     if new is not None:

@@ -8,7 +8,9 @@ is kept when its reduction against the current model is *significant*: the upper
 block-bootstrap interval of ``rmse_candidate / rmse_current`` on the held-out block lies below
 ``1 - min_gain`` (:func:`lae_jax.diagnosis.significance.bootstrap_ratio`).  A candidate with
 fewer parameters that the best one does not beat significantly is preferred (ties go to the
-simpler explanation).  The search stops when nothing significant is left.
+simpler explanation).  The search stops when nothing significant is left, or when the current
+model's held-out residual is no longer significantly above the log's noise floor
+(:mod:`lae_jax.diagnosis.floor`): below it, a further fit would name the measurement's own noise.
 
 A changed nominal parameter (``mass``, ``viscous``, ``coulomb``, ``offset``) is *named* as a
 cause, after the new effects, when its change is significant (the final model with that one
@@ -22,6 +24,7 @@ import math
 
 import numpy as np
 
+from lae_jax.diagnosis import floor
 from lae_jax.diagnosis import identify as idf
 from lae_jax.diagnosis import waveform as wf
 from lae_jax.diagnosis.significance import BOOTSTRAP, bootstrap_ratio
@@ -145,7 +148,7 @@ def changed_parameters(before: ef.RigModel, after: ef.RigModel, prep: idf.Prepar
 
 def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max_effects: int = MAX_EFFECTS,
            n_boot: int = BOOTSTRAP, seed: int = 0, progress=None, parameter_tolerance: float = PARAMETER_TOLERANCE,
-           exclude=()):
+           exclude=(), resolution: float | None = None):
     """Greedy search for the effects a model misses (see the module docstring).
 
     Parameters
@@ -165,6 +168,9 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         Relative change of a nominal parameter beyond which it is named as a cause.
     exclude : iterable of str
         Effects not to offer (:func:`candidates`).
+    resolution : float, optional
+        Encoder resolution in m: when given, the search stops as soon as the current model's
+        held-out residual is not significantly above the log's noise floor (:func:`at_floor`).
 
     Returns
     -------
@@ -189,6 +195,8 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         progress("refit of the nominal parameters")
     current, effects, rounds = refit, [], []
     for r in range(max_effects):
+        if resolution is not None and at_floor(prep, current, resolution, seed + r):
+            break  # what is left is the measurement's own residual: a further fit would name noise
         fits = {}
         for add in candidates(prep, current.rig, exclude):
             f = idf.fit(prep, current.rig, add)
@@ -233,6 +241,17 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
     return {"before": before, "refit": refit, "refit_ratio_ci95": [refit_stat[1], refit_stat[2]],
             "refit_significant": bool(refit_significant), "final": current, "effects": effects,
             "changed": changed, "named": named, "rounds": rounds}
+
+
+def at_floor(prep: idf.Prepared, fit: idf.Fit, resolution: float, seed: int = 0) -> bool:
+    """Whether a fit's held-out residual is within the log's noise floor at 95 % confidence.
+
+    True when the lower end of the block-bootstrap interval of the held-out RMS residual is at or
+    below the floor (:func:`lae_jax.diagnosis.floor.noise_floor`): nothing is left that the
+    measurement itself does not explain.
+    """
+    lo, _ = floor.rmse_interval(prep, fit, seed=seed)
+    return lo <= floor.noise_floor(prep, fit, resolution)["floor"]
 
 
 def cause_params(name: str, found: dict) -> dict:

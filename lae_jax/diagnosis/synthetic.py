@@ -20,7 +20,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from lae_jax.diagnosis.identify import TRAIN_FRACTION
 from lae_jax.plant import effects as ef
 from lae_jax.plant import rigsim as rs
 from lae_jax.io.logs import Log
@@ -237,11 +236,10 @@ def _shape(effect, rng, x_ref):
     if effect == "position_force":
         # each degree an equal share of the force on average; unit RMS over the range, so that
         # the strength is the RMS (:func:`lae_jax.plant.effects.position_force_rms`); the range is
-        # the training block's, where the diagnosis fits the series
+        # the reference's, the whole travel, on which the diagnosis defines the series
         k = np.arange(1, ef.POSITION_DEGREE + 1)
         c = rng.standard_normal(k.size) * np.sqrt(2 * k + 1)
-        train = x_ref[: round(TRAIN_FRACTION * x_ref.size)]
-        lo, hi = float(np.min(train)), float(np.max(train))
+        lo, hi = float(np.min(x_ref)), float(np.max(x_ref))
         return {"direction": c / ef.position_force_rms(ef.PositionForce(ef.Legendre(*c))), "center": 0.5 * (lo + hi),
                 "half_range": 0.5 * (hi - lo)}
     if effect == "stribeck":

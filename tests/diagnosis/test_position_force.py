@@ -35,7 +35,7 @@ def test_a_slow_position_force_is_named_and_its_size_recovered(seed):
     p = found["final"].rig.position_force
     assert (p.center, p.half_range) == pytest.approx(idf.position_range(prep))
     errors = parameter_errors("position_force", case.params, EFFECT_PARAMS["position_force"](found["final"].rig))
-    assert errors["rms_force"] <= TOLERANCE["position_force"]["rms_force"], (errors, case.params)
+    assert errors["force"] <= TOLERANCE["position_force"]["force"], (errors, case.params)
     # a sine up to two travels long does not describe it
     candidates = _round(found)
     assert candidates["cogging"]["rmse_held"] > 2 * candidates["position_force"]["rmse_held"]
