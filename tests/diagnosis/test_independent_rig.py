@@ -279,7 +279,7 @@ def test_bad_arguments_are_refused():
 
 
 # -- the bench on the independent generator ---------------------------------------------------------
-def test_scoring_of_parameters_handles_zero_truths_missing_keys_and_other_ranges():
+def test_scoring_of_parameters_handles_zero_truths_missing_keys_and_position_forces():
     from tuning.diagnose.bench import score_params
 
     sine = {"bias": 0.0, "amplitude": 2.0, "frequency": 1.0, "phase": 0.0}
@@ -291,19 +291,15 @@ def test_scoring_of_parameters_handles_zero_truths_missing_keys_and_other_ranges
     assert score_params("input_disturbance", square, {**square, "duty": 0.43})["duty"] == pytest.approx(0.03)
     assert score_params("offset", {"offset": 1.0}, {})["offset"] is None
     truth = {"p1": 0.3, "p2": -1.0, "p3": 0.2, "p4": 0.0, "center": 0.05, "half_range": 0.03}
-    fitted = {"p1": 0.3, "p2": -1.0, "p3": 0.2, "p4": 0.0, "center": 0.05, "half_range": 0.03}
-    from tuning.diagnose.bench import _legendre_rebased
+    # the same force as a series on another range (numpy's own change of domain), but for a constant
+    from numpy.polynomial import Legendre
 
-    truth["rms_force"] = math.sqrt(0.3 ** 2 / 3 + 1.0 / 5 + 0.2 ** 2 / 7)
-    assert _legendre_rebased(truth, fitted) == pytest.approx(truth)
-    other = _legendre_rebased(truth, {"center": 0.052, "half_range": 0.028})
-    x = np.linspace(0.03, 0.07, 9)
-    force = lambda q: sum(q[f"p{k}"] * np.polynomial.legendre.Legendre.basis(k)((x - q["center"]) / q["half_range"])  # noqa: E731
-                          for k in range(1, 5))
-    shift = force(truth) - force(other)  # the same force but for a constant (an offset's)
-    np.testing.assert_allclose(shift, shift[0], atol=1e-12)
-    x = np.linspace(0.052 - 0.028, 0.052 + 0.028, 200001)  # rms_force: over the range, uniform in x
-    assert np.sqrt(np.mean(force(other) ** 2)) == pytest.approx(other["rms_force"], rel=1e-4)
+    series = Legendre([0.7, 0.3, -1.0, 0.2], domain=[0.02, 0.08]).convert(domain=[0.025, 0.075])
+    other = {**dict(zip(("p1", "p2", "p3", "p4"), np.r_[series.coef, 0.0][1:5])), "center": 0.05, "half_range": 0.025}
+    assert score_params("position_force", truth, other)["force"] < 1e-9
+    assert score_params("position_force", truth, {**truth, "p2": -1.1})["force"] == pytest.approx(
+        0.1 / math.sqrt(0.3 ** 2 * 5 / 3 + 1.0 + 0.2 ** 2 * 5 / 7), rel=0.02)
+    assert score_params("position_force", truth, {"p1": 0.3})["force"] is None
 
 
 @pytest.fixture(scope="module")

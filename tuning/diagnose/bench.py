@@ -49,9 +49,8 @@ GENERATORS = ("synthetic", "independent")
 GENERATOR_EFFECTS = {"synthetic": EFFECTS,
                      "independent": tuple(e for e in ("none", *VOCABULARY) if e in independent_rig.EFFECTS)}
 #: Strength parameters in one unit per effect: a parameter whose true value is 0 (a disturbance
-#: without bias, a Legendre coefficient above the drawn degree) is scored against the largest of
-#: them rather than against itself.
-SCALE_KEYS = {"input_disturbance": ("bias", "amplitude"), "position_force": ("p1", "p2", "p3", "p4")}
+#: without bias) is scored against the largest of them rather than against itself.
+SCALE_KEYS = {"input_disturbance": ("bias", "amplitude")}
 OUTCOMES = ("correct", "out_of_tolerance", "miss", "wrong", "error")
 
 
@@ -127,33 +126,14 @@ def report_causes(report: dict) -> tuple:
     return cause, params, named
 
 
-def _legendre_rebased(truth: dict, fitted: dict) -> dict:
-    """A true position force on the fitted one's range: the same force in the other normalisation.
-
-    The constant that the change of range makes is an offset's, and is left out; ``rms_force``
-    is recomputed over the fitted range (``sqrt(sum_k c_k^2 / (2k + 1))``).
-    """
-    from numpy.polynomial import Legendre
-
-    keys = ("p1", "p2", "p3", "p4")
-    if not all(k in fitted for k in ("center", "half_range")) or not all(k in truth for k in (*keys, "center", "half_range")):
-        return truth
-    c, h = truth["center"], truth["half_range"]
-    fc, fh = fitted["center"], fitted["half_range"]
-    poly = Legendre([0.0, *(truth[k] for k in keys)], domain=[c - h, c + h]).convert(domain=[fc - fh, fc + fh])
-    coef = [float(v) for v in np.r_[poly.coef, np.zeros(5)][1:5]]
-    rms = math.sqrt(sum(v * v / (2 * k + 1) for k, v in enumerate(coef, 1)))
-    return {**truth, **dict(zip(keys, coef)), "center": fc, "half_range": fh, "rms_force": rms}
-
-
 def score_params(effect: str, truth: dict, fitted: dict) -> dict:
     """Errors of the recovered parameters, as :func:`lae_jax.diagnosis.recovery.parameter_errors`.
 
     Over the keys of ``TOLERANCE[effect]`` that the truth has: relative errors, absolute ones for
     ``recovery.ABSOLUTE`` (phases wrapped, in rad); a key the fit lacks (a sine fitted to a square
     wave has no duty) has the error None, out of tolerance; a true value of 0 is scored against
-    the effect's largest strength (:data:`SCALE_KEYS`).  A position force is compared on the
-    fitted range (:func:`_legendre_rebased`).
+    the effect's largest strength (:data:`SCALE_KEYS`).  A position force is scored by the force
+    it makes (:func:`lae_jax.diagnosis.recovery.force_error`, None when the ranges do not meet).
 
     Parameters
     ----------
@@ -166,7 +146,9 @@ def score_params(effect: str, truth: dict, fitted: dict) -> dict:
         ``{name: error}`` (empty when TOLERANCE has no entry for the effect).
     """
     if effect == "position_force":
-        truth = _legendre_rebased(truth, fitted)
+        needed = ("p1", "p2", "p3", "p4", "center", "half_range")
+        error = recovery.force_error(truth, fitted) if all(k in fitted for k in needed) else math.inf
+        return {"force": error if math.isfinite(error) else None}
     absolute = getattr(recovery, "ABSOLUTE", ("phase",))
     scale = max((abs(truth[k]) for k in SCALE_KEYS.get(effect, ()) if k in truth), default=0.0)
     out = {}
@@ -221,6 +203,9 @@ def run_case(seed: int, effect: str, duration_s: float = 8.0, generator: str = "
         row["outcome"] = "none" if cause == "none" else "false_alarm"
     elif cause == effect:
         errors = score_params(effect, truth, params)
+        if effect in TOLERANCE and not errors:
+            raise ValueError(f"the {generator} generator's truth of {effect} has none of the parameters "
+                             f"{sorted(TOLERANCE[effect])} it is scored on")
         row["errors"] = errors
         row["within_tolerance"] = (all(err is not None and err <= TOLERANCE[effect][k] for k, err in errors.items())
                                    if effect in TOLERANCE else None)
