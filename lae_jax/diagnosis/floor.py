@@ -16,8 +16,10 @@ itself:
 
 The floor is ``sqrt(C_q(0) + sigma^2 c_w(0))`` (plus the controller residual's own broadband part,
 from its lag-1 differences).  A final held-out residual whose 95 % lower bound (block bootstrap)
-is above :data:`UNEXPLAINED_FACTOR` times the floor is *unexplained*: the report gives its size,
-its shape against time, velocity and position, and the closest candidate.
+is above :data:`UNEXPLAINED_FACTOR` times the floor is *unexplained*; one whose upper bound is
+within it is *explained*; between the two (a residual carried by a few blocks) it is
+*undecided*.  For the last two the report gives its size, its shape against time, velocity and
+position, and the closest candidate.
 """
 from __future__ import annotations
 
@@ -166,7 +168,7 @@ def residual_shape(prep: idf.Prepared, fit: idf.Fit) -> dict:
 
 
 def verdict(prep: idf.Prepared, fit: idf.Fit, resolution: float, closest: str | None = None, seed: int = 0) -> dict:
-    """``explained`` or ``unexplained``: the final held-out residual against the noise floor.
+    """``explained``, ``unexplained`` or ``undecided``: the final held-out residual against the noise floor.
 
     Parameters
     ----------
@@ -184,14 +186,17 @@ def verdict(prep: idf.Prepared, fit: idf.Fit, resolution: float, closest: str | 
     -------
     dict
         ``verdict``, ``rmse_held``, ``rmse_ci95``, ``floor`` (see :func:`noise_floor`), ``ratio``
-        (``rmse_held / floor``), ``factor``; with an unexplained residual also ``shape``
+        (``rmse_held / floor``), ``factor``; unless explained also ``shape``
         (:func:`residual_shape`) and ``closest_candidate``.
     """
     floor = noise_floor(prep, fit, resolution)
     lo, hi = rmse_interval(prep, fit, seed=seed)
+    limit = UNEXPLAINED_FACTOR * floor["floor"]
     out = {"verdict": "explained", "rmse_held": fit.rmse_held, "rmse_ci95": [lo, hi], "floor": floor,
            "ratio": fit.rmse_held / floor["floor"] if floor["floor"] > 0 else math.inf,
            "factor": UNEXPLAINED_FACTOR}
-    if lo > UNEXPLAINED_FACTOR * floor["floor"]:
+    if lo > limit:
         out.update(verdict="unexplained", shape=residual_shape(prep, fit), closest_candidate=closest)
+    elif hi > limit:  # neither shown within the limit nor above it: a residual in a few blocks
+        out.update(verdict="undecided", shape=residual_shape(prep, fit), closest_candidate=closest)
     return out

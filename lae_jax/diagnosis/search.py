@@ -9,7 +9,7 @@ block-bootstrap interval of ``rmse_candidate / rmse_current`` on the held-out bl
 ``1 - min_gain`` (:func:`lae_jax.diagnosis.significance.bootstrap_ratio`).  A candidate with
 fewer parameters that the best one does not beat significantly is preferred (ties go to the
 simpler explanation).  The search stops when nothing significant is left, or when the current
-model's held-out residual is no longer significantly above the log's noise floor
+model's held-out residual is within the log's noise floor
 (:mod:`lae_jax.diagnosis.floor`): below it, a further fit would name the measurement's own noise.
 
 A changed nominal parameter (``mass``, ``viscous``, ``coulomb``, ``offset``) is *named* as a
@@ -170,7 +170,7 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         Effects not to offer (:func:`candidates`).
     resolution : float, optional
         Encoder resolution in m: when given, the search stops as soon as the current model's
-        held-out residual is not significantly above the log's noise floor (:func:`at_floor`).
+        held-out residual is within the log's noise floor (:func:`at_floor`).
 
     Returns
     -------
@@ -195,7 +195,7 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         progress("refit of the nominal parameters")
     current, effects, rounds = refit, [], []
     for r in range(max_effects):
-        if resolution is not None and at_floor(prep, current, resolution, seed + r):
+        if resolution is not None and at_floor(prep, current, resolution):
             break  # what is left is the measurement's own residual: a further fit would name noise
         fits = {}
         for add in candidates(prep, current.rig, exclude):
@@ -243,15 +243,15 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
             "changed": changed, "named": named, "rounds": rounds}
 
 
-def at_floor(prep: idf.Prepared, fit: idf.Fit, resolution: float, seed: int = 0) -> bool:
-    """Whether a fit's held-out residual is within the log's noise floor at 95 % confidence.
+def at_floor(prep: idf.Prepared, fit: idf.Fit, resolution: float) -> bool:
+    """Whether a fit's held-out residual is within the log's noise floor.
 
-    True when the lower end of the block-bootstrap interval of the held-out RMS residual is at or
-    below the floor (:func:`lae_jax.diagnosis.floor.noise_floor`): nothing is left that the
-    measurement itself does not explain.
+    True when the held-out RMS residual is at or below the floor
+    (:func:`lae_jax.diagnosis.floor.noise_floor`): nothing is left that the measurement itself does
+    not explain.  The point value, not an interval's end: a residual carried by a few blocks has a
+    wide interval and must still be searched.
     """
-    lo, _ = floor.rmse_interval(prep, fit, seed=seed)
-    return lo <= floor.noise_floor(prep, fit, resolution)["floor"]
+    return fit.rmse_held <= floor.noise_floor(prep, fit, resolution)["floor"]
 
 
 def cause_params(name: str, found: dict) -> dict:

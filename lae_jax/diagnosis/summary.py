@@ -85,6 +85,15 @@ def summary_text(report: dict) -> str:
                          f"{shape['time']:.2f}, velocity {shape['velocity']:.2f}, position {shape['position']:.2f}); "
                          f"the closest candidate was {floor.get('closest_candidate') or 'none'}. The model misses "
                          "something the vocabulary does not hold, or holds in another form.")
+        elif floor["verdict"] == "undecided":
+            shape = floor["shape"]
+            lines.append(f"NOT SHOWN TO BE EXPLAINED: the final held-out residual, {floor['rmse_held']:.4g} N, is "
+                         f"{floor['ratio']:.1f}x the noise floor of this log ({fl['floor']:.3g} N), but it is carried by "
+                         f"a few parts of the held-out block (95 % interval {floor['rmse_ci95'][0]:.4g}-"
+                         f"{floor['rmse_ci95'][1]:.4g} N), so it is neither shown within {floor['factor']:g}x the floor nor "
+                         f"above it. It follows {shape['dominant']} most (time {shape['time']:.2f}, velocity "
+                         f"{shape['velocity']:.2f}, position {shape['position']:.2f}); the closest candidate was "
+                         f"{floor.get('closest_candidate') or 'none'}. A longer log would decide.")
         else:
             lines.append(f"The model explains the log: the final held-out residual, {floor['rmse_held']:.4g} N, is "
                          f"{floor['ratio']:.2f}x the noise floor of this log ({fl['floor']:.3g} N: quantisation "
