@@ -179,6 +179,7 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
                   "ratio_ci95": found["refit_ratio_ci95"]},
         "changed_parameters": found["changed"],
         "controller": None if analysis is None else command.analysis_report(analysis),
+        "observable_periods": idf.observable_report(prep),
         "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
         "rmse_before": before.rmse_held,
         "rmse_after": final.rmse_held,
