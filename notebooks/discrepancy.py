@@ -166,9 +166,11 @@ print()
 print_round(report, 0)
 
 # %% [markdown]
-# In the first round every candidate lowers the residual, because each refit also corrects the
-# mass and viscous start values; Coulomb friction lowers it by far the most.  The search names
-# the effects in the order of what they explain.
+# The baseline of the first round is the plain refit of the model's own mass and viscous
+# friction (`report["refit"]`, its changes in `report["changed_parameters"]`): every candidate
+# refits them too, so only what it explains beyond the refit counts.  Coulomb friction lowers the
+# residual by far the most.  The search names the effects in the order of what they explain, and
+# stops when the residual is within the log's noise floor (`report["noise_floor"]`).
 #
 # ### Comparison with the published reference model
 # The search scores candidates on the held-out block, so its parameters come from 70 % of the
