@@ -8,7 +8,8 @@ is kept when its reduction against the current model is *significant*: the upper
 block-bootstrap interval of ``rmse_candidate / rmse_current`` on the held-out block lies below
 ``1 - min_gain`` (:func:`lae_jax.diagnosis.significance.bootstrap_ratio`).  A candidate with
 fewer parameters that the best one does not beat significantly is preferred (ties go to the
-simpler explanation).  The search stops when nothing significant is left, or when the current
+simpler explanation, and so do candidates that all bring the residual within the log's noise
+floor).  The search stops when nothing significant is left, or when the current
 model's held-out residual is within the log's noise floor
 (:mod:`lae_jax.diagnosis.floor`): below it, a further fit would name the measurement's own noise.
 
@@ -216,6 +217,11 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
             effects.append(_entry(best, fits[best], current, stats[best], False))
             break
         best = min(significant, key=lambda n: fits[n].rmse_held)
+        if resolution is not None:  # candidates that all reach the noise floor tie: the simplest is named
+            level = floor.noise_floor(prep, fits[best], resolution)["floor"]
+            reach = [n for n in significant if fits[n].rmse_held <= level]
+            if reach:
+                best = min(reach, key=lambda n: (fits[n].n_params, fits[n].rmse_held))
         for simpler in sorted(significant, key=lambda n: fits[n].n_params):
             if fits[simpler].n_params >= fits[best].n_params:
                 break
