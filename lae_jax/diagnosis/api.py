@@ -25,6 +25,7 @@ import numpy as np
 
 from lae_jax.diagnosis import command
 from lae_jax.diagnosis import identify as idf
+from lae_jax.diagnosis import lowspeed
 from lae_jax.diagnosis.checks import check_log_against_model
 from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, verdict
 from lae_jax.diagnosis.resimulate import controller_of, controller_output, reference_of, resimulate
@@ -101,6 +102,31 @@ def _controller_residual_after(analysis, log, prep: idf.Prepared) -> idf.Prepare
     ref = reference_of(log, gains)
     u_law = np.asarray(rs.controller_law(gains, log.x, ref, log.Ts, gains.u_max, law))
     return prep._replace(u_law=u_law)
+
+
+def low_speed_report(prep: idf.Prepared, rig: ef.RigModel) -> dict:
+    """Where Stribeck friction and stick-slip show: the log's sticks and their break-away forces.
+
+    Parameters
+    ----------
+    prep : Prepared
+    rig : RigModel
+        The final model (its static level is compared with the break-away forces).
+
+    Returns
+    -------
+    dict
+        ``sticks`` (count), ``median_duration_s``, ``median_breakaway`` and ``median_model_level``
+        (N, magnitudes, offset included) and ``breakaway_over_model``; the medians are None without
+        sticks.
+    """
+    sticks = lowspeed.stick_events(prep, rig)
+    if sticks.stop.size == 0:
+        return {"sticks": 0, "median_duration_s": None, "median_breakaway": None, "median_model_level": None,
+                "breakaway_over_model": None}
+    brk, lvl = float(np.median(np.abs(sticks.breakaway))), float(np.median(np.abs(sticks.model_level)))
+    return {"sticks": int(sticks.stop.size), "median_duration_s": float(np.median(sticks.duration_s)),
+            "median_breakaway": brk, "median_model_level": lvl, "breakaway_over_model": brk / lvl if lvl > 0 else None}
 
 
 def cross_validation(log, model: dict, nominal: ef.RigModel, extended: ef.RigModel, cutoff_hz: float) -> dict:
@@ -180,6 +206,7 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         "changed_parameters": found["changed"],
         "controller": None if analysis is None else command.analysis_report(analysis),
         "observable_periods": idf.observable_report(prep),
+        "low_speed": low_speed_report(prep, final.rig),
         "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
         "rmse_before": before.rmse_held,
         "rmse_after": final.rmse_held,

@@ -99,6 +99,12 @@ def summary_text(report: dict) -> str:
                          f"{floor['ratio']:.2f}x the noise floor of this log ({fl['floor']:.3g} N: quantisation "
                          f"{fl['quantisation']:.3g}, broadband {fl['broadband']:.3g}), within {floor['factor']:g}x at "
                          "95 % confidence.")
+    low = report.get("low_speed")
+    if low and low["sticks"]:
+        ratio = "" if low["breakaway_over_model"] is None else f" ({low['breakaway_over_model']:.2f}x)"
+        lines += ["", f"Low speed: {low['sticks']} sticks (median {1e3 * low['median_duration_s']:.0f} ms); median "
+                      f"break-away force {low['median_breakaway']:.3g} N against the final model's static level "
+                      f"{low['median_model_level']:.3g} N{ratio}."]
     cv = report.get("cross_validation")
     if cv is not None:
         lines += ["", f"Cross-validation on the second record ({cv['samples']} samples, nothing refitted): RMS force "
