@@ -191,6 +191,8 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
         raise ValueError(f"parameter_tolerance must be a finite number >= 0, got {parameter_tolerance!r}")
     before = idf.evaluate(prep, rig)
     refit = idf.fit(prep, rig)
+    if not physical(refit.rig):  # a refit into negative friction or mass is no baseline: keep the model
+        refit = before
     refit_stat = bootstrap_ratio(prep, refit, before, n_boot, seed)
     if progress:
         progress("refit of the nominal parameters")
@@ -203,6 +205,8 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
             f = idf.fit(prep, current.rig, add)
             if add == "stribeck" and not ef.has_effect(f.rig, "stribeck"):
                 continue  # the best fit is friction that *falls* at low speed: not a Stribeck hump
+            if not physical(f.rig):
+                continue  # negative friction or mass: no rig can be simulated or written with it
             fits[add] = f
             if progress:
                 progress(f"round {r + 1}: {add}")
@@ -247,6 +251,21 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
     return {"before": before, "refit": refit, "refit_ratio_ci95": [refit_stat[1], refit_stat[2]],
             "refit_significant": bool(refit_significant), "final": current, "effects": effects,
             "changed": changed, "named": named, "rounds": rounds}
+
+
+def physical(rig: ef.RigModel) -> bool:
+    """Whether a fitted model is a rig: positive mass, friction and Stribeck level not negative.
+
+    Parameters
+    ----------
+    rig : RigModel
+
+    Returns
+    -------
+    bool
+    """
+    return (float(rig.mass) > 0 and float(rig.viscous) >= 0 and float(rig.coulomb) >= 0
+            and float(rig.stribeck.static) >= 0)
 
 
 def at_floor(prep: idf.Prepared, fit: idf.Fit, resolution: float) -> bool:

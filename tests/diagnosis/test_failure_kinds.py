@@ -108,3 +108,15 @@ def test_a_stribeck_hump_well_above_the_coulomb_level_is_named():
     assert report["cause"] == "stribeck", report["summary"]
     errors = dg.parameter_errors("stribeck", case.params, report["cause_params"])
     assert all(errors[k] <= dg.TOLERANCE["stribeck"][k] for k in errors), errors
+
+
+def test_a_fit_into_negative_friction_is_no_candidate_and_no_crash():
+    from lae_jax.diagnosis.independent_rig import independent_case
+    from lae_jax.diagnosis.search import physical
+
+    nominal = rig_model(check_model(syn.nominal_tables()))
+    assert physical(nominal) and not physical(nominal._replace(coulomb=-0.1))
+    assert not physical(nominal._replace(stribeck=ef.Stribeck(-0.2, 1e-3)))
+    case = independent_case(0, "offset", 3.0)  # a short log whose plain refit turns Coulomb friction negative
+    report = dg.diagnose(case.log, check_model(case.model), seed=0)
+    assert report["model_after"]["coulomb"] >= 0 and report["model_after"]["viscous"] >= 0
