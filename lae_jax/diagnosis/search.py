@@ -275,6 +275,17 @@ def at_floor(prep: idf.Prepared, fit: idf.Fit, resolution: float) -> bool:
     (:func:`lae_jax.diagnosis.floor.noise_floor`): nothing is left that the measurement itself does
     not explain.  The point value, not an interval's end: a residual carried by a few blocks has a
     wide interval and must still be searched.
+
+    Parameters
+    ----------
+    prep : Prepared
+    fit : Fit
+    resolution : float
+        Encoder resolution in m.
+
+    Returns
+    -------
+    bool
     """
     return fit.rmse_held <= floor.noise_floor(prep, fit, resolution)["floor"]
 
