@@ -99,12 +99,6 @@ def noise_floor(prep: idf.Prepared, fit: idf.Fit, resolution: float) -> dict:
             "controller": ctrl, "lag_s": lag * prep.Ts}
 
 
-def _held_blocks(prep: idf.Prepared, fit: idf.Fit, block_s: float):
-    from lae_jax.diagnosis.significance import held_out_blocks
-
-    return held_out_blocks(prep, fit, max(1, int(round(block_s / prep.Ts))))
-
-
 def rmse_interval(prep: idf.Prepared, fit: idf.Fit, n_boot: int = BOOT, seed: int = 0, block_s: float = 0.1):
     """95 % block-bootstrap interval of the held-out RMS residual of ``fit``.
 
@@ -124,15 +118,13 @@ def rmse_interval(prep: idf.Prepared, fit: idf.Fit, n_boot: int = BOOT, seed: in
     tuple of float
         ``(low, high)`` in N.
     """
-    blocks = _held_blocks(prep, fit, block_s)
+    from lae_jax.diagnosis.significance import _mse_from, held_out_blocks
+
+    blocks = held_out_blocks(prep, fit, max(1, int(round(block_s / prep.Ts))))
     used = np.where((blocks[0][1] + blocks[1][1]) > 0)[0]
     rng = np.random.default_rng(seed)
     idx = used[rng.integers(0, used.size, (n_boot, used.size))]
-    mse = 0.0
-    for s, c in blocks:
-        cs = c[idx].sum(axis=-1)
-        mse = mse + np.where(cs > 0, s[idx].sum(axis=-1) / np.maximum(cs, 1e-300), 0.0)
-    lo, hi = np.percentile(np.sqrt(mse), [2.5, 97.5])
+    lo, hi = np.percentile(np.sqrt(_mse_from(blocks, idx)), [2.5, 97.5])
     return float(lo), float(hi)
 
 
