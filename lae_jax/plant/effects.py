@@ -16,6 +16,7 @@ dynamics of the EMPS reference model)::
     x_measured = x + amplitude * sin(2 pi x / period + phase)                 (encoder cyclic error)
     u_plant(t) = u_logged(t - delay)                                          (input delay)
     u_logged = u_law + bias + amplitude * ((1 - square) sin(2 pi frequency t + phase) + square s(t))
+               + sum_k s_k sin(2 pi k frequency t) + c_k cos(2 pi k frequency t),  k = 2..5
     s(t) = +1 while frac(frequency t + phase / 2 pi) < duty, else -1           (input disturbance)
 
 ``P_k`` is the Legendre polynomial of degree k (``P_0``, a constant, is the offset's business); the
@@ -30,6 +31,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from lae_jax.plant import friction as fr
@@ -40,6 +42,8 @@ VOCABULARY = ("coulomb", "viscous", "stribeck", "offset", "cogging", "encoder_cy
               "input_delay", "input_disturbance", "mass")
 #: Highest Legendre degree of the position force.
 POSITION_DEGREE = 4
+#: Harmonics of the input disturbance's fundamental that :class:`Harmonics` holds.
+HARMONIC_ORDERS = (2, 3, 4, 5)
 #: Effects that are keys of the ``[plant]`` table rather than tables of their own.
 NOMINAL = ("mass", "viscous", "coulomb", "offset")
 
@@ -110,8 +114,27 @@ class Stribeck(NamedTuple):
     velocity: object = 1e-3
 
 
+class Harmonics(NamedTuple):
+    """Sine and cosine coefficients, in units of u, of harmonics 2..5 of a disturbance's fundamental.
+
+    ``sum_k s_k sin(2 pi k f t) + c_k cos(2 pi k f t)``, ``k`` in :data:`HARMONIC_ORDERS`, ``f`` the
+    disturbance's frequency: referenced to ``t = 0`` (not to the fundamental's phase), so that the
+    coefficients are the linear parameters of a least-squares fit.  Eight scalar leaves, so that a
+    model stays a pytree of scalars of fixed shape; all zero when the disturbance has no harmonics.
+    """
+
+    s2: object = 0.0
+    c2: object = 0.0
+    s3: object = 0.0
+    c3: object = 0.0
+    s4: object = 0.0
+    c4: object = 0.0
+    s5: object = 0.0
+    c5: object = 0.0
+
+
 class Disturbance(NamedTuple):
-    """Input disturbance in units of u: a sine or a square (pulse) wave on a bias.
+    """Input disturbance in units of u: a sine or a square (pulse) wave on a bias, and harmonics.
 
     ``bias + amplitude * ((1 - square) sin(2 pi frequency t + phase) + square s(t))`` with the
     square wave ``s(t) = +1`` while ``frac(frequency t + phase / 2 pi) < duty``, else ``-1``: one
@@ -132,6 +155,9 @@ class Disturbance(NamedTuple):
         0: sine, 1: square wave (in [0, 1]).
     duty : array
         Fraction of each period the square wave is high, in (0, 1).
+    harmonics : Harmonics
+        Harmonics 2..5 of ``frequency``, added in either shape (a periodic disturbance that is
+        neither a sine nor a square: a sawtooth, a rectified sine); zero when absent.
     """
 
     bias: object = 0.0
@@ -140,6 +166,7 @@ class Disturbance(NamedTuple):
     phase: object = 0.0
     square: object = 0.0
     duty: object = 0.5
+    harmonics: Harmonics = Harmonics()
 
 
 class LuGre(NamedTuple):
@@ -434,13 +461,50 @@ def disturbance(t, p: Disturbance):
     t : array
         s.
     p : Disturbance
+        Cast to the floating dtype of ``t``.
 
     Returns
     -------
     array
     """
-    sine = jnp.sin(2 * math.pi * p.frequency * t + p.phase)
-    return p.bias + p.amplitude * ((1 - p.square) * sine + p.square * square_wave(t, p.frequency, p.phase, p.duty))
+    t = jnp.asarray(t, fr._float_dtype(t))
+    p = jax.tree_util.tree_map(lambda leaf: jnp.asarray(leaf, t.dtype), p)
+    theta = 2 * math.pi * p.frequency * t
+    sine = jnp.sin(theta + p.phase)
+    out = p.bias + p.amplitude * ((1 - p.square) * sine + p.square * square_wave(t, p.frequency, p.phase, p.duty))
+    h = p.harmonics
+    for k, s_k, c_k in zip(HARMONIC_ORDERS, h[::2], h[1::2]):
+        out = out + s_k * jnp.sin(k * theta) + c_k * jnp.cos(k * theta)
+    return out
+
+
+def harmonic_amplitudes(h: Harmonics) -> dict:
+    """Amplitude ``hypot(s_k, c_k)`` of each harmonic.
+
+    Parameters
+    ----------
+    h : Harmonics
+
+    Returns
+    -------
+    dict
+        ``{k: amplitude}`` for ``k`` in :data:`HARMONIC_ORDERS`, plain floats.
+    """
+    return {k: math.hypot(float(s_k), float(c_k)) for k, s_k, c_k in zip(HARMONIC_ORDERS, h[::2], h[1::2])}
+
+
+def has_harmonics(d: Disturbance) -> bool:
+    """Whether any harmonic coefficient of ``d`` is nonzero.
+
+    Parameters
+    ----------
+    d : Disturbance
+
+    Returns
+    -------
+    bool
+    """
+    return any(float(c) != 0.0 for c in d.harmonics)
 
 
 def has_effect(model: RigModel, name: str) -> bool:
@@ -468,5 +532,5 @@ def has_effect(model: RigModel, name: str) -> bool:
         return any(float(c) != 0.0 for c in model.position_force.coefficients)
     if name == "input_disturbance":
         d = model.input_disturbance
-        return float(d.bias) != 0.0 or float(d.amplitude) != 0.0
+        return float(d.bias) != 0.0 or float(d.amplitude) != 0.0 or has_harmonics(d)
     return float(getattr(model, name)) != 0.0

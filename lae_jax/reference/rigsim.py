@@ -83,7 +83,10 @@ def _disturbance(t, d):
     f, ph, sq = float(d.frequency), float(d.phase), float(d.square)
     high = (f * t + ph / (2 * math.pi)) % 1.0 < float(d.duty)
     wave = (1 - sq) * math.sin(2 * math.pi * f * t + ph) + sq * (1.0 if high else -1.0)
-    return float(d.bias) + float(d.amplitude) * wave
+    h = [float(c) for c in d.harmonics]
+    extra = sum(h[2 * i] * math.sin(2 * math.pi * k * f * t) + h[2 * i + 1] * math.cos(2 * math.pi * k * f * t)
+                for i, k in enumerate(range(2, 2 + len(h) // 2)))
+    return float(d.bias) + float(d.amplitude) * wave + extra
 
 
 def closed_loop(model, controller, spec, ref, noise=None, x0=None, t0=0.0, law=None):
