@@ -15,7 +15,9 @@ velocity keys), read with the later keys at their defaults.  Version 2::
     [controller] kind ("pi_velocity": Kp, Ki, Ka | "pd_position": kp, kv, Ka), u_max;
                  velocity ("mt" | "central" | "backward"), ka ("reference" | "measured")
     [effects.NAME] one table per effect of lae_jax.plant.effects.VOCABULARY
-                 (position_force: coefficients = [c1, .., c4] (1 to 4 numbers), center, half_range)
+                 (position_force: coefficients = [c1, .., c4] (1 to 4 numbers), center, half_range;
+                 input_disturbance: bias, amplitude, frequency, phase; waveform ("sine" | "square" |
+                 "harmonics"), duty (square), s2, c2 .. s5, c5 (harmonics))
 
 A key the schema does not know is refused, naming the nearest known key.  A file of the diagnosis
 lumps the back-EMF into ``viscous`` (its defaults: ``back_emf_law = "lumped"``, ``input_law =
@@ -247,10 +249,14 @@ EFFECT_TABLES = {
     "input_disturbance": ("bias", "amplitude", "frequency", "phase"),
     "position_force": ("coefficients", "center", "half_range"),
 }
+#: Sine and cosine coefficients of harmonics 2..5 of a ``waveform = "harmonics"`` disturbance (the
+#: fields of :class:`lae_jax.plant.effects.Harmonics`, named here so that reading a file needs no JAX).
+HARMONIC_KEYS = ("s2", "c2", "s3", "c3", "s4", "c4", "s5", "c5")
 #: Optional keys of a defining ``[effects.NAME]`` table: the disturbance's waveform
-#: (``"sine"``, the default, or ``"square"``) and the square wave's duty cycle in (0, 1) (default 0.5).
-EFFECT_OPTIONAL = {"input_disturbance": ("waveform", "duty")}
-WAVEFORMS = ("sine", "square")
+#: (``"sine"``, the default, ``"square"`` or ``"harmonics"``), the square wave's duty cycle in
+#: (0, 1) (default 0.5) and the harmonics' coefficients in units of u (default 0).
+EFFECT_OPTIONAL = {"input_disturbance": ("waveform", "duty", *HARMONIC_KEYS)}
+WAVEFORMS = ("sine", "square", "harmonics")
 #: ``[effects.NAME]`` tables that only record a fitted value, and their keys.
 RECORDS = {"coulomb": ("coulomb",), "viscous": ("viscous",), "offset": ("offset",), "mass": ("mass",),
            "stribeck": ("static", "velocity")}
@@ -282,11 +288,24 @@ def _effect_table(model: dict, name: str, name_of_file: str) -> dict:
 
 
 def _waveform(table: dict, name_of_file: str) -> dict:
-    """``square`` and ``duty`` of :class:`lae_jax.plant.effects.Disturbance` from ``waveform``/``duty``."""
+    """``square``, ``duty`` and ``harmonics`` of :class:`lae_jax.plant.effects.Disturbance` from
+    ``waveform``, ``duty`` and the harmonic keys."""
     waveform = table.get("waveform", "sine")
     if waveform not in WAVEFORMS:
         raise ValueError(f"{name_of_file}: [effects.input_disturbance] waveform must be one of {WAVEFORMS}, "
                          f"got {waveform!r}")
+    given = [k for k in HARMONIC_KEYS if k in table]
+    if given and waveform != "harmonics":
+        raise ValueError(f"{name_of_file}: [effects.input_disturbance] {given} are the harmonics' coefficients: "
+                         "they need waveform = 'harmonics'")
+    if waveform == "harmonics":
+        from lae_jax.plant.effects import Harmonics
+
+        if "duty" in table:
+            raise ValueError(f"{name_of_file}: [effects.input_disturbance] duty is the square wave's: it needs "
+                             "waveform = 'square'")
+        values = {k: _number("effects.input_disturbance", k, table[k]) for k in given}
+        return {"square": 0.0, "harmonics": Harmonics(**values)}
     if "duty" not in table:
         return {"square": float(waveform == "square")}
     if waveform != "square":
@@ -461,10 +480,16 @@ def model_tables(rig, base: dict, added=()) -> dict:
 
 
 def _waveform_keys(d) -> dict:
-    """``waveform``/``duty`` keys of a disturbance (none for a sine, the default)."""
+    """``waveform``/``duty`` or harmonic keys of a disturbance (none for a sine, the default)."""
     square = float(d.square)
     if square not in (0.0, 1.0):
         raise ValueError(f"input_disturbance.square = {square!r}: a model file holds a sine (0) or a square wave (1)")
+    harmonics = {k: float(c) for k, c in zip(HARMONIC_KEYS, d.harmonics)}
+    if any(c != 0.0 for c in harmonics.values()):
+        if square == 1.0:
+            raise ValueError("input_disturbance: a model file holds harmonics on a sine fundamental, "
+                             "not on a square wave")
+        return {"waveform": "harmonics", **harmonics}
     return {"waveform": "square", "duty": float(d.duty)} if square == 1.0 else {}
 
 
