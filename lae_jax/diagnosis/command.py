@@ -11,7 +11,8 @@ a. **Refit.**  The law is linear in its gains: ``pd_position`` ``u = (kp kv) (x_
    velocity convention and every other one the model file can state and a log can reproduce
    (``central`` / ``backward``, with the model's filter or none).  Saturated samples are left out.
 b. **Waveform.**  The remainder is tested for a disturbance (:mod:`lae_jax.diagnosis.waveform`: a
-   bias, a sine, a square / pulse wave), chosen by the held-out error, ties to the simpler.
+   bias, a sine, a square / pulse wave, harmonics 2..5 on a fundamental), chosen by the held-out
+   error, ties to the simpler.
 c. **Decision** (held-out block, RMS; ``better`` means at least :data:`SIGNIFICANT_GAIN` lower RMS
    than a competitor lying above the floor, :data:`FLOOR_FRACTION` of RMS(u)):
 
@@ -411,6 +412,10 @@ def _waveform_text(h: Hypothesis) -> str:
     p = disturbance_params(h)
     if h.waveform == "bias":
         return f"a bias of {p['bias']:.4g}"
+    if h.waveform == "harmonics":
+        amplitudes = ", ".join(f"{k}: {a:.3g}" for k, a in ef.harmonic_amplitudes(h.disturbance.harmonics).items())
+        return (f"a periodic wave, bias {p['bias']:.4g}, fundamental {p['frequency']:.4g} Hz of amplitude "
+                f"{p['amplitude']:.4g}, harmonic amplitudes {amplitudes}")
     text = f"a {h.waveform} wave, bias {p['bias']:.4g}, amplitude {p['amplitude']:.4g}, {p['frequency']:.4g} Hz"
     return text + (f", duty {p['duty']:.3g}" if h.waveform == "square" else "")
 
@@ -426,9 +431,13 @@ def disturbance_params(h: Hypothesis) -> dict:
     -------
     dict
         ``waveform``, ``bias``, ``amplitude``, ``frequency``, ``phase``, ``duty`` (plain floats; the
-        duty only for a square wave).
+        duty only for a square wave); for harmonics also ``s2, c2 .. s5, c5`` and
+        ``harmonic_amplitudes`` (``{"2": hypot(s2, c2), ..}``).
     """
-    return {**wf.disturbance_params(h.disturbance), "waveform": h.waveform}
+    out = {**wf.disturbance_params(h.disturbance), "waveform": h.waveform}
+    if h.waveform == "harmonics":
+        out["harmonic_amplitudes"] = {str(k): a for k, a in ef.harmonic_amplitudes(h.disturbance.harmonics).items()}
+    return out
 
 
 def disturbance_allowed(analysis) -> bool:

@@ -14,7 +14,7 @@ least squares; a parameter that does not (a Stribeck velocity, a cogging or enco
 delay) is found by a vmapped grid of the projected objective and refined by gradient descent
 (optax) through the same computation.  When the log is closed loop, the controller law gives a
 second residual, ``Kf (u_logged - u_law)``, where an input disturbance shows (and only there); its
-waveform, a sine or a square wave, is fitted there (:mod:`lae_jax.diagnosis.waveform`).
+waveform, a sine, a square wave or harmonics, is fitted there (:mod:`lae_jax.diagnosis.waveform`).
 
 Every fit refits the nominal parameters of the model jointly with the extension; the force
 constant is the scale of the equation and is kept.
@@ -719,20 +719,22 @@ def fit(prep: Prepared, rig: ef.RigModel, add: str | None = None) -> Fit:
 
 
 def _fit_disturbance(prep: Prepared, rig: ef.RigModel, search: bool):
-    """The controller residual's waveform: a sine or a square (pulse) wave on a bias.
+    """The controller residual's waveform: a sine, a square (pulse) wave or harmonics, on a bias.
 
-    With ``search`` both are fitted (:mod:`lae_jax.diagnosis.waveform`) and the square kept only
-    when its training error is clearly lower (ties to the sine); the held-out block stays for the
-    search's test.  Without it the model's waveform keeps its frequency (phase and duty for the
-    square) and its levels are solved again."""
+    With ``search`` all three are fitted (:mod:`lae_jax.diagnosis.waveform`) and a richer one kept
+    only when its training error is clearly lower (ties to the simpler, by parameter count); the
+    held-out block stays for the search's test.  Without it the model's waveform keeps its
+    frequency (phase and duty for the square) and its linear parameters (levels; the harmonics'
+    coefficients) are solved again: that many parameters are counted."""
     from lae_jax.diagnosis import waveform as wf
 
     t, e, train = np.asarray(prep.t, float), np.asarray(prep.u - prep.u_law, float), np.asarray(prep.train_u, bool)
     current = rig.input_disturbance
     if search:
-        fits = {name: wf.fit(t, e, train, prep.Ts, name) for name in ("sine", "square")}
+        fits = {name: wf.fit(t, e, train, prep.Ts, name) for name in ("sine", "square", "harmonics")}
         name = wf.choose(fits, e, train)
         return rig._replace(input_disturbance=fits[name].disturbance), wf.N_PARAMS[name]
-    name = "square" if float(current.square) == 1.0 else "sine"
-    dist = wf.from_coefficients(name, current, wf.lstsq(wf.columns(t, name, current), e, train))
-    return rig._replace(input_disturbance=dist), {"sine": 3, "square": 2}[name]
+    name = "square" if float(current.square) == 1.0 else "harmonics" if ef.has_harmonics(current) else "sine"
+    X = wf.columns(t, name, current)
+    dist = wf.from_coefficients(name, current, wf.lstsq(X, e, train))
+    return rig._replace(input_disturbance=dist), X.shape[1]

@@ -1,8 +1,8 @@
-"""Disturbance waveforms fitted to a signal: a bias, a sine, or a square (pulse) wave.
+"""Disturbance waveforms fitted to a signal: a bias, a sine, a square (pulse) wave, or harmonics.
 
-Each waveform is a :class:`lae_jax.plant.effects.Disturbance` (the one pytree of both shapes) whose
-linear parameters (bias, amplitude and, for the sine, phase) are solved by least squares for fixed
-nonlinear ones (frequency; the square's phase and duty), found so:
+Each waveform is a :class:`lae_jax.plant.effects.Disturbance` (the one pytree of every shape) whose
+linear parameters (bias, amplitude and, for the sine, phase; the harmonics' coefficients) are solved
+by least squares for fixed nonlinear ones (frequency; the square's phase and duty), found so:
 
 * sine: the largest peaks of the zero-padded spectrum of the signal, each refined on a local grid
   and by golden-section search of the training error;
@@ -12,7 +12,13 @@ nonlinear ones (frequency; the square's phase and duty), found so:
   in the cycle, the duty and the levels; then every edge of the record is located to the sample
   (a change point near its predicted time) and the period, phase and high time are solved as a
   linear programme that puts every edge inside its sampling interval (the fit then reproduces a
-  noise-free pulse train to the sample).
+  noise-free pulse train to the sample);
+* harmonics (a periodic wave that is neither, e.g. a sawtooth or a rectified sine: its fundamental
+  and harmonics 2..5, :data:`lae_jax.plant.effects.HARMONIC_ORDERS`): the same peaks and the
+  largest one's sub-harmonics (a wave's fundamental can be weaker than one of its harmonics) as
+  starting frequencies, each refined on a local grid and by golden-section search of the training
+  error of the whole linear fit; a lower fundamental replaces a higher one only when its RMS error
+  is :data:`SIGNIFICANT_GAIN` lower (a wave at ``f`` is also harmonics 2 and 4 of ``f / 2``).
 
 :func:`choose` picks among fits by their error on a block of samples, ties (less than
 :data:`SIGNIFICANT_GAIN` lower RMS) to the simpler.
@@ -22,17 +28,19 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import jax
 import numpy as np
 
 from lae_jax.plant import effects as ef
 
-#: Waveforms, simplest first, and their parameters (bias; amplitude, frequency, phase; duty).
-WAVEFORMS = ("bias", "sine", "square")
-N_PARAMS = {"none": 0, "bias": 1, "sine": 4, "square": 5}
+#: Waveforms, simplest first, and their parameters (bias; amplitude, frequency, phase; duty;
+#: harmonics: bias, frequency and a sine/cosine pair for each of the fundamental and harmonics 2..5).
+WAVEFORMS = ("bias", "sine", "square", "harmonics")
+N_PARAMS = {"none": 0, "bias": 1, "sine": 4, "square": 5, "harmonics": 2 + 2 * (1 + len(ef.HARMONIC_ORDERS))}
 #: A richer waveform is preferred only when its RMS error is this fraction lower.
 SIGNIFICANT_GAIN = 0.1
 PEAKS = 3  # spectral peaks tried as the frequency
-SUBHARMONICS = (2, 3)  # further starting frequencies of the square: the largest peak divided by these
+SUBHARMONICS = (2, 3)  # further starting frequencies of the square and the harmonics: the largest peak divided by these
 COARSE_BINS, FINE_BINS = 32, 128  # phase bins of the folded profile, coarse and fine stage
 COARSE_SAMPLES = 4000  # the coarse fold uses about this many samples (every m-th)
 GOLDEN_STEPS = 24
@@ -70,7 +78,7 @@ def evaluate(t, d: ef.Disturbance) -> np.ndarray:
     -------
     numpy.ndarray [T]
     """
-    return np.asarray(ef.disturbance(np.asarray(t, float), ef.Disturbance(*map(float, d))), float)
+    return np.asarray(ef.disturbance(np.asarray(t, float), jax.tree_util.tree_map(float, d)), float)
 
 
 def disturbance_params(d: ef.Disturbance) -> dict:
@@ -84,11 +92,14 @@ def disturbance_params(d: ef.Disturbance) -> dict:
     -------
     dict
         ``bias``, ``amplitude``, ``frequency``, ``phase``; for a square wave also
-        ``waveform = "square"`` and ``duty``.
+        ``waveform = "square"`` and ``duty``; with any nonzero harmonic ``waveform = "harmonics"``
+        and ``s2, c2 .. s5, c5`` (:class:`lae_jax.plant.effects.Harmonics`).
     """
     out = {k: float(getattr(d, k)) for k in ("bias", "amplitude", "frequency", "phase")}
     if float(d.square) == 1.0:
         out.update(waveform="square", duty=float(d.duty))
+    elif ef.has_harmonics(d):
+        out.update(waveform="harmonics", **{k: float(c) for k, c in zip(ef.Harmonics._fields, d.harmonics)})
     return out
 
 
@@ -98,14 +109,16 @@ def columns(t, name: str, d: ef.Disturbance) -> np.ndarray:
     Parameters
     ----------
     t : array [T]
-    name : {"bias", "sine", "square"}
+    name : {"bias", "sine", "square", "harmonics"}
     d : Disturbance
         Gives the frequency (and the square's phase and duty).
 
     Returns
     -------
     numpy.ndarray [T, p]
-        bias: ``[1]``; sine: ``[1, sin(2 pi f t), cos(2 pi f t)]``; square: ``[1, s(t)]``.
+        bias: ``[1]``; sine: ``[1, sin(2 pi f t), cos(2 pi f t)]``; square: ``[1, s(t)]``;
+        harmonics: ``[1, sin(2 pi k f t), cos(2 pi k f t)]`` for k = 1 and
+        :data:`lae_jax.plant.effects.HARMONIC_ORDERS`, in that order.
     """
     t = np.asarray(t, float)
     one = np.ones_like(t)
@@ -116,6 +129,9 @@ def columns(t, name: str, d: ef.Disturbance) -> np.ndarray:
         return np.stack([one, np.sin(arg), np.cos(arg)], 1)
     if name == "square":
         return np.stack([one, _square(t, float(d.frequency), float(d.phase), float(d.duty))], 1)
+    if name == "harmonics":
+        arg = 2 * math.pi * float(d.frequency) * t
+        return np.stack([one, *(g(k * arg) for k in (1, *ef.HARMONIC_ORDERS) for g in (np.sin, np.cos))], 1)
     raise ValueError(f"name must be one of {WAVEFORMS}, got {name!r}")
 
 
@@ -124,7 +140,7 @@ def from_coefficients(name: str, d: ef.Disturbance, coef) -> ef.Disturbance:
 
     Parameters
     ----------
-    name : {"bias", "sine", "square"}
+    name : {"bias", "sine", "square", "harmonics"}
     d : Disturbance
         The nonlinear parameters.
     coef : array [p]
@@ -136,8 +152,9 @@ def from_coefficients(name: str, d: ef.Disturbance, coef) -> ef.Disturbance:
     coef = [float(c) for c in coef]
     if name == "bias":
         return ef.Disturbance(coef[0], 0.0, float(d.frequency), 0.0)
-    if name == "sine":  # A sin(th + ph) = (A cos ph) sin th + (A sin ph) cos th
-        return ef.Disturbance(coef[0], math.hypot(coef[1], coef[2]), float(d.frequency), math.atan2(coef[2], coef[1]))
+    if name in ("sine", "harmonics"):  # A sin(th + ph) = (A cos ph) sin th + (A sin ph) cos th
+        return ef.Disturbance(coef[0], math.hypot(coef[1], coef[2]), float(d.frequency), math.atan2(coef[2], coef[1]),
+                              harmonics=ef.Harmonics(*coef[3:]))
     if coef[1] >= 0:
         return ef.Disturbance(coef[0], coef[1], float(d.frequency), float(d.phase), 1.0, float(d.duty))
     # an inverted pulse train is the one high over the rest of the period
@@ -183,7 +200,7 @@ def fit(t, r, w, Ts: float, name: str) -> WaveformFit:
         Samples the fit uses.
     Ts : float
         Sampling period in s.
-    name : {"bias", "sine", "square"}
+    name : {"bias", "sine", "square", "harmonics"}
 
     Returns
     -------
@@ -198,6 +215,8 @@ def fit(t, r, w, Ts: float, name: str) -> WaveformFit:
         d = _fit_sine(t, r, w, Ts)
     elif name == "square":
         d = _fit_square(t, r, w, Ts)
+    elif name == "harmonics":
+        d = _fit_harmonics(t, r, w, Ts)
     else:
         raise ValueError(f"name must be one of {WAVEFORMS}, got {name!r}")
     return WaveformFit(name, d, evaluate(t, d), N_PARAMS[name])
@@ -308,6 +327,49 @@ def _fit_sine(t, r, w, Ts):
             best = (e, f)
     d = ef.Disturbance(frequency=best[1])
     return from_coefficients("sine", d, lstsq(columns(t, "sine", d), r, w))
+
+
+# -- harmonics --------------------------------------------------------------------------------
+
+
+def _harmonics_mse(f, t, r):
+    """Training MSE of the linear harmonic fit at ``f``: the columns of :func:`columns` (as rows)
+    from powers of ``exp(2 pi i f t)`` and the normal equations (unit-scale sinusoids over two or
+    more cycles are well conditioned), since the search solves this many times."""
+    z = np.exp(2j * math.pi * f * t)
+    powers = [z]
+    for _ in ef.HARMONIC_ORDERS:
+        powers.append(powers[-1] * z)
+    P = np.stack(powers)
+    X = np.empty((1 + 2 * len(powers), t.size))
+    X[0], X[1::2], X[2::2] = 1.0, P.imag, P.real
+    coef, *_ = np.linalg.lstsq(X @ X.T, X @ r, rcond=None)
+    return float(np.mean((r - coef @ X) ** 2))
+
+
+def _fit_harmonics(t, r, w, Ts):
+    tw, rw = t[w], r[w]
+    span = _span(t, w)
+    lowest = MIN_CYCLES / span
+    peaks = _peaks(t, r, w, Ts)
+    starts = []
+    for f0 in sorted({*peaks, *(peaks[0] / m for m in SUBHARMONICS if peaks[0] / m >= lowest)}, reverse=True):
+        if all(abs(f0 - s) > 0.5 / span for s in starts):  # the local grid below covers +- 1 / span
+            starts.append(f0)
+    found = []
+    for f0 in starts:
+        grid = np.linspace(max(f0 - 1 / span, lowest), f0 + 1 / span, 21)
+        errs = [_harmonics_mse(f, tw, rw) for f in grid]
+        i = int(np.argmin(errs))
+        found.append(_golden(lambda z: _harmonics_mse(z, tw, rw), grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]))
+    # highest start first: a wave at f is also harmonics 2 and 4 of f / 2, so a lower fundamental
+    # replaces a higher one only when it fits clearly better
+    f, e = found[0]
+    for f_k, e_k in found[1:]:
+        if e_k < (1 - SIGNIFICANT_GAIN) ** 2 * e:
+            f, e = f_k, e_k
+    d = ef.Disturbance(frequency=f)
+    return from_coefficients("harmonics", d, lstsq(columns(t, "harmonics", d), r, w))
 
 
 # -- the square wave --------------------------------------------------------------------------
