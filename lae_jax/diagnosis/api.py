@@ -104,29 +104,20 @@ def _controller_residual_after(analysis, log, prep: idf.Prepared) -> idf.Prepare
     return prep._replace(u_law=u_law)
 
 
-def low_speed_report(prep: idf.Prepared, rig: ef.RigModel) -> dict:
-    """Where Stribeck friction and stick-slip show: the log's sticks and their break-away forces.
+def _add_low_speed_hump(found: dict, hump: ef.RigModel, prep: idf.Prepared, evidence: dict, n_kept: int):
+    """Keep a Stribeck hump that the force residual missed but the held-out reversals confirm.
 
-    Parameters
-    ----------
-    prep : Prepared
-    rig : RigModel
-        The final model (its static level is compared with the break-away forces).
-
-    Returns
-    -------
-    dict
-        ``sticks`` (count), ``median_duration_s``, ``median_breakaway`` and ``median_model_level``
-        (N, magnitudes, offset included) and ``breakaway_over_model``; the medians are None without
-        sticks.
-    """
-    sticks = lowspeed.stick_events(prep, rig)
-    if sticks.stop.size == 0:
-        return {"sticks": 0, "median_duration_s": None, "median_breakaway": None, "median_model_level": None,
-                "breakaway_over_model": None}
-    brk, lvl = float(np.median(np.abs(sticks.breakaway))), float(np.median(np.abs(sticks.model_level)))
-    return {"sticks": int(sticks.stop.size), "median_duration_s": float(np.median(sticks.duration_s)),
-            "median_breakaway": brk, "median_model_level": lvl, "breakaway_over_model": brk / lvl if lvl > 0 else None}
+    The hump is entered as the last kept effect (named after the search's effects, before the
+    changed nominal parameters); its test is the reversal windows' ratio, not the force residual,
+    which leaves the slow samples out."""
+    base = found["final"]
+    fit = idf.evaluate(prep, hump)
+    found["effects"].append({"name": "stribeck", "params": EFFECT_PARAMS["stribeck"](hump), "significant": True,
+                             "rig": hump, "rmse_before": base.rmse_held, "rmse_after": fit.rmse_held,
+                             "gain": 1.0 - fit.rmse_held / base.rmse_held, "ratio_ci95": list(evidence["ratio_ci95"]),
+                             "test": "low_speed_reversals"})
+    found["named"].insert(n_kept, "stribeck")
+    found["final"] = fit
 
 
 def cross_validation(log, model: dict, nominal: ef.RigModel, extended: ef.RigModel, cutoff_hz: float) -> dict:
@@ -178,8 +169,13 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     found = search(prep, rig, min_gain, max_effects, seed=seed, progress=progress,
                    parameter_tolerance=parameter_tolerance, exclude=exclude,
                    resolution=float(model["encoder"]["resolution"]))
-    before, final = found["before"], found["final"]
     kept = [e["name"] for e in found["effects"] if e["significant"]]
+    low, hump = lowspeed.low_speed_report(log, model, prep, rig, found["final"].rig, min_gain, seed,
+                                          fit_hump=len(kept) < max_effects and ef.has_effect(found["final"].rig, "coulomb"))
+    if hump is not None:
+        _add_low_speed_hump(found, hump, prep, low["stribeck_lowspeed"], len(kept))
+        kept.append("stribeck")
+    before, final = found["before"], found["final"]
     named = found["named"]
     rejected = [e["name"] for e in found["effects"] if not e["significant"]]
     judged = verdict(prep, final, float(model["encoder"]["resolution"]), rejected[0] if rejected else None, seed)
@@ -206,7 +202,7 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         "changed_parameters": found["changed"],
         "controller": None if analysis is None else command.analysis_report(analysis),
         "observable_periods": idf.observable_report(prep),
-        "low_speed": low_speed_report(prep, final.rig),
+        "low_speed": low,
         "effects": [{k: v for k, v in e.items() if k != "rig"} for e in found["effects"]],
         "rmse_before": before.rmse_held,
         "rmse_after": final.rmse_held,

@@ -17,7 +17,9 @@ module looks there instead, in the position domain:
   encoder's speed resolution to half the top speed, the static level from the break-away forces),
   chosen by the re-simulation error of the training windows and checked on the held-out ones;
   :func:`stribeck_candidate` gives the rig and the held-out errors per window, which
-  :func:`window_ratio` compares by a bootstrap over windows.
+  :func:`window_ratio` compares by a bootstrap over windows;
+- :func:`low_speed_report`: all of it for a diagnosis report, the hump kept when the held-out
+  reversals improve significantly.
 """
 from __future__ import annotations
 
@@ -53,6 +55,9 @@ VALLEY_SHRINK = 2 / (VALLEY_POINTS + 1)
 STATIC_HEADROOM = 1.5  # the static grid reaches this times the 90th percentile of the break-away forces
 NO_STICK_STATIC = 3.0  # or this times the Coulomb level when the training block never sticks
 BOOTSTRAP = 2000
+#: The hump is fitted only with this many low-speed windows in each block: the bootstrap over
+#: windows needs a few reversals to say anything (an 8 s log has 2 to 9 held-out ones).
+MIN_WINDOWS = 5
 HUMP_BATCH = 64  # candidate humps simulated at once (vectorised with the windows)
 
 
@@ -538,3 +543,76 @@ def window_ratio(errors_base, errors_cand, n_boot: int = BOOTSTRAP, seed: int = 
     ratio = np.sqrt(np.sum(c[idx] ** 2, axis=1) / np.sum(b[idx] ** 2, axis=1))
     lo, hi = np.percentile(ratio, [2.5, 97.5])
     return math.sqrt(float(np.sum(c ** 2) / np.sum(b ** 2))), float(lo), float(hi)
+
+
+def _stick_summary(sticks: Sticks) -> dict:
+    if sticks.stop.size == 0:
+        return {"sticks": 0, "median_duration_s": None, "median_breakaway": None, "median_model_level": None,
+                "breakaway_over_model": None}
+    brk, lvl = float(np.median(np.abs(sticks.breakaway))), float(np.median(np.abs(sticks.model_level)))
+    return {"sticks": int(sticks.stop.size), "median_duration_s": float(np.median(sticks.duration_s)),
+            "median_breakaway": brk, "median_model_level": lvl, "breakaway_over_model": brk / lvl if lvl > 0 else None}
+
+
+def _rms(errors) -> float:
+    return math.sqrt(float(np.mean(np.asarray(errors, float) ** 2)))
+
+
+def has_hump(rig: ef.RigModel) -> bool:
+    """Whether the model's static level lies above its Coulomb level (a Stribeck hump)."""
+    return float(rig.stribeck.static) > float(rig.coulomb)
+
+
+def low_speed_report(log, model: dict, prep: idf.Prepared, nominal: ef.RigModel, final: ef.RigModel,
+                     min_gain: float, seed: int = 0, fit_hump: bool = True):
+    """Where Stribeck friction and stick-slip show, for a diagnosis report.
+
+    Parameters
+    ----------
+    log : Log
+    model : dict
+        Checked model tables.
+    prep : Prepared
+    nominal, final : RigModel
+        The model as given and the diagnosis's final model.
+    min_gain : float
+        The hump is significant when the 95 % upper bound of the held-out window ratio is below
+        ``1 - min_gain`` (the search's rule).
+    seed : int
+        Bootstrap seed.
+    fit_hump : bool
+        Fit a hump (:func:`fit_stribeck_lowspeed`) when ``final`` has none and each block has
+        :data:`MIN_WINDOWS` windows.
+
+    Returns
+    -------
+    tuple
+        ``(report, hump)``.  ``report``: ``sticks`` (count), ``median_duration_s``,
+        ``median_breakaway``, ``median_model_level`` (N, magnitudes, offset included; None without
+        sticks) and ``breakaway_over_model`` against ``final``; ``reversals`` (``windows_train``,
+        ``windows_held``, and with two or more held-out windows ``rmse_before`` / ``rmse_after``,
+        the RMS re-simulated position error of the held-out windows under ``nominal`` and
+        ``final`` in m, ``ratio`` and ``ratio_ci95``); ``stribeck_lowspeed`` (None when not fitted,
+        else ``static``, ``velocity``, ``ratio``, ``ratio_ci95`` against ``final`` and
+        ``significant``).  ``hump``: ``final`` with the fitted hump when significant, else None.
+    """
+    sticks = stick_events(prep, final)
+    out = _stick_summary(sticks)
+    out["stribeck_lowspeed"] = None
+    top = float(np.percentile(np.abs(np.asarray(prep.v, float)), 99))
+    windows = reversal_windows(prep) if top > 0 else Windows(np.zeros(0, int), np.zeros(0, int), np.zeros(0, bool))
+    held, train = int(np.sum(windows.held)), int(np.sum(~windows.held))
+    out["reversals"] = {"windows_train": train, "windows_held": held}
+    if held >= 2:
+        w = Windows(windows.start[windows.held], windows.stop[windows.held], windows.held[windows.held])
+        base, after = (reversal_error(log, model, r, prep, w) for r in (nominal, final))
+        ratio, lo, hi = window_ratio(base, after, seed=seed)
+        out["reversals"].update(rmse_before=_rms(base), rmse_after=_rms(after), ratio=ratio, ratio_ci95=[lo, hi])
+    if not (fit_hump and not has_hump(final) and min(held, train) >= MIN_WINDOWS):
+        return out, None
+    fit = fit_stribeck_lowspeed(log, model, prep, final, windows, sticks)
+    ratio, lo, hi = window_ratio(fit.errors_base[windows.held], fit.errors_cand[windows.held], seed=seed)
+    significant = hi < 1 - min_gain
+    out["stribeck_lowspeed"] = {"static": float(fit.rig.stribeck.static), "velocity": float(fit.rig.stribeck.velocity),
+                                "ratio": ratio, "ratio_ci95": [lo, hi], "significant": bool(significant)}
+    return out, fit.rig if significant else None

@@ -105,6 +105,17 @@ def summary_text(report: dict) -> str:
         lines += ["", f"Low speed: {low['sticks']} sticks (median {1e3 * low['median_duration_s']:.0f} ms); median "
                       f"break-away force {low['median_breakaway']:.3g} N against the final model's static level "
                       f"{low['median_model_level']:.3g} N{ratio}."]
+    rev = (low or {}).get("reversals") or {}
+    if "ratio" in rev:
+        lines += [f"Around reversals and stops ({rev['windows_held']} held-out windows re-simulated open loop): RMS "
+                  f"position error {rev['rmse_before']:.3g} m (model as given) -> {rev['rmse_after']:.3g} m (final), "
+                  f"ratio {rev['ratio']:.2f} (95 % CI {rev['ratio_ci95'][0]:.2f}-{rev['ratio_ci95'][1]:.2f})."]
+    hump = (low or {}).get("stribeck_lowspeed")
+    if hump is not None:
+        kept = "kept" if hump["significant"] else "not significant, not kept"
+        lines += [f"A Stribeck hump fitted at low speed (static {hump['static']:.4g} N, velocity "
+                  f"{hump['velocity']:.3g} m/s) changes the held-out reversal error {hump['ratio']:.2f}x (95 % CI "
+                  f"{hump['ratio_ci95'][0]:.2f}-{hump['ratio_ci95'][1]:.2f}): {kept}."]
     cv = report.get("cross_validation")
     if cv is not None:
         lines += ["", f"Cross-validation on the second record ({cv['samples']} samples, nothing refitted): RMS force "

@@ -141,3 +141,58 @@ def test_window_ratio_and_bad_input():
     with pytest.raises(ValueError, match="both blocks"):
         w = ls.reversal_windows(prep)
         ls.fit_stribeck_lowspeed(case.log, model, prep, _nominal(), windows=w._replace(held=np.zeros_like(w.held)))
+
+
+def test_the_report_keeps_a_hump_the_reversals_confirm_and_none_without_one():
+    for hump in (True, False):
+        case, model, prep = _case(hump)
+        nominal = _nominal()
+        low, kept = ls.low_speed_report(case.log, model, prep, nominal, nominal, MIN_GAIN)
+        rev, fit = low["reversals"], low["stribeck_lowspeed"]
+        assert min(rev["windows_held"], rev["windows_train"]) >= ls.MIN_WINDOWS
+        assert rev["ratio"] == 1.0 and rev["rmse_before"] == rev["rmse_after"] > 0  # final = nominal
+        assert fit is not None and fit["significant"] == hump == (kept is not None)
+        if hump:
+            assert fit["static"] == pytest.approx(STATIC, rel=0.10) and fit["ratio_ci95"][1] < 1 - MIN_GAIN
+            assert kept._replace(stribeck=nominal.stribeck) == nominal
+            assert float(kept.stribeck.static) == fit["static"]
+            # with the hump in the final model the reversals improve and nothing is fitted again
+            again, none = ls.low_speed_report(case.log, model, prep, nominal, kept, MIN_GAIN)
+            assert again["stribeck_lowspeed"] is None and none is None
+            assert again["reversals"]["ratio_ci95"][1] < 1 - MIN_GAIN
+        # not asked: not fitted
+        skipped, none = ls.low_speed_report(case.log, model, prep, nominal, nominal, MIN_GAIN, fit_hump=False)
+        assert skipped["stribeck_lowspeed"] is None and none is None
+
+
+def test_a_short_log_has_too_few_windows_to_fit_a_hump():
+    case, model, prep = _case(True, duration=4.0)
+    low, kept = ls.low_speed_report(case.log, model, prep, _nominal(), _nominal(), MIN_GAIN)
+    assert low["reversals"]["windows_held"] < ls.MIN_WINDOWS
+    assert low["stribeck_lowspeed"] is None and kept is None
+
+
+@pytest.mark.slow
+def test_a_hump_the_force_search_does_not_offer_is_named_from_the_reversals(monkeypatch):
+    """The wiring: with ``stribeck`` taken out of the search's candidates (a force residual that
+    cannot see the hump, since it leaves the slow samples out), the diagnosis still names it, from
+    the held-out reversals, with its parameters, and the extended model carries it."""
+    from lae_jax.diagnosis import api
+    from lae_jax.diagnosis.recovery import TOLERANCE, parameter_errors
+
+    real = api.search
+
+    def blind(*args, exclude=(), **kwargs):
+        return real(*args, exclude=(*exclude, "stribeck"), **kwargs)
+
+    monkeypatch.setattr(api, "search", blind)
+    case, model, _ = _case(True)
+    d = api.run_diagnosis(case.log, model)
+    report = d.report
+    assert "stribeck" in report["named"], report["summary"]
+    hump = report["low_speed"]["stribeck_lowspeed"]
+    assert hump["significant"] and report["effects"][-1]["test"] == "low_speed_reversals"
+    errors = parameter_errors("stribeck", case.params, {"static": hump["static"], "velocity": hump["velocity"]})
+    assert all(errors[k] <= TOLERANCE["stribeck"][k] for k in errors), errors
+    assert d.extended["effects"]["stribeck"]["static"] == pytest.approx(hump["static"])
+    assert "A Stribeck hump fitted at low speed" in report["summary"] and ": kept." in report["summary"]
