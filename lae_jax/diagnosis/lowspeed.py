@@ -559,7 +559,16 @@ def _rms(errors) -> float:
 
 
 def has_hump(rig: ef.RigModel) -> bool:
-    """Whether the model's static level lies above its Coulomb level (a Stribeck hump)."""
+    """Whether the model's static level lies above its Coulomb level (a Stribeck hump).
+
+    Parameters
+    ----------
+    rig : RigModel
+
+    Returns
+    -------
+    bool
+    """
     return float(rig.stribeck.static) > float(rig.coulomb)
 
 
