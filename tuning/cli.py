@@ -16,7 +16,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
+from pathlib import Path
+
+from tuning import flags
 
 
 #: ``tune`` options that only the closed-loop (Ka) stage uses: a peer estimator is tuned open loop.
@@ -200,11 +205,16 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
-def _floats(flag, text):
+def _floats(flag, text, positive=False):
+    """Comma-separated finite numbers, non-negative (or positive), for a list flag."""
     try:
-        return tuple(float(x) for x in text.split(","))
+        values = tuple(float(x) for x in text.split(","))
     except ValueError:
         raise ValueError(f"{flag} must be comma-separated numbers, got {text!r}") from None
+    bad = [v for v in values if not math.isfinite(v) or v < 0 or (positive and v == 0)]
+    if bad:
+        raise ValueError(f"{flag} must be finite numbers {'> 0' if positive else '>= 0'}, got {bad[0]:g} in {text!r}")
+    return values
 
 
 def _cmd_compare(args) -> int:
@@ -258,10 +268,7 @@ def _cmd_diagnose_bench(args) -> int:
 def _cmd_bench(args) -> int:
     from tuning.perf.bench import run_bench
 
-    try:
-        horizons = tuple(float(h) for h in args.horizons.split(","))
-    except ValueError:
-        raise ValueError(f"--horizons must be comma-separated seconds, got {args.horizons!r}") from None
+    horizons = _floats("--horizons", args.horizons, positive=True)
     report = run_bench(
         batch=args.batch, n_samples=args.samples, reference_batch=args.reference_batch,
         seed=args.seed, out=args.out, progress=not args.quiet, grad_batch=args.grad_batch,
@@ -289,14 +296,14 @@ def build_parser() -> argparse.ArgumentParser:
     def common(p, out_default, seed=True):
         p.add_argument("--out", default=out_default, help=f"output folder (default: {out_default})")
         if seed:
-            p.add_argument("--seed", type=int, default=0, help="PRNG seed (default: 0)")
+            p.add_argument("--seed", type=flags.seed, default=0, help="PRNG seed (default: 0)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     def rig(p):
         p.add_argument("--model", default=None,
                        help="model file (.toml, schema 3, docs/rig_model.md) of the rig: encoder, sampling, plant, "
                             "controller and limits (default: the embedded paper rig)")
-        p.add_argument("--spread", type=float, default=None,
+        p.add_argument("--spread", type=flags.real(0, 1), default=None,
                        help="relative spread of every plant parameter in the draws, in (0, 1) (default: the "
                             "model's [tuning] spread, 0.2; the paper rig: its documented ranges)")
 
@@ -311,15 +318,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "
                         "gives the best closed loop; estimation: one LAE, the best estimate, and the Ka it allows; "
                         "loop: one LAE, the best closed loop with Ka (the two conflict; see docs/tuning.md)")
-    p.add_argument("--profiles", action=_Given, type=int, default=32, help="training profiles (default: 32)")
-    p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
-    p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search (default: 512)")
-    p.add_argument("--grad-steps", type=int, default=60, help="gradient steps (default: 60)")
-    p.add_argument("--plants", action=_Given, type=int, default=8, help="training plant draws for Ka (default: 8)")
-    p.add_argument("--ka-grid", action=_Given, type=int, default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
-    p.add_argument("--ka-steps", action=_Given, type=int, default=8, help="gradient steps refining Ka (default: 8)")
-    p.add_argument("--eval-profiles", action=_Given, type=int, default=64, help="held-out profiles (default: 64)")
-    p.add_argument("--eval-plants", action=_Given, type=int, default=None,
+    p.add_argument("--profiles", action=_Given, type=flags.count(1), default=32, help="training profiles (default: 32)")
+    p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
+    p.add_argument("--budget", type=flags.count(1), default=512, help="evaluations of each batched search (default: 512)")
+    p.add_argument("--grad-steps", type=flags.count(1), default=60, help="gradient steps (default: 60)")
+    p.add_argument("--plants", action=_Given, type=flags.count(1), default=8, help="training plant draws for Ka (default: 8)")
+    p.add_argument("--ka-grid", action=_Given, type=flags.count(1), default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
+    p.add_argument("--ka-steps", action=_Given, type=flags.count(1), default=8, help="gradient steps refining Ka (default: 8)")
+    p.add_argument("--eval-profiles", action=_Given, type=flags.count(1), default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--eval-plants", action=_Given, type=flags.count(1), default=None,
                    help="held-out plant draws (default: 32; 128 with --tune-controller)")
     p.add_argument("--motion", nargs="+", default=None, metavar="FILE",
                    help="your own logs (.npz, .csv, EMPS .mat with x_ref or v_ref): cut into windows of --duration, "
@@ -338,21 +345,21 @@ def build_parser() -> argparse.ArgumentParser:
     common(p, "out/evaluate")
     p.add_argument("--gains", required=True, help="gains.json written by lae-tune tune (its rig is used)")
     rig(p)
-    p.add_argument("--profiles", type=int, default=64, help="held-out profiles (default: 64)")
-    p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
-    p.add_argument("--plants", type=int, default=32, help="plant draws (default: 32)")
+    p.add_argument("--profiles", type=flags.count(1), default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
+    p.add_argument("--plants", type=flags.count(1), default=32, help="plant draws (default: 32)")
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("compare", help="tune every estimator the same way and compare them on held-out work")
     common(p, "out/compare")
     p.add_argument("--estimators", default="", help="comma-separated names (default: every registered estimator)")
     rig(p)
-    p.add_argument("--profiles", type=int, default=32, help="training profiles (default: 32)")
-    p.add_argument("--duration", type=float, default=1.0, help="seconds per profile (default: 1.0)")
-    p.add_argument("--budget", type=int, default=512, help="evaluations of each batched search, per estimator (default: 512)")
-    p.add_argument("--grad-steps", type=int, default=60, help="gradient steps for differentiable estimators (default: 60)")
-    p.add_argument("--eval-profiles", type=int, default=64, help="held-out profiles (default: 64)")
-    p.add_argument("--plants", type=int, default=8, help="plant draws for the stop region (default: 8)")
+    p.add_argument("--profiles", type=flags.count(1), default=32, help="training profiles (default: 32)")
+    p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
+    p.add_argument("--budget", type=flags.count(1), default=512, help="evaluations of each batched search, per estimator (default: 512)")
+    p.add_argument("--grad-steps", type=flags.count(1), default=60, help="gradient steps for differentiable estimators (default: 60)")
+    p.add_argument("--eval-profiles", type=flags.count(1), default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--plants", type=flags.count(1), default=8, help="plant draws for the stop region (default: 8)")
     p.add_argument("--ka-grid", default="", help="Ka values tried in the loop (default: 0,5,...,40 on the paper "
                                                  "rig, scaled by the rig's mass over force constant)")
     p.set_defaults(func=_cmd_compare)
@@ -374,12 +381,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("log", help="measured log (.npz, .csv with t,x,u[,x_ref|v_ref], EMPS-layout .mat), "
                                "or `emps` for the shipped EMPS record")
     p.add_argument("--model", default=None, help="nominal model file (.toml); default for `emps`: the shipped one")
-    p.add_argument("--cutoff-hz", type=float, default=None, help="low-pass of the velocity/acceleration estimates "
+    p.add_argument("--cutoff-hz", type=flags.real(unit="Hz"), default=None, help="low-pass of the velocity/acceleration estimates "
                                                                  "(default: 40 Hz; 20 for `emps`)")
-    p.add_argument("--min-gain", type=float, default=0.02,
+    p.add_argument("--min-gain", type=flags.real(0, 1), default=0.02,
                    help="smallest significant reduction of the held-out residual (default: 0.02)")
-    p.add_argument("--max-effects", type=int, default=4, help="most effects added (default: 4)")
-    p.add_argument("--parameter-tolerance", type=float, default=0.2,
+    p.add_argument("--max-effects", type=flags.count(0), default=4, help="most effects added (default: 4)")
+    p.add_argument("--parameter-tolerance", type=flags.real(), default=0.2,
                    help="relative change of a nominal parameter (mass, viscous, coulomb, offset) beyond which a "
                         "significant change is named as a cause; smaller ones are listed as changed parameters "
                         "(default: 0.2)")
@@ -393,20 +400,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--generator", choices=("synthetic", "independent", "both"), default="synthetic",
                    help="the logs: `synthetic` (the diagnosis's own kernels, exact nominal model), `independent` "
                         "(a separately written rig, nominal model off by up to 10 %%) or `both` (default: synthetic)")
-    p.add_argument("--seeds", type=int, default=50, help="seeds, from --seed on (default: 50)")
+    p.add_argument("--seeds", type=flags.count(1), default=50, help="seeds, from --seed on (default: 50)")
     p.add_argument("--effects", default="", help="comma-separated effects to hide, `none` included (default: all)")
-    p.add_argument("--duration", type=float, default=8.0, help="seconds per generated log (default: 8)")
+    p.add_argument("--duration", type=flags.seconds, default=8.0, help="seconds per generated log (default: 8)")
     p.add_argument("--every-effect", action="store_true",
                    help="hide every effect for every seed (default: per seed one effect, in turn, and one `none` log)")
     p.set_defaults(func=_cmd_diagnose_bench)
 
     p = sub.add_parser("bench", help="throughput of the batched pipeline against the NumPy reference (JSON)")
     common(p, "out/bench")
-    p.add_argument("--batch", type=int, default=1024, help="profiles in the JAX batch (default: 1024)")
-    p.add_argument("--samples", type=int, default=2500, help="sampling periods per profile (default: 2500)")
-    p.add_argument("--reference-batch", type=int, default=2, help="profiles run through the NumPy reference (default: 2)")
-    p.add_argument("--grad-batch", type=int, default=64, help="references in the timed closed-loop gradient (default: 64)")
-    p.add_argument("--memory-periods", type=int, default=10_000,
+    p.add_argument("--batch", type=flags.count(1), default=1024, help="profiles in the JAX batch (default: 1024)")
+    p.add_argument("--samples", type=flags.count(2), default=2500, help="sampling periods per profile (default: 2500)")
+    p.add_argument("--reference-batch", type=flags.count(1), default=2, help="profiles run through the NumPy reference (default: 2)")
+    p.add_argument("--grad-batch", type=flags.count(1), default=64, help="references in the timed closed-loop gradient (default: 64)")
+    p.add_argument("--memory-periods", type=flags.count(1), default=10_000,
                    help="horizon of the gradient whose memory is measured (default: 10000)")
     p.add_argument("--horizons", default="0.05,0.1,0.2,0.5,1,2",
                    help="horizons in s of the gradient-norm study (default: 0.05,0.1,0.2,0.5,1,2)")
@@ -427,15 +434,40 @@ def main(argv=None) -> int:
     int
         Exit status.
     """
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if hasattr(args, "check"):
         args.check(args)  # refusals argparse cannot express (exit 2 with usage, like any bad argument)
+    problem = _output_problem(args.out)
+    if problem:
+        parser.error(f"--out {args.out}: {problem}")
     _enable_x64()
     try:
         return args.func(args)
     except ValueError as exc:
         print(f"lae-tune {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # one line, the shell's status for SIGINT, no trace
+        print(f"lae-tune {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+def _output_problem(out: str) -> str | None:
+    """Why ``--out`` cannot take the run's files, checked before any work (None: it can).
+
+    A folder that does not exist yet is fine when the nearest existing folder above it is writable.
+    """
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        return "is a file, not a folder"
+    existing = path
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        return f"{existing} is a file, not a folder"
+    if not os.access(existing, os.W_OK | os.X_OK):
+        return f"{existing} is not writable"
+    return None
 
 
 if __name__ == "__main__":

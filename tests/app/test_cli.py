@@ -62,10 +62,12 @@ def test_help_runs_as_a_program():
 
 
 def test_bad_argument_reports_a_clear_error(capsys):
-    assert main(["bench", "--batch", "0", "--quiet"]) == 2
-    assert "batch must be an integer >= 1" in capsys.readouterr().err
+    from tuning.perf.bench import run_bench
+
+    with pytest.raises(ValueError, match="batch must be an integer >= 1"):  # the API, past the flag's own check
+        run_bench(batch=0, progress=False)
     assert main(["bench", "--horizons", "0.1,fast", "--quiet"]) == 2
-    assert "--horizons must be comma-separated seconds" in capsys.readouterr().err
+    assert "--horizons must be comma-separated numbers" in capsys.readouterr().err
 
 
 def test_small_bench_reports_both_throughputs(tmp_path, capsys):
