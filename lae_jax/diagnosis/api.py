@@ -27,7 +27,7 @@ from lae_jax.diagnosis import command
 from lae_jax.diagnosis import identify as idf
 from lae_jax.diagnosis import lowspeed
 from lae_jax.diagnosis.checks import check_log_against_model
-from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, verdict
+from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, residual_shape, verdict
 from lae_jax.diagnosis.resimulate import controller_of, controller_output, reference_of, resimulate
 from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, cause_params, search
 from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP
@@ -179,6 +179,8 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     named = found["named"]
     rejected = [e["name"] for e in found["effects"] if not e["significant"]]
     judged = verdict(prep, final, float(model["encoder"]["resolution"]), rejected[0] if rejected else None, seed)
+    if max_effects == 0:  # nothing was searched: the residual and its floor are reported, no verdict of fit
+        judged = {**judged, "verdict": "not_searched", "shape": judged.get("shape") or residual_shape(prep, final)}
     # each step's model refitted on every usable sample (to compare with a published model)
     everything = prep._replace(train=prep.train | prep.held, train_u=prep.train_u | prep.held_u)
     whole = []

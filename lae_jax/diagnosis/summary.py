@@ -60,7 +60,8 @@ def summary_text(report: dict) -> str:
         lines.append("Changed parameters (the plain refit of the model's own parameters, the baseline every new "
                      f"effect had to beat; held-out residual {report['rmse_before']:.4g} -> {refit['rmse_held']:.4g} N):")
         lines += _changes(report)
-    if not report.get("named"):
+    searched = floor is None or floor["verdict"] != "not_searched"
+    if searched and not report.get("named"):
         lines.append("No new effect of the vocabulary lowers the held-out force residual significantly beyond the "
                      f"refit (by at least {100 * report['settings']['min_gain']:.0f} % at 95 % confidence).")
     rejected = [e for e in report["effects"] if not e["significant"]]
@@ -85,6 +86,13 @@ def summary_text(report: dict) -> str:
                          f"{shape['time']:.2f}, velocity {shape['velocity']:.2f}, position {shape['position']:.2f}); "
                          f"the closest candidate was {floor.get('closest_candidate') or 'none'}. The model misses "
                          "something the vocabulary does not hold, or holds in another form.")
+        elif floor["verdict"] == "not_searched":
+            shape = floor["shape"]
+            lines.append(f"NO EFFECT SEARCHED (max_effects = 0), so no verdict of fit: the held-out residual of the "
+                         f"model with its own parameters refitted is {floor['rmse_held']:.4g} N (95 % interval "
+                         f"{floor['rmse_ci95'][0]:.4g}-{floor['rmse_ci95'][1]:.4g}), {floor['ratio']:.1f}x the noise "
+                         f"floor of this log ({fl['floor']:.3g} N); it follows {shape['dominant']} most (time "
+                         f"{shape['time']:.2f}, velocity {shape['velocity']:.2f}, position {shape['position']:.2f}).")
         elif floor["verdict"] == "undecided":
             shape = floor["shape"]
             lines.append(f"NOT SHOWN TO BE EXPLAINED: the final held-out residual, {floor['rmse_held']:.4g} N, is "

@@ -196,3 +196,15 @@ def test_a_second_record_cross_validates_the_extended_model():
     assert "Cross-validation on the second record" in report["summary"]
     with pytest.raises(ValueError, match="validation log"):
         dg.diagnose(case.log, model, max_effects=1, validation_log=_log(case, t=case.log.t * 2, Ts=case.log.Ts * 2))
+
+
+def test_with_no_effect_searched_the_residual_is_reported_without_a_verdict_of_fit():
+    case = hidden_case(SEED, "coulomb", 4.0)  # a Coulomb force the nominal model lacks
+    report = dg.diagnose(case.log, check_model(case.model), seed=SEED, max_effects=0,
+                         parameter_tolerance=PARAMETER_TOLERANCE)
+    assert report["verdict"] == "not_searched" and report["effects"] == []
+    floor = report["noise_floor"]
+    assert floor["ratio"] > floor["factor"]  # the left-out force is far above the floor, and it is said
+    assert "NO EFFECT SEARCHED" in report["summary"] and f"{floor['ratio']:.1f}x the noise" in report["summary"]
+    for claim in ("explains the log", "No new effect of the vocabulary"):
+        assert claim not in report["summary"], report["summary"]
