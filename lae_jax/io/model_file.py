@@ -49,6 +49,9 @@ else:  # pragma: no cover - Python 3.10
 SCHEMA_VERSION = 3
 PLANT_KEYS = ("mass", "force_constant", "viscous", "coulomb", "offset")
 CONTROLLERS = {"pi_velocity": ("Kp", "Ki", "Ka"), "pd_position": ("kp", "kv")}
+#: Controller gains that must be positive (the proportional gains and the command limit) or non-negative.
+CONTROLLER_POSITIVE = ("Kp", "kp", "kv", "u_max")
+CONTROLLER_NONNEGATIVE = ("Ki", "Ka")
 #: Choice keys: ``(table, key) -> (allowed values, default)`` (the first of a RigOptions/ControllerLaw field).
 CHOICES = {
     ("plant", "back_emf_law"): (("explicit", "lumped"), "lumped"),
@@ -86,10 +89,11 @@ SCHEMA[3] = {
     "tuning": TUNING_KEYS,
 }
 POSITIVE = {("plant", "mass"), ("plant", "force_constant"), ("encoder", "resolution"), ("sampling", "Ts"),
+            ("friction", "stribeck_velocity"),
             ("friction", "sigma0"), ("encoder", "clock_period"), ("tuning", "ripple_window_s"),
             ("tuning", "ripple_fraction"), ("tuning", "gain_margin_db"), ("tuning", "phase_margin_deg"),
             ("tuning", "spread"), ("tuning", "vmax"), ("tuning", "wb_max_hz")}
-NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"), ("friction", "stribeck_velocity"),
+NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"),
                ("plant", "back_emf"), ("plant", "amplifier_hz"), ("friction", "sigma1"),
                ("tuning", "saturation_fraction"), ("controller", "velocity_filter_hz")}
 
@@ -173,12 +177,16 @@ def check_model(model: dict, name: str = "model") -> dict:
     schema = SCHEMA[version]
     _refuse_unknown("the top level", model, ("schema_version", "effects", *schema), name)
     for section in ("plant", "encoder", "sampling"):
-        if not isinstance(model.get(section), dict):
+        if section not in model:
             raise ValueError(f"{name}: missing table [{section}]")
+    for section in (*schema, "effects"):
+        if section in model and not isinstance(model[section], dict):
+            raise ValueError(f"{name}: [{section}] must be a table, got {model[section]!r}")
+    for effect, table in model.get("effects", {}).items():
+        if not isinstance(table, dict):
+            raise ValueError(f"{name}: [effects.{effect}] must be a table, got {table!r}")
     for section, known in schema.items():
         table = model.get(section, {})
-        if not isinstance(table, dict):
-            raise ValueError(f"{name}: [{section}] must be a table")
         _refuse_unknown(f"[{section}]", table, known, name)
         for key in list(table):
             if (section, key) in CHOICES and section != "controller":
@@ -216,6 +224,11 @@ def check_model(model: dict, name: str = "model") -> dict:
             ctrl[key] = _number("controller", key, ctrl[key])
         for key in ("Ka",) if kind == "pd_position" and "Ka" in ctrl else ():
             ctrl[key] = _number("controller", key, ctrl[key])
+        for key, value in ctrl.items():  # a negative gain is a sign convention the laws do not have
+            if key in CONTROLLER_POSITIVE and not value > 0:
+                raise ValueError(f"{name}: [controller] {key} must be > 0, got {value!r}")
+            if key in CONTROLLER_NONNEGATIVE and value < 0:
+                raise ValueError(f"{name}: [controller] {key} must be >= 0, got {value!r}")
         for key in ("velocity", "ka"):
             if key in ctrl:
                 ctrl[key] = _choice("controller", key, ctrl[key], name)
@@ -352,12 +365,15 @@ def rig_model(model: dict, name: str = "model"):
         table = model.get("effects", {}).get(record)
         if isinstance(table, dict):
             _refuse_unknown(f"[effects.{record}]", table, keys, name)
+            for key, value in table.items():
+                if _number(f"effects.{record}", key, value) <= 0 and (record, key) == ("stribeck", "velocity"):
+                    raise ValueError(f"{name}: [effects.stribeck] velocity must be > 0, got {value!r}")
     plant, friction = model["plant"], model.get("friction", {})
     parts = {k: _effect_table(model, k, name) for k in EFFECT_TABLES}
     return ef.RigModel(
         mass=plant["mass"], force_constant=plant["force_constant"], viscous=plant["viscous"],
         coulomb=plant["coulomb"], offset=plant["offset"],
-        stribeck=ef.Stribeck(friction.get("static", 0.0), friction.get("stribeck_velocity", 1e-3) or 1e-3),
+        stribeck=ef.Stribeck(friction.get("static", 0.0), friction.get("stribeck_velocity", ef.Stribeck().velocity)),
         cogging=ef.Periodic(**parts["cogging"]) if parts["cogging"] else ef.Periodic(),
         encoder_cyclic=ef.Periodic(**parts["encoder_cyclic"]) if parts["encoder_cyclic"] else ef.Periodic(),
         input_delay=parts["input_delay"].get("delay", 0.0),

@@ -44,6 +44,19 @@ def test_reads_the_emps_style_nominal_model(tmp_path):
         (lambda s: s.replace("coulomb = 0.0", "coulomb = 5.0") + "[friction]\nstatic = 1.0\n", "Fs < Fc"),
         (lambda s: s.replace("mass = 95.0", 'mass = "heavy"'), "must be a finite number"),
         (lambda s: s.replace("[plant]", "[plant"), "not valid TOML"),
+        # tables of the wrong type, named as such (not as "missing", not as a TypeError)
+        (lambda s: "encoder = 5\n" + s.replace("[encoder]\nresolution = 5e-8\n", ""), r"\[encoder\] must be a table, got 5"),
+        (lambda s: "effects = 5\n" + s, r"\[effects\] must be a table, got 5"),
+        (lambda s: "schema_version = 3\ntuning = [1, 2]\n" + s, r"\[tuning\] must be a table"),
+        (lambda s: s + "[effects]\ncogging = 5\n", r"\[effects.cogging\] must be a table, got 5"),
+        # a zero Stribeck velocity is refused, not replaced by a default
+        (lambda s: s + "[friction]\nstatic = 1.0\nstribeck_velocity = 0.0\n", r"stribeck_velocity must be > 0"),
+        (lambda s: s + "[friction]\nstribeck_velcity = 0.01\n", "did you mean 'stribeck_velocity'"),
+        # the controller's gains in their laws' signs
+        (lambda s: s.replace("kv = 243.45", "kv = -243.45"), r"\[controller\] kv must be > 0"),
+        (lambda s: s.replace("kp = 160.18", "kp = 0.0"), r"\[controller\] kp must be > 0"),
+        (lambda s: s.replace("u_max = 10.0", "u_max = 0.0"), r"\[controller\] u_max must be > 0"),
+        (lambda s: s.replace("u_max = 10.0", "u_max = 10.0\nKa = -1.0"), r"\[controller\] Ka must be >= 0"),
     ],
 )
 def test_bad_models_raise(tmp_path, edit, match):
@@ -89,6 +102,8 @@ def test_rig_model_round_trips_through_an_extended_model_file(tmp_path):
      r"coefficients\[1\] must be a finite number"),
     ("[effects.position_force]\ncoefficients = [1.0]\ncenter = 0.0\nhalf_range = 0.0\n", "half_range must be > 0"),
     ("[effects.position_force]\ncoefficients = [1.0]\nhalf_range = 0.1\n", r"missing \['center'\]"),
+    ("[effects.coulomb]\ncoulomb = \"x\"\n", r"\[effects.coulomb\] coulomb must be a finite number"),
+    ("[effects.stribeck]\nstatic = 5.0\nvelocity = 0.0\n", r"\[effects.stribeck\] velocity must be > 0"),
 ])
 def test_bad_effect_tables_raise(tmp_path, table, match):
     from lae_jax.io.model_file import rig_model
