@@ -115,10 +115,11 @@ def check_finite_array(name: str, array) -> None:
     arr = np.asarray(array)
     bad = ~np.isfinite(arr)
     if bad.any():
-        first = np.argwhere(bad)[0]
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        where = first[0] if len(first) == 1 else first
         raise ValueError(
             f"{name} must be finite everywhere; found {int(bad.sum())} NaN/inf value(s), "
-            f"first at index {tuple(int(i) for i in first)} (value {arr[tuple(first)]!r})"
+            f"first at index {where} (value {arr[first].item()!r})"
         )
 
 
@@ -149,8 +150,8 @@ def check_uniform_time(name: str, t, Ts: float | None = None, rtol: float = 1e-3
     if not (steps > 0).all():
         i = int(np.argmax(steps <= 0))
         raise ValueError(
-            f"{name} must be strictly increasing; {name}[{i + 1}] = {t[i + 1]!r} "
-            f"follows {name}[{i}] = {t[i]!r}"
+            f"{name} must be strictly increasing; {name}[{i + 1}] = {float(t[i + 1])!r} "
+            f"follows {name}[{i}] = {float(t[i])!r}"
         )
     mean = float(steps.mean())
     worst = float(np.max(np.abs(steps / mean - 1.0)))
@@ -160,5 +161,5 @@ def check_uniform_time(name: str, t, Ts: float | None = None, rtol: float = 1e-3
             f"a step deviates by {worst:.3g}"
         )
     if Ts is not None and abs(mean / Ts - 1.0) > rtol:
-        raise ValueError(f"{name} has step {mean!r} s but Ts = {Ts!r} s")
+        raise ValueError(f"{name} has step {float(mean)!r} s but Ts = {float(Ts)!r} s")
     return mean

@@ -26,7 +26,7 @@ import numpy as np
 from lae_jax.diagnosis import command
 from lae_jax.diagnosis import identify as idf
 from lae_jax.diagnosis import lowspeed
-from lae_jax.diagnosis.checks import check_log_against_model
+from lae_jax.diagnosis.checks import check_log_against_model, check_units
 from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, residual_shape, verdict
 from lae_jax.diagnosis.resimulate import controller_of, controller_output, reference_of, resimulate
 from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, cause_params, search
@@ -163,6 +163,7 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
         check_log_against_model(validation_log, model, "validation log")
     rig = rig_model(model)
     prep = _prepared(log, model, cutoff_hz)
+    check_units(prep, model)
     analysis = command.analyse_command(log, model, prep)
     prep = _controller_residual_after(analysis, log, prep)
     exclude = () if command.disturbance_allowed(analysis) else ("input_disturbance",)

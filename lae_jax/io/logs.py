@@ -74,13 +74,41 @@ def emps_model_path() -> Path:
 
 
 def _columns_npz(path):
-    with np.load(path, allow_pickle=False) as data:
-        return {k: np.asarray(data[k]) for k in data.files}, {}
+    import zipfile
+
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:  # truncated or not an archive at all
+        raise ValueError(f"{path.name}: not a readable .npz archive ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path.name}: a .npz log must be an archive of named columns (np.savez), not a "
+                         "single array")
+    try:
+        with data:
+            return {k: np.asarray(data[k]) for k in data.files}, {}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:  # a member cut short
+        raise ValueError(f"{path.name}: not a readable .npz archive ({type(exc).__name__}: {exc})") from None
+
+
+#: Column separators a CSV log may use; the header row says which.
+DELIMITERS = (",", ";", "\t")
 
 
 def _columns_csv(path):
     try:
-        table = np.genfromtxt(path, delimiter=",", names=True, dtype=float, encoding="utf-8")
+        with open(path, encoding="utf-8-sig") as f:  # a byte-order mark is no part of the first name
+            text = f.read()
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path.name}: not UTF-8 text (byte {exc.start}); save the CSV as UTF-8") from None
+    header = text.split("\n", 1)[0]
+    found = [d for d in DELIMITERS if d in header]
+    if len(found) > 1:
+        raise ValueError(f"{path.name}: the header row mixes separators {found}; use one of {list(DELIMITERS)}")
+    import io
+
+    try:
+        table = np.genfromtxt(io.StringIO(text), delimiter=found[0] if found else ",", names=True, dtype=float,
+                              deletechars="", autostrip=True)
     except ValueError as exc:
         raise ValueError(f"{path.name}: not a numeric CSV with a header row ({exc})") from None
     if table.dtype.names is None:
@@ -119,6 +147,10 @@ def check_on_grid(name: str, x, resolution: float) -> None:
     """
     check_positive("resolution", resolution, "m")
     x = np.asarray(x, float)
+    # a grid step of exactly 1 on a sub-metre encoder: counts given as positions (x would move by metres)
+    if resolution < 0.5 and np.ptp(x) >= 1 and np.all(x == np.round(x)):
+        raise ValueError(f"{name}: every position is a whole number (a grid step of 1): encoder counts, not m; "
+                         f"give x in m (counts x the resolution {resolution!r} m)")
     off = np.abs(x / resolution - np.round(x / resolution))
     if off.max() > GRID_TOLERANCE:
         i = int(np.argmax(off))
@@ -145,6 +177,8 @@ def read_log(path, resolution: float | None = None) -> Log:
     path = Path(path)
     if path.suffix.lower() not in FORMATS:
         raise ValueError(f"log format must be one of {FORMATS}, got {path.suffix or 'no extension'!r} ({path.name})")
+    if path.is_dir():
+        raise ValueError(f"log file {str(path)!r} is a folder, not a file")
     if not path.is_file():
         raise ValueError(f"log file {str(path)!r} does not exist")
     reader = {".npz": _columns_npz, ".csv": _columns_csv, ".mat": _columns_mat}[path.suffix.lower()]
@@ -152,11 +186,17 @@ def read_log(path, resolution: float | None = None) -> Log:
     missing = [k for k in REQUIRED if k not in cols]
     if missing:
         raise ValueError(f"{path.name}: missing column(s) {missing}; a log needs {REQUIRED} and may have {OPTIONAL}")
+    if "x" in cols and cols["x"].dtype.kind in "iub":
+        raise ValueError(f"{path.name}: column x holds {cols['x'].dtype} values: encoder counts? A log's x is the "
+                         "position in m (counts x the resolution), as floats")
     n = cols["t"].shape
     for key in REQUIRED + OPTIONAL:
         if key in cols:
             if cols[key].ndim != 1 or cols[key].shape != n:
                 raise ValueError(f"{path.name}: column {key} must be 1-D with the length of t {n}, got {cols[key].shape}")
+            if cols[key].dtype.kind not in "fiu":
+                raise ValueError(f"{path.name}: column {key} must hold numbers, got dtype {cols[key].dtype}")
+            cols[key] = cols[key].astype(float)
             check_finite_array(f"{path.name}: column {key}", cols[key])
     Ts = check_uniform_time(f"{path.name}: column t", cols["t"], rtol=TIME_TOLERANCE)
     if resolution is not None:

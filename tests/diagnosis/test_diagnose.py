@@ -133,6 +133,11 @@ def test_bad_logs_are_refused_with_the_reason():
     still = Log(case.log.t, np.zeros_like(case.log.x), case.log.u, None, case.log.x_ref, case.log.Ts, {})
     with pytest.raises(ValueError, match="nothing to diagnose"):
         dg.diagnose(still, model)
+    # positions logged in mm sit on the same grid; the mass they imply does not fit the model
+    with pytest.raises(ValueError, match=r"imply a mass of .* 0.001\d*x the model's .*positions in mm instead of m"):
+        dg.diagnose(_log(case, x=case.log.x * 1000, x_ref=case.log.x_ref * 1000), model)
+    with pytest.raises(ValueError, match="negative mass.*sign of u"):
+        dg.diagnose(_log(case, u=-case.log.u), model)
 
 
 def test_bad_models_and_settings_are_refused():

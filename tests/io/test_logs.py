@@ -56,3 +56,53 @@ def test_unknown_format_and_missing_file_raise(tmp_path):
     (tmp_path / "other.mat").write_bytes(b"not a mat file")
     with pytest.raises(ValueError, match="not a readable MATLAB file"):
         read_log(tmp_path / "other.mat")
+
+
+def _csv_text(t, x, u, sep=","):
+    return "\n".join([sep.join("txu")] + [sep.join(repr(float(v)) for v in row) for row in zip(t, x, u)])
+
+
+@pytest.mark.parametrize("prefix, sep", [("\ufeff", ","), ("", ";"), ("", "\t"), ("", ", ")])
+def test_a_csv_with_a_byte_order_mark_or_another_separator_reads_the_same(tmp_path, prefix, sep):
+    t = np.arange(300) * 1e-3
+    x = np.round(0.01 * np.sin(t) / 1e-6) * 1e-6
+    path = tmp_path / "log.csv"
+    path.write_text(prefix + _csv_text(t, x, np.cos(t), sep), encoding="utf-8")
+    log = read_log(path, resolution=1e-6)
+    np.testing.assert_array_equal(log.x, x)
+    np.testing.assert_array_equal(log.t, t)
+
+
+def test_bad_files_are_refused_with_what_is_wrong(tmp_path):
+    t = np.arange(300) * 1e-3
+    x = np.round(0.01 * np.sin(t) / 1e-6) * 1e-6
+    counts = np.round(x / 1e-6)
+    cases = {}
+    (tmp_path / "latin1.csv").write_bytes(("t,x,u,\u00e9\n" + _csv_text(t, x, t)[6:]).encode("latin-1"))
+    cases["latin1.csv"] = "not UTF-8 text"
+    (tmp_path / "mixed.csv").write_text("t,x;u\n1,2,3\n")
+    cases["mixed.csv"] = "mixes separators"
+    (tmp_path / "counts.csv").write_text(_csv_text(t, counts, t))
+    cases["counts.csv"] = "a grid step of 1.*encoder counts, not m"
+    np.savez(tmp_path / "counts.npz", t=t, x=counts.astype(np.int64), u=t)
+    cases["counts.npz"] = "column x holds int64 values: encoder counts"
+    np.savez(tmp_path / "good.npz", t=t, x=x, u=t)
+    whole = (tmp_path / "good.npz").read_bytes()
+    (tmp_path / "truncated.npz").write_bytes(whole[:len(whole) // 2])
+    cases["truncated.npz"] = "not a readable .npz archive"
+    np.save(tmp_path / "single.npy", x)
+    (tmp_path / "single.npy").rename(tmp_path / "single.npz")
+    cases["single.npz"] = "archive of named columns"
+    np.savez(tmp_path / "text.npz", t=t, x=x, u=np.array(["a"] * t.size))
+    cases["text.npz"] = "column u must hold numbers"
+    (tmp_path / "folder.csv").mkdir()
+    cases["folder.csv"] = "is a folder, not a file"
+    for name, match in cases.items():
+        with pytest.raises(ValueError, match=match):
+            read_log(tmp_path / name, resolution=1e-6)
+            pytest.fail(f"{name} was read")
+    nan = x.copy()
+    nan[7] = np.nan
+    np.savez(tmp_path / "nan.npz", t=t, x=nan, u=t)
+    with pytest.raises(ValueError, match=r"column x must be finite everywhere.*first at index 7 \(value nan\)"):
+        read_log(tmp_path / "nan.npz")
