@@ -23,6 +23,17 @@ def count(minimum: int = 1):
         ``text -> int`` for ``type=`` of :meth:`argparse.ArgumentParser.add_argument`.
     """
     def parse(text: str) -> int:
+        """Parse one flag value.
+
+        Parameters
+        ----------
+        text : str
+            The value as typed.
+
+        Returns
+        -------
+        int
+        """
         try:
             value = int(text)
         except ValueError:
@@ -57,6 +68,17 @@ def real(low: float = 0.0, high: float = math.inf, low_open: bool = True, high_o
     span += f" {unit}" if unit else ""
 
     def parse(text: str) -> float:
+        """Parse one flag value.
+
+        Parameters
+        ----------
+        text : str
+            The value as typed.
+
+        Returns
+        -------
+        float
+        """
         try:
             value = float(text)
         except ValueError:
