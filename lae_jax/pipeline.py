@@ -9,6 +9,7 @@ import jax.numpy as jnp
 
 from lae_jax.encoder import quantizer as qz
 from lae_jax.encoder.edges import read_encoder
+from lae_jax.estimators.gains import check_jury
 from lae_jax.estimators.interface import readings_of, run_jit
 from lae_jax.estimators.paper import Combined, CombinedGains, CombinedResult, LAEResult, check_switch
 from lae_jax.encoder.mt import mt_velocity
@@ -109,6 +110,7 @@ def open_loop(
     )
     mt = mt_velocity(readings, spec, stale_bound=options.stale_bound)
     check_switch(switch)
+    check_jury(gains, spec.Ts)  # an unstable LAE diverges to NaN within the run
     # one scan of the combined estimator gives ND and the LAE as its internals
     estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, nd_use_window=options.nd_use_window)
     dtype = readings.counts.dtype

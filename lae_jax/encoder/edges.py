@@ -155,6 +155,12 @@ def _counts_path(x, spec: EncoderSpec, offset, noise_std, key):
 
 
 def _check_path(x, v, spec: EncoderSpec):
+    """The path as arrays, refused unless 1-D, of equal length, on the sub-step grid, float and finite."""
+    try:
+        x, v = jnp.asarray(x), jnp.asarray(v)  # lists and NumPy arrays alike
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"x and v must be arrays of numbers, got {type(x).__name__} and {type(v).__name__} "
+                         f"({exc})") from None
     if jnp.ndim(x) != 1 or jnp.shape(x) != jnp.shape(v):
         raise ValueError(
             f"x and v must be 1-D arrays of equal length (one trajectory; vmap for batches), "
@@ -166,8 +172,13 @@ def _check_path(x, v, spec: EncoderSpec):
             f"x must hold K*substeps + 1 sub-step samples (substeps = {spec.substeps}), "
             f"got {n}; use substep_times(K, spec) for the grid"
         )
+    for name, value in (("x", x), ("v", v)):
+        if not jnp.issubdtype(jnp.result_type(value), jnp.floating):
+            raise ValueError(f"{name} must be a float array (position in m, velocity in m/s), got dtype "
+                             f"{jnp.result_type(value)}; integer encoder counts are not positions")
     check_finite_array("x", x)
     check_finite_array("v", v)
+    return x, v
 
 
 def read_encoder(
@@ -205,7 +216,7 @@ def read_encoder(
     EncoderReadings
         One row per sampling period.
     """
-    _check_path(x, v, spec)
+    x, v = _check_path(x, v, spec)
     check_nonnegative("noise_std", noise_std, "m")
     if key is None and not (is_concrete(noise_std) and float(noise_std) == 0.0):
         raise ValueError("noise_std > 0 needs a PRNG key (argument key)")
@@ -285,7 +296,7 @@ def find_edges(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> E
     EdgeList
         Edge times (s) and counts after each edge, per sub-step.
     """
-    _check_path(x, v, spec)
+    x, v = _check_path(x, v, spec)
     if not isinstance(max_edges, int) or max_edges < 1:
         raise ValueError(f"max_edges must be an integer >= 1, got {max_edges!r}")
     p = (x + offset) / spec.resolution

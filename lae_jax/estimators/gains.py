@@ -188,8 +188,17 @@ def check_jury(gains: LAEGains, Ts) -> None:
     check_positive("Ts", Ts, "s")
     if not (is_concrete(gains.KD1) and is_concrete(gains.KD2)):
         return
-    kd1 = float(np.asarray(gains.KD1))
-    kd2 = float(np.asarray(gains.KD2))
+    try:
+        kd1_all, kd2_all = np.broadcast_arrays(np.asarray(gains.KD1, float), np.asarray(gains.KD2, float))
+    except (TypeError, ValueError):
+        raise ValueError(f"LAE gains KD1 and KD2 must be numbers (1/s^2 and 1/s), got {gains.KD1!r} and "
+                         f"{gains.KD2!r}") from None
+    outside = ~(np.isfinite(kd1_all) & (kd1_all > 0) & np.isfinite(kd2_all) & (kd1_all * Ts / 2.0 < kd2_all)
+                & (kd2_all < 2.0 / Ts))
+    if not outside.any():
+        return
+    first = tuple(np.argwhere(outside)[0])  # a batch of gains: the first member outside
+    kd1, kd2 = float(kd1_all[first]), float(kd2_all[first])
     if not (math.isfinite(kd1) and kd1 > 0):
         raise ValueError(f"KD1 must be finite and > 0 1/s^2 for a stable LAE, got {kd1!r}")
     low, high = kd1 * Ts / 2.0, 2.0 / Ts

@@ -72,3 +72,33 @@ def test_whole_pipeline_runs_in_float32(spec):
     assert all(np.all(np.isfinite(np.asarray(leaf))) for leaf in leaves)
     # the LAE sees the same counts up to float32 ties, so it agrees closely with float64
     assert np.sqrt(np.mean((np.asarray(out.lae.a) - np.asarray(a64)) ** 2)) < 0.02 * np.abs(np.asarray(a64)).max()
+
+
+def test_bad_public_inputs_are_refused_with_what_is_wrong(spec):
+    from lae_jax.params import LAEGains
+
+    m = random_motion(33, 40, spec)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    # gains outside the Jury region used to run and return NaN in most samples
+    with pytest.raises(ValueError, match="Jury region"):
+        open_loop(m.x, m.v, spec, LAEGains(1e6, 1e5))
+    with pytest.raises(ValueError, match="KD1 and KD2 must be numbers"):
+        open_loop(m.x, m.v, spec, LAEGains("a", "b"))
+    # integer counts given as positions used to run and give accelerations of 1e5-1e6 m/s^2
+    with pytest.raises(ValueError, match="x must be a float array.*int"):
+        open_loop(jnp.round(m.x / spec.resolution).astype(jnp.int32), m.v, spec, g)
+    with pytest.raises(ValueError, match="x and v must be arrays of numbers"):
+        open_loop(["a"] * m.x.shape[0], m.v, spec, g)
+    # lists are arrays: the same numbers as the arrays they hold
+    got = open_loop(np.asarray(m.x).tolist(), np.asarray(m.v).tolist(), spec, g)
+    np.testing.assert_array_equal(got.combined.a, open_loop(m.x, m.v, spec, g).combined.a)
+
+
+def test_check_jury_names_the_first_unstable_member_of_a_batch(spec):
+    from lae_jax.estimators.gains import check_jury
+    from lae_jax.params import LAEGains
+
+    good = lae_gains(50.0, 0.707, spec.Ts)
+    check_jury(LAEGains(jnp.stack([good.KD1, good.KD1]), jnp.stack([good.KD2, good.KD2])), spec.Ts)
+    with pytest.raises(ValueError, match=r"KD1 = 1e\+09"):
+        check_jury(LAEGains(jnp.array([float(good.KD1), 1e9]), jnp.array([float(good.KD2), 50.0])), spec.Ts)
