@@ -68,6 +68,27 @@ def test_peer_gains_files_are_checked():
         validate({**good, "params": {"bw_hz": -1.0}})
     with pytest.raises(ValueError, match="missing key"):
         validate({k: v for k, v in good.items() if k != "params"})
+    # the rig a peer's file names is checked as an LAE file's is (Ts = -1 and a NaN resolution ran)
+    for key, value in (("Ts", -1.0), ("resolution", float("nan")), ("clock_period", True), ("Ts", "4e-4")):
+        with pytest.raises(ValueError, match=f"{key} must be a finite number > 0"):
+            validate({**good, key: value})
+    with pytest.raises(ValueError, match="params must be a JSON object"):
+        validate({**good, "params": [60.0]})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['bw'\]"):
+        validate({**good, "params": {"bw_hz": 60.0, "bw": 1.0}})
+    with pytest.raises(ValueError, match="bw_hz must lie in"):
+        validate({**good, "params": {"bw_hz": True}})
+
+
+def test_a_gains_file_that_is_a_folder_or_binary_is_named_as_such(tmp_path):
+    from tuning.optim.gainsfile import read_gains
+
+    (tmp_path / "folder.json").mkdir()
+    with pytest.raises(ValueError, match="is a folder, not a file"):
+        read_gains(tmp_path / "folder.json")
+    (tmp_path / "binary.json").write_bytes(bytes(range(128, 256)))
+    with pytest.raises(ValueError, match="is not UTF-8 text"):
+        read_gains(tmp_path / "binary.json")
 
 
 def test_compare_end_to_end_small(tmp_path):

@@ -130,7 +130,7 @@ def validate(gains: dict) -> dict:
         if key in ("mapping", "estimator", "controller", "substeps"):
             continue
         val = gains[key]
-        if not isinstance(val, (int, float)) or isinstance(val, bool) or not math.isfinite(val):
+        if not _finite(val):
             raise ValueError(f"{key} must be a finite number, got {val!r}")
     for key in ("Ts", "resolution", "clock_period", "wb_hz", "zeta", "vmin", "C", "u_max"):
         if gains[key] <= 0:
@@ -209,16 +209,30 @@ def _validate_peer(gains: dict) -> dict:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
     if gains["schema_version"] not in READS:
         raise ValueError(f"gains file has schema_version {gains['schema_version']!r}; this version reads {READS}")
+    for key in ("Ts", "resolution", "clock_period"):  # the rig the peer was tuned for, as for the LAE
+        val = gains[key]
+        if not _finite(val) or val <= 0:
+            raise ValueError(f"{key} must be a finite number > 0, got {val!r}")
     entry = REGISTRY[name]
     params = gains["params"]
+    if not isinstance(params, dict):
+        raise ValueError(f"params must be a JSON object of {name}'s parameters {list(entry.params)}, got "
+                         f"{type(params).__name__}")
+    unknown = sorted(set(params) - set(entry.params))
+    if unknown:
+        raise ValueError(f"params of {name} has unknown key(s) {unknown}; it has {list(entry.params)}")
     for key in entry.params:
         if key not in params:
             raise ValueError(f"params of {name} is missing {key!r}")
         lo, hi, _ = entry.bounds[key]
         val = params[key]
-        if not isinstance(val, (int, float)) or not lo <= val <= hi:
+        if not _finite(val) or not lo <= val <= hi:
             raise ValueError(f"{name} parameter {key} must lie in [{lo:g}, {hi:g}], got {val!r}")
     return gains
+
+
+def _finite(val) -> bool:
+    return isinstance(val, (int, float)) and not isinstance(val, bool) and math.isfinite(val)
 
 
 def controller_block(gains: dict) -> dict:
@@ -384,10 +398,14 @@ def read_gains(path) -> dict:
     path = Path(path)
     if path.suffix.lower() != ".json":
         raise ValueError(f"gains file must be a .json file (schema version {READS}), got {path.name!r}")
+    if path.is_dir():
+        raise ValueError(f"gains file {str(path)!r} is a folder, not a file")
     if not path.is_file():
         raise ValueError(f"gains file {str(path)!r} does not exist")
     try:
-        gains = json.loads(path.read_text())
+        gains = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"gains file {str(path)!r} is not UTF-8 text (byte {exc.start}): not a gains.json") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"gains file {str(path)!r} is not valid JSON: {exc}") from None
     return validate(gains)
