@@ -213,3 +213,18 @@ def test_with_no_effect_searched_the_residual_is_reported_without_a_verdict_of_f
     assert "NO EFFECT SEARCHED" in report["summary"] and f"{floor['ratio']:.1f}x the noise" in report["summary"]
     for claim in ("explains the log", "No new effect of the vocabulary"):
         assert claim not in report["summary"], report["summary"]
+
+
+def test_the_residual_plot_correlates_by_fft_and_thins_long_clouds():
+    from tuning.diagnose.plots import cross_correlation, thinned
+
+    rng = np.random.default_rng(3)
+    r, u = rng.normal(size=501) + 0.3, np.cumsum(rng.normal(size=501))
+    lags = np.arange(-40, 41)
+    r0, u0 = (r - r.mean()) / r.std(), (u - u.mean()) / u.std()
+    direct = np.correlate(r0, u0, "full")[r.size - 1 + lags] / r.size  # the quadratic definition
+    np.testing.assert_allclose(cross_correlation(r, u, lags), direct, rtol=1e-9, atol=1e-12)
+    index = np.arange(300_000)
+    kept = thinned(index, 50_000)
+    assert kept.size <= 50_000 and kept[0] == 0 and np.all(np.diff(kept) == 6)
+    assert thinned(index[:10], 50_000).tolist() == list(range(10))

@@ -8,6 +8,54 @@ import numpy as np
 from lae_jax.io.atomic import save_figure_atomic
 
 
+#: Most points of a scatter plot: a long log is thinned evenly (the cloud looks the same, and
+#: drawing 300,000 markers took minutes).
+MAX_SCATTER = 50_000
+
+
+def thinned(index, limit: int = MAX_SCATTER):
+    """Every k-th entry of ``index``, k the smallest stride that leaves at most ``limit``.
+
+    Parameters
+    ----------
+    index : array [N]
+    limit : int
+
+    Returns
+    -------
+    numpy.ndarray
+    """
+    index = np.asarray(index)
+    return index[::-(-index.shape[0] // limit)] if index.shape[0] > limit else index
+
+
+def cross_correlation(r, u, lags):
+    """Normalised cross-correlation of ``r`` with ``u`` at the given lags, by FFT (n log n).
+
+    ``c[k] = sum_i r0[i + k] u0[i] / N`` with ``r0``, ``u0`` the signals less their means over
+    their standard deviations: ``np.correlate(r0, u0, "full")[N - 1 + k] / N``, which is quadratic
+    in the log's length.
+
+    Parameters
+    ----------
+    r, u : array [N]
+    lags : array of int
+        Lags in samples, within ``(-N, N)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        One value per lag.
+    """
+    from scipy.signal import correlate
+
+    r, u = np.asarray(r, float), np.asarray(u, float)
+    r0 = (r - r.mean()) / (r.std() + 1e-300)
+    u0 = (u - u.mean()) / (u.std() + 1e-300)
+    full = correlate(r0, u0, mode="full", method="fft") / r.shape[0]
+    return full[r.shape[0] - 1 + np.asarray(lags)]
+
+
 def write_plots(out_dir, log, prep, before, after, x_before, x_after, report) -> list:
     """Write the diagnosis PNGs.
 
@@ -70,9 +118,10 @@ def write_plots(out_dir, log, prep, before, after, x_before, x_after, report) ->
     ax[0].axvline(split, color="grey", ls="--", lw=0.8)
     ax[0].set_xlabel("time (s)")
     ax[0].legend(fontsize=8)
-    for a, xs, lab in ((ax[1], prep.v, "velocity (m/s)"), (ax[2], prep.x, "position (m)")):
-        a.plot(xs[used], before.residual[used], ".", ms=1, alpha=0.4, label="nominal")
-        a.plot(xs[used], after.residual[used], ".", ms=1, alpha=0.4, label="extended")
+    shown = thinned(np.flatnonzero(used))
+    for a, xs, lab in ((ax[1], np.asarray(prep.v), "velocity (m/s)"), (ax[2], np.asarray(prep.x), "position (m)")):
+        a.plot(xs[shown], np.asarray(before.residual)[shown], ".", ms=1, alpha=0.4, label="nominal")
+        a.plot(xs[shown], np.asarray(after.residual)[shown], ".", ms=1, alpha=0.4, label="extended")
         a.set_xlabel(lab)
         a.legend(fontsize=8, markerscale=8)
     for r, lab in ((before.residual, "nominal"), (after.residual, "extended")):
@@ -83,13 +132,9 @@ def write_plots(out_dir, log, prep, before, after, x_before, x_after, report) ->
     ax[3].set_ylabel("PSD (N^2/Hz)")
     ax[3].legend(fontsize=8)
     lags = np.arange(-int(0.5 / log.Ts), int(0.5 / log.Ts) + 1)
-    u0 = (log.u - log.u.mean()) / (log.u.std() + 1e-300)
     for r, lab in ((before.residual, "nominal"), (after.residual, "extended")):
         r0 = np.where(used, r - r[used].mean(), 0.0)
-        r0 = r0 / (r0.std() + 1e-300)
-        full = np.correlate(r0, u0, "full") / t.shape[0]
-        mid = t.shape[0] - 1
-        ax[4].plot(lags * log.Ts, full[mid + lags], lw=0.8, label=lab)
+        ax[4].plot(lags * log.Ts, cross_correlation(r0, log.u, lags), lw=0.8, label=lab)
     ax[4].set_xlabel("lag of u (s)")
     ax[4].set_ylabel("normalised cross-correlation")
     ax[4].legend(fontsize=8)
