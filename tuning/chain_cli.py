@@ -58,5 +58,5 @@ def run(args) -> int:
     chain(args.out, seed=args.seed, effect=args.effect, fraction=args.fraction, duration_s=args.log_duration,
           n_draws=args.draws, tune_options=options, progress=not args.quiet)
     print((Path(args.out) / "chain.md").read_text())
-    print(f"wrote chain.json, chain.md, the rig, the diagnosis and both tunings to {args.out}")
+    print(f"wrote chain.json, chain.md, the rig, the diagnosis and both tunings to {args.out_name}")
     return 0

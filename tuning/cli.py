@@ -17,11 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-from pathlib import Path
 
-from tuning import flags
+from tuning import flags, outdir
 
 
 #: ``tune`` options that only the closed-loop (Ka) stage uses: a peer estimator is tuned open loop.
@@ -70,7 +68,7 @@ def _cmd_paper(args) -> int:
 
     results = reproduce(args.out, mapping=args.mapping, progress=not args.quiet)
     table = results["open_loop"]
-    print(f"wrote figures and results.json to {args.out}")
+    print(f"wrote figures and results.json to {args.out_name}")
     print(f"{'profile':10s} {'method':10s} {'rms_all':>9s} {'rms_lowacc':>10s} {'rms_lowvel':>10s}")
     for profile, entry in table.items():
         for method in ("nd", "lae_50hz", "lae_150hz", "combined"):
@@ -141,14 +139,14 @@ def _cmd_tune(args) -> int:
             p = r["pooled"]
             print(f"  {label:10s} {r['params']}: rms all {p['rms_all']:.4f}, low velocity {p['rms_low_velocity']:.4f}, "
                   f"low acceleration {p['rms_low_acceleration']:.4f} m/s^2 (held out, pooled)")
-        print(f"wrote gains.json and report.json to {args.out} ({report['seconds']:.0f} s)")
+        print(f"wrote gains.json and report.json to {args.out_name} ({report['seconds']:.0f} s)")
         return 0
     _print_evaluation(report["held_out"])
     if report["setup"].get("motion"):  # say which held-out profiles the open-loop rows are
         print(f"  open-loop training and held-out profiles: {report['setup']['profile_family']}")
     if report.get("tune_controller"):
         _print_targets(report)
-    print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out} ({report['seconds']:.0f} s)")
+    print(f"wrote gains.json, lae_gains.h, report.json and plots to {args.out_name} ({report['seconds']:.0f} s)")
     return 0
 
 
@@ -201,7 +199,7 @@ def _cmd_evaluate(args) -> int:
 
     write_json_atomic(f"{args.out}/evaluation.json", held)
     _print_evaluation(held)
-    print(f"wrote {args.out}/evaluation.json")
+    print(f"wrote {args.out_name}/evaluation.json")
     return 0
 
 
@@ -225,7 +223,7 @@ def _cmd_compare(args) -> int:
                    names=args.estimators.split(",") if args.estimators else None, ka_grid=_floats("--ka-grid", args.ka_grid) if args.ka_grid else None,
                    progress=not args.quiet, setup=_setup(args))
     print(markdown_table(rows))
-    print(f"wrote compare.json, compare.md and plots to {args.out}")
+    print(f"wrote compare.json, compare.md and plots to {args.out_name}")
     return 0
 
 
@@ -250,7 +248,7 @@ def _cmd_diagnose(args) -> int:
                           max_effects=args.max_effects, seed=args.seed, parameter_tolerance=args.parameter_tolerance,
                           validation_log=second, progress=lambda text: (bar.set_postfix_str(text), bar.update()))
     print(report["summary"])
-    print(f"wrote diagnosis.json, residual.csv, extended_model.toml, summary.txt and plots to {args.out}")
+    print(f"wrote diagnosis.json, residual.csv, extended_model.toml, summary.txt and plots to {args.out_name}")
     return 0
 
 
@@ -261,7 +259,7 @@ def _cmd_diagnose_bench(args) -> int:
     out = bench(args.out, range(args.seed, args.seed + args.seeds), effects, args.duration, args.every_effect,
                 progress=not args.quiet, generator=args.generator)
     print(bench_markdown(out["by_generator"]))
-    print(f"wrote bench.json and bench.md to {args.out}")
+    print(f"wrote bench.json and bench.md to {args.out_name}")
     return 0
 
 
@@ -421,6 +419,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Failed(Exception):
+    """A command returned a non-zero status: its staged files are dropped like those of an exception."""
+
+    def __init__(self, status: int):
+        super().__init__(status)
+        self.status = status
+
+
 def main(argv=None) -> int:
     """Entry point of ``lae-tune``.
 
@@ -438,12 +444,21 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if hasattr(args, "check"):
         args.check(args)  # refusals argparse cannot express (exit 2 with usage, like any bad argument)
-    problem = _output_problem(args.out)
-    if problem:
-        parser.error(f"--out {args.out}: {problem}")
+    inputs = [getattr(args, k, None) for k in ("gains", "model", "log", "validate")] + list(getattr(args, "motion", None) or [])
+    why = outdir.problem(args.out, [p for p in inputs if p and p != "emps"])
+    if why:
+        parser.error(f"--out {args.out}: {why}")
     _enable_x64()
+    args.out_name = args.out  # what the messages name; the files go to a staging folder first
     try:
-        return args.func(args)
+        with outdir.staged(args.out, args.command, sys.argv[1:] if argv is None else argv) as stage:
+            args.out = str(stage)
+            status = args.func(args)
+            if status:
+                raise _Failed(status)
+        return status
+    except _Failed as failed:
+        return failed.status
     except ValueError as exc:
         print(f"lae-tune {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -452,22 +467,6 @@ def main(argv=None) -> int:
         return 130
 
 
-def _output_problem(out: str) -> str | None:
-    """Why ``--out`` cannot take the run's files, checked before any work (None: it can).
-
-    A folder that does not exist yet is fine when the nearest existing folder above it is writable.
-    """
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        return "is a file, not a folder"
-    existing = path
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        return f"{existing} is a file, not a folder"
-    if not os.access(existing, os.W_OK | os.X_OK):
-        return f"{existing} is not writable"
-    return None
 
 
 if __name__ == "__main__":

@@ -1,10 +1,12 @@
 """Every numeric flag and ``--out`` is checked before any work: a bad value exits with status 2
-and a message naming the flag; an interrupt exits with one line and status 130."""
+and a message naming the flag; an interrupt exits with one line and status 130; a run's files are
+staged and swapped in whole."""
 import argparse
+import json
 
 import pytest
 
-from tuning import cli, flags
+from tuning import cli, flags, outdir
 
 #: (command line, the flag the message must name); each is refused while parsing, before any work.
 BAD = [
@@ -121,3 +123,59 @@ def test_an_interrupt_exits_with_one_line_and_status_130(capsys, monkeypatch):
     assert cli.main(["paper", "--out", "out/never"]) == 130
     err = capsys.readouterr().err
     assert err.strip() == "lae-tune paper: interrupted"
+
+
+def _fake_run(files, fail=None):
+    """A command that writes ``files`` into its folder, then fails with ``fail`` when given."""
+    def run(args):
+        from pathlib import Path
+
+        for name in files:
+            (Path(args.out) / name).write_text(name)
+        if fail is not None:
+            raise fail
+        print(f"wrote to {args.out_name}")
+        return 0
+    return run
+
+
+def test_a_run_replaces_its_own_previous_output_set_whole(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    monkeypatch.setattr(cli, "_cmd_paper", _fake_run(["a.png", "results.json"]))
+    assert cli.main(["paper", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == f"wrote to {out}"
+    manifest = json.loads((out / outdir.MANIFEST).read_text())
+    assert manifest["command"] == "paper" and manifest["files"] == ["a.png", "results.json"]
+    monkeypatch.setattr(cli, "_cmd_paper", _fake_run(["results.json"]))
+    assert cli.main(["paper", "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [outdir.MANIFEST, "results.json"]  # no stale a.png
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging folder left
+
+
+@pytest.mark.parametrize("failure, status", [(ValueError("bad input"), 2), (KeyboardInterrupt(), 130)])
+def test_a_failed_or_interrupted_run_leaves_the_folder_as_it_was(tmp_path, monkeypatch, failure, status):
+    out = tmp_path / "run"
+    monkeypatch.setattr(cli, "_cmd_paper", _fake_run(["results.json"]))
+    assert cli.main(["paper", "--out", str(out)]) == 0
+    before = {p.name: p.read_text() for p in out.iterdir()}
+    monkeypatch.setattr(cli, "_cmd_paper", _fake_run(["half.png"], fail=failure))
+    assert cli.main(["paper", "--out", str(out)]) == status
+    assert {p.name: p.read_text() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_a_folder_of_the_users_own_files_or_holding_an_input_is_refused(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("work started"))
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    with pytest.raises(SystemExit):
+        cli.main(["paper", "--out", str(mine)])
+    assert "no lae-tune run wrote" in capsys.readouterr().err and (mine / "notes.txt").read_text() == "keep me"
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / outdir.MANIFEST).write_text("{}")
+    (run / "gains.json").write_text("{}")
+    with pytest.raises(SystemExit):
+        cli.main(["evaluate", "--gains", str(run / "gains.json"), "--out", str(run)])
+    assert "holds the input" in capsys.readouterr().err and (run / "gains.json").exists()
