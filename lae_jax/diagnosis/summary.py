@@ -17,6 +17,35 @@ WHAT = {
     "input_disturbance": "a signal in the logged controller output that the controller law does not produce",
 }
 
+#: Units of the reported parameters: per effect where a name means different things, else by name.
+UNITS = {"mass": "kg", "viscous": "N s/m", "coulomb": "N", "offset": "N", "static": "N", "velocity": "m/s",
+         "period": "m", "phase": "rad", "delay": "s", "frequency": "Hz", "duty": "of the period", "center": "m",
+         "half_range": "m", "rms_force": "N", "p1": "N", "p2": "N", "p3": "N", "p4": "N"}
+EFFECT_UNITS = {"cogging": {"amplitude": "N"}, "encoder_cyclic": {"amplitude": "m"},
+                "input_disturbance": {"bias": "units of u", "amplitude": "units of u",
+                                      **{f"{sc}{k}": "units of u" for k in range(2, 6) for sc in "sc"}}}
+
+
+def unit(effect: str, key: str) -> str:
+    """The unit of parameter ``key`` of ``effect`` as the summary writes it ("" for a label).
+
+    Parameters
+    ----------
+    effect, key : str
+
+    Returns
+    -------
+    str
+    """
+    return EFFECT_UNITS.get(effect, {}).get(key, UNITS.get(key, ""))
+
+
+def _value(effect: str, key: str, value) -> str:
+    if isinstance(value, str):
+        return f"{key} = {value}"
+    u = unit(effect, key)
+    return f"{key} = {value:.4g}" + (f" {u}" if u else "")
+
 
 def _changes(report: dict) -> list:
     lines = []
@@ -24,7 +53,8 @@ def _changes(report: dict) -> list:
         if c["before"] == c["after"]:
             continue
         rel = "" if c["relative"] == float("inf") else f" ({100 * (c['after'] - c['before']) / abs(c['before']):+.1f} %)"
-        lines.append(f"   {c['name']}: {c['before']:.4g} -> {c['after']:.4g}{rel}")
+        u = unit(c["name"], c["name"])
+        lines.append(f"   {c['name']}: {c['before']:.4g} -> {c['after']:.4g} {u}{rel}")
     return lines
 
 
@@ -45,7 +75,7 @@ def summary_text(report: dict) -> str:
     tol = report["settings"].get("parameter_tolerance", 0.0)
     floor = report.get("noise_floor")
     for i, e in enumerate(kept, 1):
-        params = ", ".join(f"{k} = {v}" if isinstance(v, str) else f"{k} = {v:.4g}" for k, v in e["params"].items())
+        params = ", ".join(_value(e["name"], k, v) for k, v in e["params"].items())
         lines.append(f"{i}. {e['name']}: {WHAT[e['name']]}.")
         lines.append(f"   Fitted {params}. Held-out RMS force residual {e['rmse_before']:.4g} -> {e['rmse_after']:.4g} N "
                      f"({100 * e['gain']:.1f} % lower; 95 % interval of the ratio {e['ratio_ci95'][0]:.3f}"
@@ -53,7 +83,7 @@ def summary_text(report: dict) -> str:
     changes = {c["name"]: c for c in report.get("changed_parameters", [])}
     for i, name in enumerate(report.get("named", [])[len(kept):], len(kept) + 1):
         c = changes[name]
-        lines.append(f"{i}. {name}: {WHAT[name]}: {c['before']:.4g} -> {c['after']:.4g} "
+        lines.append(f"{i}. {name}: {WHAT[name]}: {c['before']:.4g} -> {c['after']:.4g} {unit(name, name)} "
                      f"({100 * c['relative']:.1f} %, more than the {100 * tol:g} % a nominal value may be off by).")
     refit = report.get("refit")
     if refit is not None and refit["significant"]:
@@ -133,6 +163,27 @@ def summary_text(report: dict) -> str:
               f"(gain {100 * report['gain']:.1f} %).",
               f"Re-simulated ({report['simulation'].replace('_', ' ')}): RMS position error on the held-out block "
               f"{report['position_rmse_before']:.3g} m -> {report['position_rmse_after']:.3g} m.",
-              "", "Model before: " + ", ".join(f"{k} {v:.4g}" for k, v in report["model_before"].items()),
-              "Model after:  " + ", ".join(f"{k} {v:.4g}" for k, v in report["model_after"].items())]
+              "", "Model before: " + ", ".join(f"{k} {v:.4g} {unit(k, k)}" for k, v in report["model_before"].items()),
+              "Model after:  " + ", ".join(f"{k} {v:.4g} {unit(k, k)}" for k, v in report["model_after"].items())]
+    lines += _whole_record(report)
     return "\n".join(lines) + "\n"
+
+
+def _whole_record(report: dict) -> list:
+    """Each kept effect's whole-record refit, and which values moved from the search's."""
+    fits = report.get("whole_record_fits") or []
+    kept = [e for e in report["effects"] if e["significant"]]
+    if not fits or not kept:
+        return []
+    moved = []
+    for e, whole in zip(kept, fits):  # step i of the search and the same model refitted on every sample
+        for k, v in e["params"].items():
+            w = whole.get(k)
+            if isinstance(v, (int, float)) and isinstance(w, (int, float)) and abs(w - v) > 0.01 * abs(v):
+                moved.append(f"{e['name']} {k} {v:.4g} -> {w:.4g} {unit(e['name'], k)}".rstrip())
+    text = "Whole-record refit (each step's model fitted on every usable sample, to compare with a published model): "
+    if not moved:
+        return ["", text + "every fitted value within 1 % of the search's."]
+    return ["", text + "; ".join(moved) + ". The search fits on the first 70 % of the log and judges on the rest; "
+            "the refit uses all of it, so a value that moves between the two is less certain than its digits "
+            "suggest."]

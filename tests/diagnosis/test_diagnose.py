@@ -152,7 +152,7 @@ def test_bad_models_and_settings_are_refused():
 def test_cli_diagnose_needs_a_model_for_a_log_file(tmp_path, capsys):
     from tuning.cli import main
 
-    assert main(["diagnose", str(tmp_path / "log.npz"), "--out", str(tmp_path)]) == 2
+    assert main(["diagnose", str(tmp_path / "log.npz"), "--out", str(tmp_path / "out")]) == 2
     assert "--model" in capsys.readouterr().err
 
 
@@ -228,3 +228,19 @@ def test_the_residual_plot_correlates_by_fft_and_thins_long_clouds():
     kept = thinned(index, 50_000)
     assert kept.size <= 50_000 and kept[0] == 0 and np.all(np.diff(kept) == 6)
     assert thinned(index[:10], 50_000).tolist() == list(range(10))
+
+
+@pytest.mark.parametrize("effect, shown", [
+    ("cogging", [r"amplitude = [-\d.e]+ N", r"period = [\d.e-]+ m", r"phase = [-\d.e]+ rad"]),
+    ("encoder_cyclic", [r"amplitude = [-\d.e]+ m,", r"period = [\d.e-]+ m"]),
+    ("input_delay", [r"delay = [\d.e-]+ s"]),
+])
+def test_the_summary_gives_every_fitted_parameter_with_its_unit_and_the_whole_record_refit(effect, shown):
+    import re
+
+    _, report = _case(effect)
+    text = report["summary"]
+    for pattern in shown:
+        assert re.search(pattern, text), (pattern, text)
+    assert re.search(r"Model after: +mass [\d.e+-]+ kg, viscous [\d.e+-]+ N s/m", text), text
+    assert "Whole-record refit" in text
