@@ -26,8 +26,11 @@ def test_messages_name_parameter_value_and_range():
 def test_finite_array_reports_first_bad_index():
     x = np.zeros(10)
     x[7] = np.inf
-    with pytest.raises(ValueError, match=r"x must be finite everywhere; found 1 NaN/inf value\(s\), first at index \(7,\)"):
+    with pytest.raises(ValueError, match=r"x must be finite everywhere; found 1 NaN/inf value\(s\), first at index 7 "
+                                         r"\(value inf\)"):
         check_finite_array("x", x)
+    with pytest.raises(ValueError, match=r"first at index \(1, 2\) \(value nan\)"):  # 2-D: the index pair
+        check_finite_array("x", np.where(np.arange(6).reshape(2, 3) == 5, np.nan, 0.0))
 
 
 def test_uniform_time_accepts_jitter_and_returns_step():
