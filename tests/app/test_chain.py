@@ -13,6 +13,8 @@ from tuning import chain as ch  # noqa: E402
 from tuning.cli import build_parser  # noqa: E402
 from tuning.optim import objectives as obj  # noqa: E402
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 
 @pytest.fixture(scope="module")
 def case():

@@ -70,6 +70,7 @@ def test_bad_argument_reports_a_clear_error(capsys):
     assert "--horizons must be comma-separated numbers" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     args = ["bench", "--batch", "4", "--samples", "60", "--reference-batch", "1", "--grad-batch", "2",
             "--memory-periods", "100", "--horizons", "0.01,0.02", "--out", str(tmp_path), "--quiet"]

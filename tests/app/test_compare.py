@@ -22,6 +22,7 @@ def tiny():
     return estimation_set(jax.random.PRNGKey(7), 2, 400, SPEC)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("name", sorted(registry.REGISTRY))
 def test_every_registered_estimator_runs_at_its_start_and_bounds(name, tiny):
     entry = registry.get(name)
@@ -91,6 +92,7 @@ def test_a_gains_file_that_is_a_folder_or_binary_is_named_as_such(tmp_path):
         read_gains(tmp_path / "binary.json")
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_compare_end_to_end_small(tmp_path):
     from tuning.cli import main
 

@@ -18,6 +18,8 @@ from lae_jax.rig_setup import controller_kind
 from tuning.optim import controller_stage as cs
 from tuning.optim import objectives as obj
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 SPEC = encoder_spec()
 
 

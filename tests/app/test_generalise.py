@@ -12,6 +12,8 @@ from tuning.optim import generalise as gen  # noqa: E402
 from tuning.optim import objectives as obj  # noqa: E402
 from tuning.optim.space import BOUNDS, PAPER  # noqa: E402
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 SPEC = encoder_spec()
 
 

@@ -6,6 +6,8 @@ import pytest
 
 from lae_jax.params import encoder_spec
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 SPEC = encoder_spec()
 
 

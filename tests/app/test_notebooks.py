@@ -6,6 +6,8 @@ import jupytext
 import pytest
 from nbclient import NotebookClient
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 #: Underscore names that are public API (the NamedTuple methods).
 PUBLIC_UNDERSCORE = {"_replace", "_asdict", "_fields", "_make"}

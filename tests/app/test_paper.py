@@ -8,6 +8,8 @@ from lae_jax.params import encoder_spec
 from tuning.cli import main
 from tuning.paper.open_loop import run_profile
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 METHODS = ("nd", "lae_50hz", "lae_150hz", "combined")
 FIELDS = ("rms_all", "rms_low_acceleration", "rms_low_velocity")
 

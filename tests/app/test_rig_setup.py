@@ -140,6 +140,7 @@ def _evaluate(tmp_path, gains, name):
     return json.loads((out / "evaluation.json").read_text())
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_evaluate_runs_the_rig_of_the_gains_file(tmp_path):
     spec = encoder_spec(1e-6, 1e-3, 5e-7, 10)
     base = make_gains("lae", spec, 40.0, 0.707, 0.0012, 0.05, 10.0)
@@ -154,6 +155,7 @@ def test_evaluate_runs_the_rig_of_the_gains_file(tmp_path):
     assert lower["tuned"]["closed_loop"]["saturation_fraction"]["mean"] > held["tuned"]["closed_loop"]["saturation_fraction"]["mean"]
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_tune_with_a_model_file_end_to_end(tmp_path):
     path = tmp_path / "rig.toml"
     path.write_text(RIG_TOML)

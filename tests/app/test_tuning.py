@@ -13,6 +13,8 @@ from tuning.optim.gradient import gradient_tune
 from tuning.optim.search import batched, cross_entropy, random_search
 from tuning.optim.space import BOUNDS, NAMES, PAPER, from_unconstrained, mask, to_unconstrained
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 SPEC = encoder_spec()
 
 

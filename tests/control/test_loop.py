@@ -124,6 +124,7 @@ def test_loop_gradients_match_finite_differences_of_the_surrogate(spec):
         assert float(g[i]) == pytest.approx(float(fd), rel=2e-3, abs=1e-6 * abs(float(fd)) + 1e-12), i
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_checkpointing_gives_the_same_gradient(spec):
     p = jnp.array([60.0, 2000.0, 10.0, 50.0, 0.707])
     g0 = jax.grad(_short_loss)(p, spec, False, 60)
@@ -258,6 +259,7 @@ def _loop_path(r, spec):
     return jnp.append(x.reshape(-1), end.x), jnp.append(v.reshape(-1), end.v)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("name", ["lae_edge", "pll", "timestamp", "kalman", "kalman_edges", "levant", "foaw"])
 def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
     """The loop's a_e equals the peer kernel run afterwards on the loop's own readings."""
@@ -303,6 +305,7 @@ def _law_reference_kwargs(ctrl, law):
     return dict(gains, Ka=float(ctrl.Ka), u_max=float(ctrl.u_max), velocity=law.velocity, ka=law.ka)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize(
     "kind, velocity, ka, Ka, estimator, delay, given_x_ref",
     [

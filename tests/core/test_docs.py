@@ -100,6 +100,8 @@ def test_readme_test_command_is_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text()
     for step in ('pip install -e ".[test]"', "python -m pytest -q"):
         assert step in blocks[1] and step in ci, step
+    # the quick run leaves the slow marker out (pyproject's addopts); CI runs that part as well
+    assert "python -m pytest -q -m slow" in ci and "`python -m pytest -q -m slow`" in (ROOT / "README.md").read_text()
 
 
 def test_top_level_exports_exist_and_are_public():

@@ -62,6 +62,7 @@ def test_one_motion_is_a_batch_column():
     np.testing.assert_array_equal(np.asarray(one.a), np.asarray(batch.a[:, 1]))
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_sets_are_disjoint_and_fixed():
     spec = encoder_spec()
     seed = 0

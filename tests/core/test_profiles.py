@@ -147,6 +147,7 @@ def test_from_velocity_vector_valued():
 # --- random family ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_family_shape_and_determinism(family):
     assert family.t.shape == T_FINE.shape
     for q in (family.x, family.v, family.a):
@@ -237,6 +238,7 @@ def test_vmap_over_keys_and_parameters():
     np.testing.assert_allclose(v, expected, atol=1e-15)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("mode", ["x64_off", "float32_grid"])
 def test_float32(mode):
     t64 = T_SMALL

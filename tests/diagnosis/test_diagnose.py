@@ -17,6 +17,8 @@ from lae_jax.diagnosis.synthetic import EFFECTS, PARAMETER_TOLERANCE, hidden_cas
 from tuning.diagnose.bench import summarise
 from tuning.diagnose.run import diagnose as diagnose_to_files
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 SEED = 0
 #: Effects that look alike: the one hidden must be named, never its look-alike.
 LOOK_ALIKE = {"cogging": "encoder_cyclic", "encoder_cyclic": "cogging", "offset": "input_disturbance",

@@ -19,6 +19,8 @@ from lae_jax.diagnosis import synthetic as syn
 from lae_jax.io.model_file import check_model, rig_model
 from lae_jax.plant import effects as ef
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 
 @cache
 def _square_case():

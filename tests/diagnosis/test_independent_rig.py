@@ -15,6 +15,8 @@ import pytest
 from lae_jax.diagnosis import independent_rig as ir
 from lae_jax.io.model_file import check_model
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 SOURCE = Path(ir.__file__)
 DURATION = 3.0
 #: What the generator may import: the standard library bits, numpy, jax, the log container and the

@@ -13,6 +13,8 @@ from lae_jax.io.model_file import check_model, rig_model
 from lae_jax.plant import effects as ef
 from lae_jax.reference import rigsim as rr
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 #: Long enough for a few reversals and stops in the held-out block (the last 30 %).
 DURATION = 24.0
 #: A strong hump: break-away twice the Coulomb level, vs = 4 mm/s.

@@ -51,6 +51,7 @@ def _fit_cogging(seed, period, amplitude=0.3, phase=1.0):
     return prep, idf.fit(prep, nominal, "cogging"), idf.fit(prep, nominal)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_cogging_period_longer_than_the_travel_is_found():
     _, x_ref, _ = hd.seed_signals(0, DURATION)
     period = 1.2 * float(np.ptp(x_ref))

@@ -27,6 +27,7 @@ def _round(found):
     return {c["name"]: c for c in found["rounds"][0]}
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_slow_position_force_is_named_and_its_size_recovered(seed):
     case, prep, found = _searched(seed, "position_force")

@@ -7,6 +7,8 @@ from lae_jax.diagnosis import identify as idf
 from lae_jax.io.model_file import check_model, rig_model
 from lae_jax.diagnosis.synthetic import hidden_case
 
+pytestmark = pytest.mark.slow  # end-to-end runs (diagnoses, tunings): `python -m pytest -q -m slow`
+
 
 @pytest.fixture(scope="module")
 def case():

@@ -141,6 +141,7 @@ def test_new_gains_do_not_recompile(name, stages):
     assert ifc.run_jit._cache_size() <= before + 1  # at most this configuration's first compilation
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_float32_and_float64_are_preserved(name):
     estimator, params, _ = CASES[name]

@@ -32,6 +32,7 @@ def test_open_loop_matches_reference_on_random_profiles(seed, hysteresis, spec):
         np.testing.assert_allclose(np.asarray(value, float), np.asarray(want[name], float), atol=1e-9 * scale, err_msg=name)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_batch_is_vmap_of_single_runs(spec):
     t = substep_times(150, spec)
     fam = profiles.random_family(jax.random.PRNGKey(3), 3, t)
@@ -58,6 +59,7 @@ def test_jitted_pipeline_does_not_recompile(spec):
     assert fn._cache_size() == 1
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_whole_pipeline_runs_in_float32(spec):
     m = random_motion(42, 300, spec, vmax=0.05)
     g = lae_gains(50.0, 0.707, spec.Ts)

@@ -183,6 +183,7 @@ def test_file_errors_are_the_readers(tmp_path, spec):
         motion_from_logs([path], spec, 0.2, jax.random.PRNGKey(0))
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("law", ["pi", "pd"])
 def test_closed_loop_truth_is_the_loops_own_plant_motion(spec, law):
     mw = motion_from_logs([_log(spec, n=2600)], spec, 0.2, jax.random.PRNGKey(2))
@@ -208,6 +209,7 @@ def test_closed_loop_truth_is_the_loops_own_plant_motion(spec, law):
     assert 0 < err < 0.3 * scale
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_motion_sets_read_both_truths(spec):
     from lae_jax.motion_files import motion_sets
 

@@ -90,6 +90,7 @@ def _scan_steps(init, step, readings, params, kw):
     return run(counts, _shifted(readings), params)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("name", list(CASES))
 @pytest.mark.parametrize("seed", [1, 2])
 def test_scanned_step_reproduces_kernel(name, seed):
@@ -136,6 +137,7 @@ def test_step_one_instant_at_a_time_under_jit_with_traced_params(name):
     assert len(traces) == 1
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("name", MAIN)
 def test_float32_step(name):
     kernel, init, step, params, kw = CASES[name]

@@ -76,6 +76,7 @@ def test_reference_constants_agree_with_kernel():
         kalman_mod.V0_STD, kalman_mod.A0_STD, kalman_mod.EDGE_FLOOR)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 @pytest.mark.parametrize("name, value", [("kalman", 10.0), ("kalman_edges", 10.0), ("pll", 20.0)])
 def test_float32_runs_and_stays_close_to_float64(name, value, strict_promotion):
     fn, make, _ = ESTIMATORS[name]
