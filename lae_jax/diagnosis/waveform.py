@@ -39,6 +39,10 @@ WAVEFORMS = ("bias", "sine", "square", "harmonics")
 N_PARAMS = {"none": 0, "bias": 1, "sine": 4, "square": 5, "harmonics": 2 + 2 * (1 + len(ef.HARMONIC_ORDERS))}
 #: A richer waveform is preferred only when its RMS error is this fraction lower.
 SIGNIFICANT_GAIN = 0.1
+#: An RMS error below this fraction of the signal's RMS is an exact fit: no richer waveform is
+#: "better" than an exact one (on a noise-free command a sine at f and harmonic 2 of f / 2 both fit
+#: to rounding, and rounding chose the second).
+EXACT = 1e-4
 PEAKS = 3  # spectral peaks tried as the frequency
 SUBHARMONICS = (2, 3)  # further starting frequencies of the square and the harmonics: the largest peak divided by these
 COARSE_BINS, FINE_BINS = 32, 128  # phase bins of the folded profile, coarse and fine stage
@@ -245,7 +249,8 @@ def choose(fits: dict, r, mask, floor: float = 0.0) -> str:
     """The fit with the lowest RMS error on ``mask``, ties to the simpler.
 
     Fits are taken simplest first; one replaces the best so far when its RMS error is at least
-    :data:`SIGNIFICANT_GAIN` lower and the best so far lies above ``floor``.
+    :data:`SIGNIFICANT_GAIN` lower and the best so far lies above ``floor`` (and above
+    :data:`EXACT` times the signal's RMS).
 
     Parameters
     ----------
@@ -264,6 +269,7 @@ def choose(fits: dict, r, mask, floor: float = 0.0) -> str:
     """
     r, mask = np.asarray(r, float), np.asarray(mask, bool)
     err = {n: math.sqrt(_mse(r - f.prediction, mask)) for n, f in fits.items()}
+    floor = max(floor, EXACT * math.sqrt(_mse(r, mask)))
     order = sorted(fits, key=lambda n: fits[n].n_params)
     best = order[0]
     for name in order[1:]:
@@ -365,8 +371,9 @@ def _fit_harmonics(t, r, w, Ts):
     # highest start first: a wave at f is also harmonics 2 and 4 of f / 2, so a lower fundamental
     # replaces a higher one only when it fits clearly better
     f, e = found[0]
+    exact = EXACT ** 2 * float(np.mean(rw ** 2))
     for f_k, e_k in found[1:]:
-        if e_k < (1 - SIGNIFICANT_GAIN) ** 2 * e:
+        if e > exact and e_k < (1 - SIGNIFICANT_GAIN) ** 2 * e:
             f, e = f_k, e_k
     d = ef.Disturbance(frequency=f)
     return from_coefficients("harmonics", d, lstsq(columns(t, "harmonics", d), r, w))
