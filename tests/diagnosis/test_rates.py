@@ -44,8 +44,8 @@ def test_rates_on_every_effect_meet_the_targets(generator):
 #: as strict expected failures so that the day one is fixed the test says so.
 MET = [
     ("synthetic", "input_delay", 2, "a delay at the bottom of its range is missed (named none)"),
-    ("independent", "encoder_cyclic", 3, "an encoder error of large slope is missed (unexplained verdict)"),
-    ("independent", "position_force", 3, "a position force with a period about the travel is named cogging"),
+    ("independent", "encoder_cyclic", 3, "the encoder cyclic error is missed (named none)"),
+    ("independent", "position_force", 3, "the position force is named cogging first, then position_force"),
     ("independent", "cogging", 3, "the cogging period is fitted 2.7 % off (tolerance 1 %)"),
 ]
 
