@@ -180,7 +180,8 @@ def _whole_record(report: dict) -> list:
         for k, v in e["params"].items():
             w = whole.get(k)
             if isinstance(v, (int, float)) and isinstance(w, (int, float)) and abs(w - v) > 0.01 * abs(v):
-                moved.append(f"{e['name']} {k} {v:.4g} -> {w:.4g} {unit(e['name'], k)}".rstrip())
+                label = e["name"] if k == e["name"] else f"{e['name']} {k}"  # coulomb's coulomb: once
+                moved.append(f"{label} {v:.4g} -> {w:.4g} {unit(e['name'], k)}".rstrip())
     text = "Whole-record refit (each step's model fitted on every usable sample, to compare with a published model): "
     if not moved:
         return ["", text + "every fitted value within 1 % of the search's."]
