@@ -89,13 +89,24 @@ def _long_cogging():
     return syn.case_with_truth(7, "cogging", truth, 8.0)
 
 
-def test_a_residual_far_above_the_floor_is_never_called_explained():
+def test_a_residual_far_above_the_floor_is_never_called_explained(monkeypatch):
+    from lae_jax.diagnosis import api
+
     case = _long_cogging()
     model = check_model(case.model)
-    stopped = dg.diagnose(case.log, model, seed=0, max_effects=0)  # nothing may be added
-    assert stopped["verdict"] == "unexplained" and stopped["noise_floor"]["ratio"] > 10
+    stopped = dg.diagnose(case.log, model, seed=0, max_effects=0)  # nothing searched: no verdict of fit
+    assert stopped["verdict"] == "not_searched" and stopped["noise_floor"]["ratio"] > 10
     assert stopped["noise_floor"]["shape"]["dominant"] == "position"
-    assert "UNEXPLAINED" in stopped["summary"] and "explains the log" not in stopped["summary"]
+    assert "NO EFFECT SEARCHED" in stopped["summary"] and "explains the log" not in stopped["summary"]
+    # a search that cannot offer a position force: the residual stays far above the floor and is said so
+    real = api.search
+    monkeypatch.setattr(api, "search", lambda *a, exclude=(), **k: real(
+        *a, exclude=(*exclude, "cogging", "encoder_cyclic", "position_force"), **k))
+    blind = dg.diagnose(case.log, model, seed=0, parameter_tolerance=syn.PARAMETER_TOLERANCE)
+    assert blind["verdict"] == "unexplained" and blind["noise_floor"]["ratio"] > 10, blind["summary"]
+    assert blind["noise_floor"]["shape"]["dominant"] == "position"
+    assert "UNEXPLAINED" in blind["summary"] and "explains the log" not in blind["summary"]
+    monkeypatch.undo()
     found = dg.diagnose(case.log, model, seed=0, parameter_tolerance=syn.PARAMETER_TOLERANCE)
     assert found["cause"] == "cogging" and found["verdict"] == "explained", found["summary"]
     assert found["cause_params"]["period"] == pytest.approx(case.params["period"], rel=0.01)
