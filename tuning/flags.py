@@ -10,6 +10,35 @@ import argparse
 import math
 
 
+def _flag_type(name: str, convert, accept, unparsable: str, outside):
+    """The ``type=`` callable of a flag: ``convert`` the text, refuse it unless ``accept``-ed.
+
+    ``unparsable`` begins the message for text ``convert`` refuses; ``outside(text, value)`` gives
+    the message for a value out of range. ``name`` is what argparse calls the type."""
+    def parse(text: str):
+        """Parse one flag value.
+
+        Parameters
+        ----------
+        text : str
+            The value as typed.
+
+        Returns
+        -------
+        int or float
+        """
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{unparsable}, got {text!r}") from None
+        if not accept(value):
+            raise argparse.ArgumentTypeError(outside(text, value))
+        return value
+
+    parse.__name__ = name  # argparse names the type in its own messages
+    return parse
+
+
 def count(minimum: int = 1):
     """An integer flag of at least ``minimum``.
 
@@ -22,28 +51,9 @@ def count(minimum: int = 1):
     callable
         ``text -> int`` for ``type=`` of :meth:`argparse.ArgumentParser.add_argument`.
     """
-    def parse(text: str) -> int:
-        """Parse one flag value.
-
-        Parameters
-        ----------
-        text : str
-            The value as typed.
-
-        Returns
-        -------
-        int
-        """
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be an integer >= {minimum}, got {value}")
-        return value
-
-    parse.__name__ = f"integer >= {minimum}"  # argparse names the type in its own messages
-    return parse
+    wanted = f"must be an integer >= {minimum}"
+    return _flag_type(f"integer >= {minimum}", int, lambda v: v >= minimum, wanted,
+                      lambda text, value: f"{wanted}, got {value}")
 
 
 def real(low: float = 0.0, high: float = math.inf, low_open: bool = True, high_open: bool = True, unit: str = ""):
@@ -67,29 +77,12 @@ def real(low: float = 0.0, high: float = math.inf, low_open: bool = True, high_o
             else f"{'>' if low_open else '>='} {low:g}")
     span += f" {unit}" if unit else ""
 
-    def parse(text: str) -> float:
-        """Parse one flag value.
+    def inside(value: float) -> bool:
+        return (math.isfinite(value) and (value > low if low_open else value >= low)
+                and (value < high if high_open else value <= high))
 
-        Parameters
-        ----------
-        text : str
-            The value as typed.
-
-        Returns
-        -------
-        float
-        """
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number {span}, got {text!r}") from None
-        inside = (value > low if low_open else value >= low) and (value < high if high_open else value <= high)
-        if not (math.isfinite(value) and inside):
-            raise argparse.ArgumentTypeError(f"must be a finite number {span}, got {text}")
-        return value
-
-    parse.__name__ = f"number {span}"
-    return parse
+    return _flag_type(f"number {span}", float, inside, f"must be a number {span}",
+                      lambda text, value: f"must be a finite number {span}, got {text}")
 
 
 #: A positive, finite duration in seconds.
