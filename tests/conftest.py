@@ -1,5 +1,6 @@
 """Test configuration: float64 on, and JAX's strict dtype promotion where a test asks for it."""
 import gc
+import re
 
 import jax
 import pytest
@@ -34,3 +35,39 @@ def release_compiled_programs():
     yield
     jax.clear_caches()
     gc.collect()
+
+
+#: Names of the figures checked in this run (listed at the end of the run).
+CHECKED_FIGURES = set()
+
+
+def pytest_terminal_summary(terminalreporter):
+    if CHECKED_FIGURES:
+        terminalreporter.write_line(f"legibility checked on {len(CHECKED_FIGURES)} figures: "
+                                    + ", ".join(sorted(CHECKED_FIGURES)))
+
+
+@pytest.fixture(autouse=True)
+def legible_figures(monkeypatch):
+    """Every figure a test saves is checked for legibility (``tests/figure_check.py``).
+
+    The check runs after the save, on the figure as drawn; the test fails with one line per problem.
+    """
+    from matplotlib.figure import Figure
+
+    from figure_check import legibility_problems
+
+    problems = []
+    save = Figure.savefig
+
+    def checked_savefig(fig, fname, *args, **kwargs):
+        out = save(fig, fname, *args, **kwargs)
+        name = str(getattr(fname, "name", fname)).rsplit("/", 1)[-1]
+        name = re.sub(r"^\.(.+?\.\w+)\..*\.tmp$", r"\1", name)
+        CHECKED_FIGURES.add(name)
+        problems.extend(legibility_problems(fig, name))
+        return out
+
+    monkeypatch.setattr(Figure, "savefig", checked_savefig)
+    yield
+    assert not problems, "illegible figures:\n" + "\n".join(problems)

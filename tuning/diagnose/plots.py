@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from lae_jax.io.atomic import save_figure_atomic
+from tuning.figures import shared_legend
 
 
 #: Most points of a scatter plot: a long log is thinned evenly (the cloud looks the same, and
@@ -93,71 +94,80 @@ def write_plots(out_dir, log, prep, before, after, x_before, x_after, report) ->
         if report["cause"] != "none" else "extended (nothing added)"
     paths = []
 
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    held_label = "start of the held-out block"
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, layout="constrained")
     ax[0].plot(t, log.x, "k", lw=1.0, label="measured")
-    ax[0].plot(t, x_before, lw=0.8, label="nominal model")
-    ax[0].plot(t, x_after, lw=0.8, label=label_after)
+    for a, offset in ((ax[0], 0.0), (ax[1], np.asarray(log.x))):
+        a.plot(t, x_before - offset, color="C0", lw=0.8, label="nominal model")
+        a.plot(t, x_after - offset, color="C1", lw=0.8, label=label_after)
+        a.axvline(split, color="grey", ls="--", lw=0.8, label=held_label)
     ax[0].set_ylabel("position (m)")
-    ax[0].set_title(f"Re-simulation ({report['simulation'].replace('_', ' ')})")
-    ax[0].legend(fontsize=8)
-    ax[1].plot(t, x_before - log.x, lw=0.8, label=f"nominal (held-out RMS {report['position_rmse_before']:.3g} m)")
-    ax[1].plot(t, x_after - log.x, lw=0.8, label=f"extended (held-out RMS {report['position_rmse_after']:.3g} m)")
-    for a in ax:
-        a.axvline(split, color="grey", ls="--", lw=0.8)
+    ax[0].set_title(f"Re-simulation ({report['simulation'].replace('_', ' ')})", fontsize=10)
     ax[1].set_ylabel("simulated - measured (m)")
-    ax[1].set_xlabel("time (s); dashed: start of the held-out block")
-    ax[1].legend(fontsize=8)
+    ax[1].set_title(f"held-out RMS position error {report['position_rmse_before']:.3g} m (nominal) -> "
+                    f"{report['position_rmse_after']:.3g} m (extended)", fontsize=9)
+    ax[1].set_xlabel("time (s)")
+    shared_legend(fig, ax)
     paths.append(save_figure_atomic(fig, out_dir / "simulation.png"))
     plt.close(fig)
 
     rb, ra = np.where(used, before.residual, np.nan), np.where(used, after.residual, np.nan)
-    fig, ax = plt.subplots(3, 2, figsize=(11, 10))
+    fig, ax = plt.subplots(3, 2, figsize=(11, 10.5), layout="constrained")
     ax = ax.ravel()
-    ax[0].plot(t, rb, lw=0.6, label=f"nominal (held-out RMS {report['rmse_before']:.3g} N)")
-    ax[0].plot(t, ra, lw=0.6, label=f"extended ({report['rmse_after']:.3g} N)")
-    ax[0].axvline(split, color="grey", ls="--", lw=0.8)
+    ax[0].plot(t, rb, color="C0", lw=0.6, label="nominal model")
+    ax[0].plot(t, ra, color="C1", lw=0.6, label=label_after)
+    ax[0].axvline(split, color="grey", ls="--", lw=0.8, label=held_label)
     ax[0].set_xlabel("time (s)")
-    ax[0].legend(fontsize=8)
     shown = thinned(np.flatnonzero(used))
     for a, xs, lab in ((ax[1], np.asarray(prep.v), "velocity (m/s)"), (ax[2], np.asarray(prep.x), "position (m)")):
-        a.plot(xs[shown], np.asarray(before.residual)[shown], ".", ms=1, alpha=0.4, label="nominal")
-        a.plot(xs[shown], np.asarray(after.residual)[shown], ".", ms=1, alpha=0.4, label="extended")
+        a.plot(xs[shown], np.asarray(before.residual)[shown], ".", color="C0", ms=1, alpha=0.4, label="nominal model")
+        a.plot(xs[shown], np.asarray(after.residual)[shown], ".", color="C1", ms=1, alpha=0.4, label=label_after)
         a.set_xlabel(lab)
-        a.legend(fontsize=8, markerscale=8)
-    for r, lab in ((before.residual, "nominal"), (after.residual, "extended")):
+    for r, lab, colour in ((before.residual, "nominal model", "C0"), (after.residual, label_after, "C1")):
         f, p = welch(np.where(used, r, 0.0), fs=1.0 / log.Ts, nperseg=min(4096, t.shape[0] // 4))
-        ax[3].loglog(f[1:], p[1:], lw=0.8, label=lab)
-    ax[3].axvline(prep.cutoff_hz, color="grey", ls=":", lw=0.8)
-    ax[3].set_xlabel("frequency (Hz); dotted: cut-off of the estimates")
+        ax[3].loglog(f[1:], p[1:], color=colour, lw=0.8, label=lab)
+    ax[3].axvline(prep.cutoff_hz, color="grey", ls=":", lw=0.8, label="cut-off of the estimates")
+    ax[3].set_xlabel("frequency (Hz)")
     ax[3].set_ylabel("PSD (N^2/Hz)")
-    ax[3].legend(fontsize=8)
     lags = np.arange(-int(0.5 / log.Ts), int(0.5 / log.Ts) + 1)
-    for r, lab in ((before.residual, "nominal"), (after.residual, "extended")):
+    for r, lab, colour in ((before.residual, "nominal model", "C0"), (after.residual, label_after, "C1")):
         r0 = np.where(used, r - r[used].mean(), 0.0)
-        ax[4].plot(lags * log.Ts, cross_correlation(r0, log.u, lags), lw=0.8, label=lab)
+        ax[4].plot(lags * log.Ts, cross_correlation(r0, log.u, lags), color=colour, lw=0.8, label=lab)
     ax[4].set_xlabel("lag of u (s)")
     ax[4].set_ylabel("normalised cross-correlation")
-    ax[4].legend(fontsize=8)
     ax[5].axis("off")
     ax[5].text(0, 1, report["summary"], va="top", ha="left", fontsize=6.5, family="monospace", wrap=True)
-    for a, title in zip(ax[:5], ("force residual against time", "against velocity", "against position",
+    rms = f"held-out RMS {report['rmse_before']:.3g} -> {report['rmse_after']:.3g} N"
+    for a, title in zip(ax[:5], (f"force residual against time ({rms})", "against velocity", "against position",
                                  "spectrum", "cross-correlation with the input u")):
         a.set_title(title, fontsize=10)
     for a in ax[:3]:
         a.set_ylabel("force residual (N)")
-    fig.tight_layout()
+    legend = shared_legend(fig, ax[:5])
+    for handle in legend.legend_handles:  # the scatter's 1-point markers, large enough to see
+        handle.set_alpha(1.0)
     paths.append(save_figure_atomic(fig, out_dir / "residual.png"))
     plt.close(fig)
 
     if before.residual_u is not None:
-        fig, ax = plt.subplots(figsize=(9, 3.5))
         mask = np.asarray(prep.train_u) | np.asarray(prep.held_u)
-        ax.plot(t, np.where(mask, before.residual_u, np.nan), lw=0.6, label="nominal: Kf (u - u_law)")
-        ax.plot(t, np.where(mask, after.residual_u, np.nan), lw=0.6, label="extended: Kf (u - u_law - d)")
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel("controller residual (N)")
-        ax.set_title("What the logged u holds beyond the controller law")
-        ax.legend(fontsize=8)
+        nominal_u = np.where(mask, before.residual_u, np.nan)
+        extended_u = np.where(mask, after.residual_u, np.nan)
+        same = np.allclose(nominal_u[mask], extended_u[mask], rtol=0.0, atol=1e-12 * (1 + np.abs(nominal_u[mask]).max()))
+        fig, ax = plt.subplots(1 if same else 2, 1, figsize=(9, 3.4 if same else 5.8), sharex=True, sharey=True,
+                               squeeze=False, layout="constrained")
+        ax = ax[:, 0]
+        ax[0].plot(t, nominal_u, color="C0", lw=0.6)
+        ax[0].set_title("nominal model: Kf (u - u_law)" + ("; the extended model adds no input disturbance d"
+                                                           if same else ""), fontsize=9)
+        if not same:
+            ax[1].plot(t, extended_u, color="C1", lw=0.6)
+            ax[1].set_title("extended model: Kf (u - u_law - d), d the fitted input disturbance (V)", fontsize=9)
+        for a in ax:
+            a.set_ylabel("controller residual (N)")
+        ax[-1].set_xlabel("time (s)")
+        fig.suptitle("What the logged u holds beyond the controller law\n(u_law: the model's controller on the "
+                     "logged positions; Kf: force constant, N/V)", fontsize=10)
         paths.append(save_figure_atomic(fig, out_dir / "controller_residual.png"))
         plt.close(fig)
     return paths

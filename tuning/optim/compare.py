@@ -26,6 +26,7 @@ from lae_jax.estimation_set import estimation_set, estimation_set_from_motion, p
 from lae_jax.rig_setup import paper_setup
 from lae_jax.sweeps import bode, sine_projection
 
+from tuning.figures import shared_legend
 from tuning.optim import objectives as obj
 from tuning.optim import registry
 from tuning.optim.evaluate import held_out_key
@@ -349,18 +350,17 @@ def _plots(out_dir, rows):
     fig.tight_layout()
     save_figure_atomic(fig, out_dir / "compare_errors.png")
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True, layout="constrained")
     for i, r in enumerate(rows):
         fr = r["frequency_response"]
         style = "o-" if i < 10 else "s--"  # ten colours in the cycle: a dashed line past them
         a1.semilogx(fr["freq_hz"], fr["magnitude_db"], style, ms=3, label=r["estimator"])
-        a2.semilogx(fr["freq_hz"], fr["phase_deg"], style, ms=3)
+        a2.semilogx(fr["freq_hz"], fr["phase_deg"], style, ms=3, label=r["estimator"])
     a1.set_ylabel("|a_e / a| (dB)")
     a2.set_ylabel("phase (deg)")
     a2.set_xlabel("frequency (Hz)")
-    a1.legend(fontsize=7, ncol=2)
+    shared_legend(fig, (a1, a2), ncol=min(6, len(rows)))
     for ax in (a1, a2):
         ax.grid(alpha=0.3, which="both")
     fig.suptitle(f"Frequency response of the estimates (sine sweeps, {SWEEP_SPEED} m/s)", fontsize=10)
-    fig.tight_layout()
     save_figure_atomic(fig, out_dir / "compare_frequency_response.png")

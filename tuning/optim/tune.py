@@ -37,6 +37,7 @@ from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.rig_setup import paper_setup, with_spread
 
+from tuning.figures import shared_legend
 from tuning.optim import generalise as gen
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
@@ -211,29 +212,23 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vm
     save_figure_atomic(fig, out_dir / "convergence.png")
 
     # held-out errors against the paper's gains
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4.5), layout="constrained")
     keys = ("rms_all", "rms_low_velocity", "rms_low_acceleration", "max_error")
     x = np.arange(len(keys))
     for i, name in enumerate(("paper", "tuned")):
-        vals = [held[name]["open_loop"][k]["p95"] for k in keys]
-        a1.bar(x + 0.38 * i, vals, 0.38, label=name)
+        lae_loop = held[name]["loop_lae"]
+        label = (f"{name} gains (in the loop: Ka = {held[name]['gains']['Ka']:.1f} on the LAE {lae_loop['wb_hz']:.0f} Hz, "
+                 f"zeta {lae_loop['zeta']:.2f})")
+        a1.bar(x + 0.38 * i, [held[name]["open_loop"][k]["p95"] for k in keys], 0.38, label=label)
+        c = held[name]["closed_loop"]["stop_region_ms"]
+        a2.bar(np.arange(3) + 0.38 * i, [c["mean"], c["median"], c["p95"]], 0.38, label=label)
     a1.set_xticks(x + 0.19, keys, rotation=15, fontsize=8)
     a1.set_ylabel("95th percentile over held-out profiles (m/s$^2$)")
     a1.set_yscale("log")
-    a1.legend()
-    ckeys = ("stop_region_ms",)
-    for i, name in enumerate(("paper", "tuned")):
-        c = held[name]["closed_loop"]["stop_region_ms"]
-        lae_loop = held[name]["loop_lae"]
-        a2.bar(np.arange(3) + 0.38 * i, [c["mean"], c["median"], c["p95"]], 0.38,
-               label=f"{name} (Ka = {held[name]['gains']['Ka']:.1f} on the LAE {lae_loop['wb_hz']:.0f} Hz, "
-                     f"zeta {lae_loop['zeta']:.2f})")
     a2.set_xticks(np.arange(3) + 0.19, ["mean", "median", "p95"])
     a2.set_ylabel("stop region over plant draws (ms)")
-    a2.legend(fontsize=8)
-    del ckeys
+    shared_legend(fig, (a1, a2), ncol=1)
     fig.suptitle("Held-out evaluation, hard quantiser and hard switching", fontsize=10)
-    fig.tight_layout()
     save_figure_atomic(fig, out_dir / "errors_vs_paper.png")
 
     # estimates on one held-out profile
@@ -261,28 +256,26 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vm
     chosen = report["ka_stage"]["grid_best"]["candidate"]
     every = [r for r in report["ka_stage"]["grid"] if r["candidate"] == chosen]
     rows = [r for r in every if r["simulated"]]
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True, layout="constrained")
     ka = [r["Ka"] for r in rows]
-    a1.plot(ka, [r["stop_region_p95_ms"] for r in rows], "o-")
+    a1.plot(ka, [r["stop_region_p95_ms"] for r in rows], "o-", label="stop region p95 (ms)")
     a1.set_ylabel("stop region p95 (ms)")
-    a2.plot(ka, [r["ripple_p95_v"] for r in rows], "o-", label="ripple p95 (V)")
-    a2.axhline(report["ka_stage"]["limits"]["ripple_rms_v"], color="r", ls=":", label="ripple limit")
+    a2.plot(ka, [r["ripple_p95_v"] for r in rows], "o-", color="C1", label="ripple p95 (V)")
+    a2.axhline(report["ka_stage"]["limits"]["ripple_rms_v"], color="C1", ls=":", label="ripple limit")
     a2b = a2.twinx()
     a2b.plot([r["Ka"] for r in every], [r["phase_margin_deg"] for r in every], "s--", color="g",
              label="phase margin (deg); beyond its limit Ka is not simulated")
-    a2b.axhline(report["ka_stage"]["limits"]["phase_margin_deg"], color="g", ls=":")
+    a2b.axhline(report["ka_stage"]["limits"]["phase_margin_deg"], color="g", ls=":", label="phase margin limit")
     a2b.set_ylabel("phase margin (deg)")
     a2.set_xlabel("Ka (units of u per m/s$^2$)")
     a2.set_ylabel("ripple (V)")
-    a2.legend(fontsize=8, loc="upper left")
-    a2b.legend(fontsize=8, loc="upper right")
     for ax in (a1, a2):
-        ax.axvline(report["tuned"]["Ka"], color="k", lw=0.8)
+        ax.axvline(report["tuned"]["Ka"], color="k", lw=0.8, label="tuned Ka")
         ax.grid(alpha=0.3)
+    shared_legend(fig, (a1, a2, a2b), ncol=2)
     loop = report["ka_stage"]["grid_best"]
     fig.suptitle(f"Ka against stop region, ripple and margin (training plants; loop LAE {loop['wb_hz']:.0f} Hz, "
                  f"zeta {loop['zeta']:.2f})", fontsize=10)
-    fig.tight_layout()
     save_figure_atomic(fig, out_dir / "ka_tradeoff.png")
 
 

@@ -24,6 +24,8 @@ from lae_jax.params import EncoderSpec, SwitchParams
 from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
 from lae_jax.sweeps import sine_projection
 
+from tuning.figures import shared_legend
+
 DURATION_S = 8.0  # reversals at 1.25, 3.75 and 6.25 s
 SETTLE_S = 2.0  # start-up transient left out of every closed-loop metric
 SWEEP_HZ = (0.5, 1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0)
@@ -296,16 +298,15 @@ def figure_frequency_response(fr: dict):
     """
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained")
     for name, label, style in (("pi", "PI", "o--"), ("pi_ka", "PI + Ka = 25 (LAE)", "s-")):
         a1.semilogx(fr["freq_hz"], fr[name]["magnitude_db"], style, label=label)
         a2.semilogx(fr["freq_hz"], fr[name]["phase_deg"], style, label=label)
     a1.set_ylabel("|v / v_r| (dB)")
     a2.set_ylabel("phase (deg)")
     a2.set_xlabel("frequency (Hz)")
-    a1.legend(fontsize=8)
+    shared_legend(fig, (a1, a2))
     for ax in (a1, a2):
         ax.grid(alpha=0.3, which="both")
     _titled(fig, "frequency_response")
-    fig.tight_layout()
     return fig
