@@ -231,7 +231,7 @@ def _cmd_diagnose(args) -> int:
     from lae_jax.io.logs import emps_model_path, emps_path, read_log
     from lae_jax.io.model_file import read_model
 
-    from tuning.diagnose.run import diagnose
+    from tuning.diagnose.run import diagnose, total_steps
 
     log_path = emps_path() if args.log == "emps" else args.log
     model_path = args.model or (emps_model_path() if args.log == "emps" else None)
@@ -242,11 +242,17 @@ def _cmd_diagnose(args) -> int:
     second = None if args.validate is None else read_log(args.validate, resolution=model["encoder"]["resolution"])
     from tqdm import tqdm
 
-    with tqdm(desc="diagnose", unit="fit", disable=args.quiet) as bar:
+    def step(text, steps):
+        bar.set_postfix_str(text, refresh=False)
+        bar.update(steps)
+
+    # steps, not fits, so the total is known before the start; the bar shows the share done
+    with tqdm(desc="diagnose", total=total_steps(args.max_effects, second is not None), disable=args.quiet,
+              bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining}{postfix}") as bar:
         cutoff = args.cutoff_hz if args.cutoff_hz is not None else (20.0 if args.log == "emps" else 40.0)
         report = diagnose(log, model, args.out, cutoff_hz=cutoff, min_gain=args.min_gain,
                           max_effects=args.max_effects, seed=args.seed, parameter_tolerance=args.parameter_tolerance,
-                          validation_log=second, progress=lambda text: (bar.set_postfix_str(text), bar.update()))
+                          validation_log=second, progress=step)
     print(report["summary"])
     print(f"wrote diagnosis.json, residual.csv, extended_model.toml, summary.txt and plots to {args.out_name}")
     return 0

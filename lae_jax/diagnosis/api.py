@@ -29,7 +29,8 @@ from lae_jax.diagnosis import lowspeed
 from lae_jax.diagnosis.checks import check_log_against_model, check_units
 from lae_jax.diagnosis.floor import UNEXPLAINED_FACTOR, residual_shape, verdict
 from lae_jax.diagnosis.resimulate import controller_of, controller_output, reference_of, resimulate
-from lae_jax.diagnosis.search import EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, cause_params, search
+from lae_jax.diagnosis.search import (EFFECT_PARAMS, MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, STAGE_STEPS, cause_params,
+                                      search)
 from lae_jax.diagnosis.significance import BLOCK_S, BOOTSTRAP
 from lae_jax.diagnosis.summary import summary_text
 from lae_jax.io.model_file import model_tables, rig_model
@@ -144,6 +145,24 @@ def cross_validation(log, model: dict, nominal: ef.RigModel, extended: ef.RigMod
     return {"rmse_before": before, "rmse_after": after, "gain": 1.0 - after / before, "samples": int(prep.held.sum())}
 
 
+def progress_steps(max_effects: int = MAX_EFFECTS, validation: bool = False) -> int:
+    """Steps a diagnosis reports to its ``progress`` callback: the whole bar, known before it starts.
+
+    Parameters
+    ----------
+    max_effects : int
+    validation : bool
+        Whether a validation log is given.
+
+    Returns
+    -------
+    int
+        :data:`~lae_jax.diagnosis.search.STAGE_STEPS` for the refit, each search round, the
+        low-speed evidence and whole-record refit, the re-simulation, the report and the validation log.
+    """
+    return STAGE_STEPS * (1 + max_effects + 3 + bool(validation))
+
+
 def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
                   max_effects: int = MAX_EFFECTS, seed: int = 0, progress=None,
                   parameter_tolerance: float = PARAMETER_TOLERANCE, validation_log=None) -> Diagnosis:
@@ -158,6 +177,8 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     -------
     Diagnosis
     """
+    progress = progress or (lambda text, steps: None)
+    progress("estimates and the controller's law", 0)
     check_log_against_model(log, model)
     if validation_log is not None:
         check_log_against_model(validation_log, model, "validation log")
@@ -171,11 +192,13 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
                    parameter_tolerance=parameter_tolerance, exclude=exclude,
                    resolution=float(model["encoder"]["resolution"]))
     kept = [e["name"] for e in found["effects"] if e["significant"]]
+    progress("reversals and stops", 0)
     low, hump = lowspeed.low_speed_report(log, model, prep, rig, found["final"].rig, min_gain, seed,
                                           fit_hump=len(kept) < max_effects and ef.has_effect(found["final"].rig, "coulomb"))
     if hump is not None:
         _add_low_speed_hump(found, hump, prep, low["stribeck_lowspeed"], len(kept))
         kept.append("stribeck")
+    progress("whole-record refit", STAGE_STEPS)
     before, final = found["before"], found["final"]
     named = found["named"]
     rejected = [e["name"] for e in found["effects"] if not e["significant"]]
@@ -190,8 +213,10 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
             f = idf.fit(everything, e["rig"])
             whole.append({"effects": [w["name"] for w in found["effects"][:len(whole) + 1]], **plant_summary(f.rig),
                           **EFFECT_PARAMS[e["name"]](f.rig)})
+    progress("re-simulation", STAGE_STEPS)
     x_before, mode = resimulate(log, model, rig, prep)
     x_after, _ = resimulate(log, model, final.rig, prep)
+    progress("report", STAGE_STEPS)
     held = np.arange(log.t.shape[0]) >= int(round(idf.TRAIN_FRACTION * log.t.shape[0]))
     pos = lambda xs: float(np.sqrt(np.mean((xs - log.x)[held] ** 2)))  # noqa: E731
     report = {
@@ -225,6 +250,7 @@ def run_diagnosis(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: 
     }
     if validation_log is not None:
         report["cross_validation"] = cross_validation(validation_log, model, rig, final.rig, cutoff_hz)
+        progress("validation log", STAGE_STEPS)
     report["summary"] = summary_text(report)
     return Diagnosis(report, prep, before, final, x_before, x_after, model_tables(final.rig, model, kept))
 
@@ -249,7 +275,7 @@ def diagnose(log, model: dict, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float
     seed : int
         Bootstrap seed.
     progress : callable, optional
-        Called with a short text after each fit.
+        ``progress(text, steps)`` after each piece of work, :func:`progress_steps` steps in all.
     parameter_tolerance : float
         Relative change of a nominal parameter beyond which it is named as a cause; smaller
         significant changes are listed in ``changed_parameters`` only.

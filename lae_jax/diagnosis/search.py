@@ -33,6 +33,9 @@ from lae_jax.plant import effects as ef
 
 MIN_GAIN = 0.02  # a kept effect lowers the held-out RMS residual by at least 2 % (95 % bootstrap bound)
 MAX_EFFECTS = 4
+#: Progress steps of one stage of the diagnosis (a search round, the refit...): divisible by every
+#: count of candidates a round can offer up to 4 and by 6 and 12, so a round's share is exact.
+STAGE_STEPS = 12
 #: A nominal parameter changed by more than this (relative) is named as a cause (see the module docstring).
 PARAMETER_TOLERANCE = 0.2
 #: Parameters of the ``[plant]`` table every fit refits; a change of one is a changed parameter.
@@ -164,7 +167,9 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
     n_boot, seed : int
         Bootstrap resamples and seed.
     progress : callable, optional
-        Called with a short text after each fit.
+        ``progress(text, steps)`` after each piece of work, :data:`STAGE_STEPS` ``* (1 + max_effects)``
+        steps in all: the refit's, then each round's shared by its candidates; the rounds the search
+        does not need are given at once when it stops.
     parameter_tolerance : float
         Relative change of a nominal parameter beyond which it is named as a cause.
     exclude : iterable of str
@@ -194,22 +199,25 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
     if not physical(refit.rig):  # a refit into negative friction or mass is no baseline: keep the model
         refit = before
     refit_stat = bootstrap_ratio(prep, refit, before, n_boot, seed)
-    if progress:
-        progress("refit of the nominal parameters")
-    current, effects, rounds = refit, [], []
+    progress = progress or (lambda text, steps: None)
+    progress("refit of the nominal parameters", STAGE_STEPS)
+    current, effects, rounds, advanced = refit, [], [], 0
     for r in range(max_effects):
         if resolution is not None and at_floor(prep, current, resolution):
             break  # what is left is the measurement's own residual: a further fit would name noise
         fits = {}
-        for add in candidates(prep, current.rig, exclude):
+        offered = candidates(prep, current.rig, exclude)
+        if not offered:
+            break
+        advanced += 1
+        for i, add in enumerate(offered):
             f = idf.fit(prep, current.rig, add)
+            progress(f"round {r + 1}: {add}", STAGE_STEPS * (i + 1) // len(offered) - STAGE_STEPS * i // len(offered))
             if add == "stribeck" and not ef.has_effect(f.rig, "stribeck"):
                 continue  # the best fit is friction that *falls* at low speed: not a Stribeck hump
             if not physical(f.rig):
                 continue  # negative friction or mass: no rig can be simulated or written with it
             fits[add] = f
-            if progress:
-                progress(f"round {r + 1}: {add}")
         if not fits:
             break
         stats = {n: bootstrap_ratio(prep, f, current, n_boot, seed + r) for n, f in fits.items()}
@@ -235,6 +243,8 @@ def search(prep: idf.Prepared, rig: ef.RigModel, min_gain: float = MIN_GAIN, max
                 break
         effects.append(_entry(best, fits[best], current, stats[best], True))
         current = fits[best]
+    if advanced < max_effects:
+        progress("search done", STAGE_STEPS * (max_effects - advanced))
     refit_significant = refit_stat[2] < 1 - min_gain
     if current is refit and not refit_significant:
         current = before  # nothing resolvable to change: the model stays as given

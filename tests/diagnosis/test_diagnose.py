@@ -14,6 +14,7 @@ from lae_jax.io.model_file import check_model, read_model
 from lae_jax import diagnosis as dg
 from lae_jax.diagnosis import TOLERANCE, parameter_errors
 from lae_jax.diagnosis.synthetic import EFFECTS, PARAMETER_TOLERANCE, hidden_case
+from lae_jax.diagnosis.search import STAGE_STEPS
 from tuning.diagnose.bench import summarise
 from tuning.diagnose.run import diagnose as diagnose_to_files
 
@@ -25,10 +26,30 @@ LOOK_ALIKE = {"cogging": "encoder_cyclic", "encoder_cyclic": "cogging", "offset"
               "input_disturbance": "offset", "coulomb": "stribeck", "mass": "input_delay"}
 
 
+class Steps:
+    """Records what a diagnosis reports to its progress callback."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, text, steps):
+        assert isinstance(text, str) and text and isinstance(steps, int) and steps >= 0, (text, steps)
+        self.calls.append((text, steps))
+
+    def total(self):
+        return sum(s for _, s in self.calls)
+
+
+#: The progress of each hidden case's diagnosis.
+STEPS = {}
+
+
 @cache
 def _case(effect):
     case = hidden_case(SEED, effect)
-    return case, dg.diagnose(case.log, check_model(case.model), seed=SEED, parameter_tolerance=PARAMETER_TOLERANCE)
+    STEPS[effect] = Steps()
+    return case, dg.diagnose(case.log, check_model(case.model), seed=SEED, parameter_tolerance=PARAMETER_TOLERANCE,
+                             progress=STEPS[effect])
 
 
 @pytest.mark.parametrize("effect", [e for e in EFFECTS if e != "none"])
@@ -80,11 +101,13 @@ def emps(tmp_path_factory):
     out = tmp_path_factory.mktemp("emps")
     model = read_model(emps_model_path())
     log = read_log(emps_path(), resolution=model["encoder"]["resolution"])
-    return out, diagnose_to_files(log, model, out, cutoff_hz=20.0, max_effects=2)
+    steps = Steps()
+    report = diagnose_to_files(log, model, out, cutoff_hz=20.0, max_effects=2, progress=steps)
+    return out, report, steps
 
 
 def test_emps_names_coulomb_then_offset_and_recovers_the_reference_model(emps):
-    _, report = emps
+    _, report, _ = emps
     kept = [e["name"] for e in report["effects"] if e["significant"]]
     assert kept[:2] == ["coulomb", "offset"]
     fit = next(f for f in report["whole_record_fits"] if f["effects"] == ["coulomb", "offset"])
@@ -97,7 +120,7 @@ def test_emps_names_coulomb_then_offset_and_recovers_the_reference_model(emps):
 
 
 def test_emps_report_files(emps):
-    out, report = emps
+    out, report, _ = emps
     on_disk = json.loads((out / "diagnosis.json").read_text())
     for key in ("cause", "effects", "rmse_before", "rmse_after", "gain", "position_rmse_before", "position_rmse_after"):
         assert key in on_disk
@@ -115,6 +138,20 @@ def test_emps_report_files(emps):
     assert (out / "diagnosis.json").stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would make it
     for png in ("simulation.png", "residual.png", "controller_residual.png"):
         assert (out / png).stat().st_size > 10_000
+
+
+def test_the_progress_total_is_known_before_the_start_and_reached_exactly(emps):
+    from tuning.diagnose.run import total_steps
+
+    _, report, steps = emps  # both rounds searched, files and plots written
+    assert steps.total() == total_steps(2) and steps.calls[-1] == ("written", STAGE_STEPS)
+    assert {t for t, _ in steps.calls if t.startswith("round")} >= {
+        f"round {i + 1}: {row['name']}" for i, rnd in enumerate(report["rounds"]) for row in rnd}
+    # a search that stops at the noise floor after one effect gives the rounds it skips at once
+    _, offset = _case("offset")
+    assert len(offset["rounds"]) < dg.MAX_EFFECTS
+    assert STEPS["offset"].total() == dg.progress_steps()
+    assert ("search done", STAGE_STEPS * (dg.MAX_EFFECTS - len(offset["rounds"]))) in STEPS["offset"].calls
 
 
 def _log(case, **changes):
@@ -196,7 +233,9 @@ def test_a_second_record_cross_validates_the_extended_model():
     case, _ = _case("offset")
     second = case_with_truth(SEED + 1, "offset", case.truth, 6.0).log  # the same rig on another reference
     model = check_model(case.model)
-    report = dg.diagnose(case.log, model, seed=SEED, max_effects=1, validation_log=second)
+    steps = Steps()
+    report = dg.diagnose(case.log, model, seed=SEED, max_effects=1, validation_log=second, progress=steps)
+    assert steps.total() == dg.progress_steps(1, validation=True)
     cv = report["cross_validation"]
     assert report["cause"] == "offset"
     assert cv["rmse_after"] < 0.2 * cv["rmse_before"] and cv["gain"] == pytest.approx(1 - cv["rmse_after"] / cv["rmse_before"])
@@ -207,8 +246,10 @@ def test_a_second_record_cross_validates_the_extended_model():
 
 def test_with_no_effect_searched_the_residual_is_reported_without_a_verdict_of_fit():
     case = hidden_case(SEED, "coulomb", 4.0)  # a Coulomb force the nominal model lacks
+    steps = Steps()
     report = dg.diagnose(case.log, check_model(case.model), seed=SEED, max_effects=0,
-                         parameter_tolerance=PARAMETER_TOLERANCE)
+                         parameter_tolerance=PARAMETER_TOLERANCE, progress=steps)
+    assert steps.total() == dg.progress_steps(0)
     assert report["verdict"] == "not_searched" and report["effects"] == []
     floor = report["noise_floor"]
     assert floor["ratio"] > floor["factor"]  # the left-out force is far above the floor, and it is said

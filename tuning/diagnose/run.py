@@ -13,10 +13,28 @@ from pathlib import Path
 import numpy as np
 
 from lae_jax.diagnosis import identify as idf
-from lae_jax.diagnosis.api import run_diagnosis
-from lae_jax.diagnosis.search import MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE
+from lae_jax.diagnosis.api import progress_steps, run_diagnosis
+from lae_jax.diagnosis.search import MAX_EFFECTS, MIN_GAIN, PARAMETER_TOLERANCE, STAGE_STEPS
 from lae_jax.io.atomic import write_json_atomic, write_text_atomic
 from lae_jax.io.model_file import write_model
+
+
+def total_steps(max_effects: int = MAX_EFFECTS, validation: bool = False, files: bool = True) -> int:
+    """Steps :func:`diagnose` reports to ``progress``: the diagnosis's, and the files' and plots' when written.
+
+    Parameters
+    ----------
+    max_effects : int
+    validation : bool
+        Whether a validation log is given.
+    files : bool
+        Whether ``out_dir`` is given.
+
+    Returns
+    -------
+    int
+    """
+    return progress_steps(max_effects, validation) + STAGE_STEPS * bool(files)
 
 
 def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, min_gain: float = MIN_GAIN,
@@ -46,6 +64,8 @@ def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, m
     d = run_diagnosis(log, model, cutoff_hz, min_gain, max_effects, seed, progress, parameter_tolerance,
                       validation_log)
     if out_dir is not None:
+        if progress:
+            progress("files and plots", 0)
         out = Path(out_dir)
         write_json_atomic(out / "diagnosis.json", d.report)
         write_text_atomic(out / "residual.csv", _residual_csv(log, d.prep, d.before, d.after))
@@ -55,6 +75,8 @@ def diagnose(log, model: dict, out_dir=None, cutoff_hz: float = idf.CUTOFF_HZ, m
             from tuning.diagnose.plots import write_plots
 
             write_plots(out, log, d.prep, d.before, d.after, d.x_before, d.x_after, d.report)
+        if progress:
+            progress("written", STAGE_STEPS)
     return d.report
 
 
