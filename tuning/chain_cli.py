@@ -23,7 +23,7 @@ def add_parser(sub, common) -> None:
                    help="RMS of the effect's force over the RMS drive force, in [0.05, 0.3] (default: 0.3)")
     p.add_argument("--log-duration", type=flags.seconds, default=8.0, help="seconds of the synthetic log (default: 8)")
     p.add_argument("--draws", type=flags.count(1), default=128, help="plant draws around the true rig (default: 128)")
-    p.add_argument("--budget", type=flags.count(1), default=128, help="evaluations of each batched search (default: 128)")
+    p.add_argument("--budget", type=flags.count(4), default=128, help="evaluations of each batched search, >= 4 (default: 128)")
     p.add_argument("--profiles", type=flags.count(1), default=8, help="training profiles of each tuning (default: 8)")
     p.add_argument("--duration", type=flags.seconds, default=0.5, help="seconds per training profile (default: 0.5)")
     p.add_argument("--grad-steps", type=flags.count(1), default=10, help="gradient steps of each tuning (default: 10)")

@@ -324,7 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "loop: one LAE, the best closed loop with Ka (the two conflict; see docs/tuning.md)")
     p.add_argument("--profiles", action=_Given, type=flags.count(1), default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
-    p.add_argument("--budget", type=flags.count(1), default=512, help="evaluations of each batched search (default: 512)")
+    p.add_argument("--budget", type=flags.count(4), default=512,
+                   help="evaluations of each batched search, >= 4 (default: 512)")
     p.add_argument("--grad-steps", type=flags.count(1), default=60, help="gradient steps (default: 60)")
     p.add_argument("--plants", action=_Given, type=flags.count(1), default=8, help="training plant draws for Ka (default: 8)")
     p.add_argument("--ka-grid", action=_Given, type=flags.count(1), default=13, help="points of the Ka grid, 0 to 60 (default: 13)")
@@ -360,7 +361,8 @@ def build_parser() -> argparse.ArgumentParser:
     rig(p)
     p.add_argument("--profiles", type=flags.count(1), default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
-    p.add_argument("--budget", type=flags.count(1), default=512, help="evaluations of each batched search, per estimator (default: 512)")
+    p.add_argument("--budget", type=flags.count(4), default=512,
+                   help="evaluations of each batched search, per estimator, >= 4 (default: 512)")
     p.add_argument("--grad-steps", type=flags.count(1), default=60, help="gradient steps for differentiable estimators (default: 60)")
     p.add_argument("--eval-profiles", type=flags.count(1), default=64, help="held-out profiles (default: 64)")
     p.add_argument("--plants", type=flags.count(1), default=8, help="plant draws for the stop region (default: 8)")

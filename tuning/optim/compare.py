@@ -31,7 +31,7 @@ from tuning.optim import objectives as obj
 from tuning.optim import registry
 from tuning.optim.evaluate import held_out_key
 from tuning.optim.gradient import gradient_tune
-from tuning.optim.search import batched, cross_entropy, random_search
+from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, random_search
 from tuning.optim.space import PAPER
 
 LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
@@ -67,6 +67,27 @@ def _objective(entry, data, spec, temperature=None):
     return f
 
 
+def tune_entry_steps(entry, budget: int, grad_steps: int) -> int:
+    """Units of work :func:`tune_entry` reports to its progress bar: the bar's true total.
+
+    Parameters
+    ----------
+    entry : registry.Entry
+    budget, grad_steps : int
+        As in :func:`tune_entry`.
+
+    Returns
+    -------
+    int
+    """
+    if entry.choices:
+        return min(len(entry.choices), budget)
+    if not entry.params:
+        return 0
+    iterations, population = cross_entropy_plan(budget)
+    return budget + iterations * population + (grad_steps if entry.smooth and grad_steps > 0 else 0)
+
+
 def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progress=None) -> dict:
     """Tune one registered estimator on ``data`` (hard objective; gradient where smooth).
 
@@ -85,7 +106,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
     grad_steps : int
         Gradient steps (smooth entries only).
     progress : tqdm, optional
-        Progress bar.
+        Progress bar, advanced by :func:`tune_entry_steps` in all.
 
     Returns
     -------
@@ -112,7 +133,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
     active = np.ones(len(entry.params), bool)
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
     rs = random_search(hard_batch, k1, theta0, active, budget, progress=progress)
-    ce = cross_entropy(hard_batch, k2, theta0, active, max(1, budget // 64), 64, progress=progress)
+    ce = cross_entropy(hard_batch, k2, theta0, active, *cross_entropy_plan(budget), progress=progress)
     best = rs if rs.value < ce.value else ce
     theta, value, evals = best.theta, best.value, rs.evaluations + ce.evaluations
     if entry.smooth and grad_steps > 0:

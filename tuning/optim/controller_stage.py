@@ -40,7 +40,7 @@ from lae_jax.params import SwitchParams
 from lae_jax.rig_setup import controller_kind
 
 from tuning.optim.gradient import gradient_tune
-from tuning.optim.search import cross_entropy, random_search
+from tuning.optim.search import cross_entropy, cross_entropy_plan, random_search
 from tuning.optim.space import BOUNDS, squash, unsquash
 
 #: The two tuned gains of each controller law.
@@ -450,9 +450,10 @@ def controller_stage(problem: ControllerProblem, seed: int = 0, budget: int = 25
     seed : int
         Seed of the searches.
     budget : int
-        Candidates of the random search; the cross-entropy method gets about as many.
+        Candidates of the random search, >= 4; the cross-entropy method gets at most as many
+        (:func:`tuning.optim.search.cross_entropy_plan`).
     population : int
-        Candidates per cross-entropy generation, >= 4.
+        Largest population of a cross-entropy generation, >= 4.
     grad_steps : int
         Gradient steps of the refinement (0: none).
     progress : tqdm, optional
@@ -463,8 +464,8 @@ def controller_stage(problem: ControllerProblem, seed: int = 0, budget: int = 25
         ``(Candidate, stage report)``; the candidate is the best by the hard objective.
     """
     for name, val in (("budget", budget), ("population", population), ("problem.chunk", problem.chunk)):
-        if not isinstance(val, int) or val < (4 if name == "population" else 1):
-            raise ValueError(f"{name} must be an integer >= {4 if name == 'population' else 1}, got {val!r}")
+        if not isinstance(val, int) or val < (1 if name == "problem.chunk" else 4):
+            raise ValueError(f"{name} must be an integer >= {1 if name == 'problem.chunk' else 4}, got {val!r}")
     if not isinstance(grad_steps, int) or grad_steps < 0:
         raise ValueError(f"grad_steps must be an integer >= 0, got {grad_steps!r}")
     controller_kind(problem.nominal)
@@ -479,7 +480,7 @@ def controller_stage(problem: ControllerProblem, seed: int = 0, budget: int = 25
     rs = random_search(objective, keys[0], jnp.asarray(theta0), active, budget, batch=problem.chunk,
                        progress=progress)
     ce_start = rs.theta if np.isfinite(rs.value) else theta0
-    ce = cross_entropy(objective, keys[1], jnp.asarray(ce_start), active, max(1, budget // population), population,
+    ce = cross_entropy(objective, keys[1], jnp.asarray(ce_start), active, *cross_entropy_plan(budget, population),
                        sigma0=0.75, progress=progress)
     search_best = (rs.theta, rs.value) if rs.value <= ce.value else (ce.theta, ce.value)
     if grad_steps:

@@ -16,19 +16,20 @@ import jax
 
 from lae_jax.io.atomic import write_json_atomic
 
+from tuning.progress import stage_bar
 from tuning.optim import controller_stage as cs
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import make_gains, write_gains
-from tuning.optim.search import describe
+from tuning.optim.search import cross_entropy_plan, describe
 from tuning.optim.space import PAPER, TunableGains
 
 MAPPING = "pole_matched"
 
 
 def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, seed: int, n_periods: int,
-                        n_plants: int, budget: int, grad_steps: int, eval_profiles: int, eval_plants: int, bar,
-                        started: float, bounds=None, settings=None) -> dict:
+                        n_plants: int, budget: int, grad_steps: int, eval_profiles: int, eval_plants: int,
+                        progress: bool, started: float, bounds=None, settings=None) -> dict:
     """Controller stage, held-out evaluation and export; write the files of ``lae-tune tune``.
 
     Parameters
@@ -55,8 +56,8 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
         Gradient steps of its refinement.
     eval_profiles, eval_plants : int
         Size of the held-out evaluation.
-    bar : tqdm
-        Progress bar.
+    progress : bool
+        Show the progress bars of stages 3 and 4 of ``tune`` (controller stage, held-out evaluation).
     started : float
         ``time.perf_counter()`` at the start of the run.
     bounds : dict, optional
@@ -76,8 +77,9 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     _, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     draws = obj.draw_plants(k_plants, n_plants, setup.spec, nominal=setup.rig, spread=setup.spread)
     problem = cs.setup_problem(setup, draws, MAPPING)
-    bar.total += 2 * budget + grad_steps
-    population = max(4, min(32, budget))  # a small budget keeps small generations
+    population = 32  # at most: a small budget gets smaller generations (cross_entropy_plan)
+    iterations, size = cross_entropy_plan(budget, population)
+    bar = stage_bar("tune", 3, 4, "controller stage", budget + iterations * size + grad_steps, not progress)
     chosen, stage = cs.controller_stage(problem, seed, budget, population, grad_steps, progress=bar)
     bar.close()
     tuned = TunableGains(**describe(best, bounds))._replace(Ka=float(chosen.controller.Ka))
@@ -85,8 +87,8 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     loop = tuned._replace(wb_hz=chosen.wb_hz, zeta=chosen.zeta)
     loop_lae = None if same_design(loop, tuned) else (float(chosen.wb_hz), float(chosen.zeta))
-    held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, not bar.disable,
-                    setup.spec, loop_lae=loop_lae, setup=setup)
+    held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress,
+                    setup.spec, loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation")
     comparison = cs.held_out_targets(setup, chosen, seed, eval_plants, MAPPING)
     cs.merge_held_out(held, comparison)
     report = {

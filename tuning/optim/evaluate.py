@@ -157,7 +157,7 @@ def loop_gains(gains: TunableGains, loop_lae=None) -> TunableGains:
 
 def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
              n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None,
-             loop_lae=None, setup=None, held_out=None) -> dict:
+             loop_lae=None, setup=None, held_out=None, desc: str = "evaluate") -> dict:
     """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
 
     Parameters
@@ -192,6 +192,8 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
         ``(EstimationSet, description)``: the open-loop held-out set to use instead of
         ``n_profiles`` profiles of the family (the user's held-out windows,
         :func:`lae_jax.motion_files.motion_sets`); the closed loop is unchanged.
+    desc : str
+        Label of the progress bar.
 
     Returns
     -------
@@ -206,7 +208,7 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
         raise ValueError(f"spec {spec} is not the setup's {setup.spec}")
     spec = setup.spec
     k_prof, k_plant = jax.random.split(held_out_key(seed))
-    bar = tqdm(total=5, desc="evaluate", disable=not progress)
+    bar = tqdm(total=5, desc=desc, disable=not progress)
     if held_out is None:
         data = estimation_set(k_prof, n_profiles, n_periods, spec, vmax=setup.vmax)
         profiles = f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s), key {HELD_OUT_SALT} + seed"

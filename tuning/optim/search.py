@@ -112,6 +112,31 @@ def random_search(objective: Callable, key, theta0, active, n: int, batch: int =
     return SearchResult(np.asarray(thetas[i]), float(values[i]), n, history, np.asarray(thetas), values)
 
 
+def cross_entropy_plan(budget: int, population: int = 64) -> tuple:
+    """Generations and population of a cross-entropy search held within ``budget`` evaluations.
+
+    The population is a quarter of the budget (at least 4, at most ``population``), so a small
+    budget still gets several generations, and ``generations * population <= budget``.
+
+    Parameters
+    ----------
+    budget : int
+        Most evaluations, >= 4 (a generation needs 4 candidates).
+    population : int
+        Largest population.
+
+    Returns
+    -------
+    (int, int)
+        ``(iterations, population)``.
+    """
+    if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 4:
+        raise ValueError(f"budget must be an integer >= 4 (a cross-entropy generation needs 4 candidates), "
+                         f"got {budget!r}")
+    size = int(min(population, max(4, budget // 4)))
+    return int(budget) // size, size
+
+
 def cross_entropy(objective: Callable, key, theta0, active, iterations: int = 10, population: int = 64,
                   elite: float = 0.125, sigma0: float = 1.5, progress=None) -> SearchResult:
     """Cross-entropy method: refit a diagonal Gaussian to the elite of each population.

@@ -38,12 +38,13 @@ from lae_jax.encoder.quantizer import quantizer
 from lae_jax.rig_setup import paper_setup, with_spread
 
 from tuning.figures import shared_legend
+from tuning.progress import stage_bar
 from tuning.optim import generalise as gen
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import SCHEMA_VERSION as GAINS_SCHEMA_VERSION, make_gains, write_gains
 from tuning.optim.gradient import gradient_tune
-from tuning.optim.search import batched, cross_entropy, describe, random_search
+from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, describe, random_search
 from tuning.optim.space import (ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, bounds_for, from_unconstrained, mask,
                                 to_unconstrained)
 
@@ -63,8 +64,7 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bound
     keys = jax.random.split(jax.random.PRNGKey(seed), 3)
     paper_value = float(hard(theta0))
     rs = random_search(hard_batch, keys[0], theta0, active, budget, progress=bar)
-    population = 64
-    ce = cross_entropy(hard_batch, keys[1], theta0, active, max(1, budget // population), population, progress=bar)
+    ce = cross_entropy(hard_batch, keys[1], theta0, active, *cross_entropy_plan(budget), progress=bar)
     seed_theta = rs.theta if rs.value < ce.value else ce.theta
     gr = gradient_tune(soft_one, hard, seed_theta, active, grad_steps, progress=bar)
     gr_cold = gradient_tune(soft_one, hard, theta0, active, grad_steps, progress=bar)
@@ -290,12 +290,14 @@ def _loop_designs():
     return [(float(wb), float(zeta)) for wb in LOOP_BANDWIDTHS_HZ for zeta in LOOP_DAMPINGS]
 
 
-def _loop_shortlist(data, spec, estimator, bounds=None):
+def _loop_shortlist(data, spec, estimator, bounds=None, bar=None):
     """(wb, zeta) designs for the loop target, with their open-loop objective for reference."""
     out = []
     for wb, zeta in _loop_designs():
         g = PAPER._replace(wb_hz=wb, zeta=zeta)
         out.append((np.asarray(to_unconstrained(g, bounds)), float(obj.open_loop_objective(g, data, spec, estimator, mapping=MAPPING))))
+        if bar is not None:
+            bar.update()
     return out
 
 
@@ -336,7 +338,7 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         The report.
     """
     from tuning.optim import registry
-    from tuning.optim.compare import tune_entry
+    from tuning.optim.compare import tune_entry, tune_entry_steps
     from tuning.optim.evaluate import held_out_key, summarise
 
     for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles)):
@@ -355,7 +357,9 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     else:  # the user's windows
         (train, held), family = motion[0][:2], motion[1]
     data = registry.prepare(entry, train, spec)
-    tuned = tune_entry(entry, data, spec, seed, budget, grad_steps)
+    bar = stage_bar(f"tune {name}", 1, 1, "search", tune_entry_steps(entry, budget, grad_steps), not progress)
+    tuned = tune_entry(entry, data, spec, seed, budget, grad_steps, progress=bar)
+    bar.close()
     held = registry.prepare(entry, held, spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
@@ -440,8 +444,6 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     dict
         The report.
     """
-    from tqdm import tqdm
-
     from tuning.optim.export import write_header
 
     if target not in TARGETS:
@@ -471,8 +473,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     n_periods = int(round(duration_s / spec.Ts))
     out_dir = Path(out_dir)
     started = time.perf_counter()
-    total = 2 * budget + 2 * grad_steps + ka_grid + ka_steps
-    bar = tqdm(total=total, desc=f"tune {estimator}", disable=not progress)
+    iterations, population = cross_entropy_plan(budget)
+    bar = stage_bar("tune", 1, 4, "open-loop search", budget + iterations * population + 2 * grad_steps, not progress)
     k_data, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     family = f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s)"
     if user_motion is None:
@@ -480,27 +482,33 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     else:  # the user's training windows replace the family's training batch
         data, family = user_motion[0].train, user_motion[1]
     best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds)
+    bar.close()
+    loop_designs = 0 if tune_controller or target == "estimation" else len(_loop_designs())
+    bar = stage_bar("tune", 2, 4, "validation" + (" and loop designs" if loop_designs else ""), 1 + loop_designs,
+                    not progress)
     # the design is chosen on validation motion of other kinds, not on training (docs/tuning.md)
     chosen_gains, exported, val_set = gen.validation_stage(ol_stage, shortlist, spec, estimator, seed, n_periods,
                                                           setup.vmax, MAPPING, bounds)
+    bar.update()
     best = np.asarray(to_unconstrained(chosen_gains, bounds))
     n_estimation = len(shortlist)
     if tune_controller:
         from tuning.optim.controller_tune import tune_controller_run
 
-        bar.total -= ka_grid + ka_steps
+        bar.close()
         return tune_controller_run(out_dir, estimator, setup, best, ol_stage, seed, n_periods, n_plants,
-                                   max(1, budget // 2), ka_steps, eval_profiles, eval_plants, bar, started, bounds,
+                                   max(4, budget // 2), ka_steps, eval_profiles, eval_plants, progress, started, bounds,
                                    {"n_profiles": n_profiles, "duration_s": duration_s})
     if target == "loop":
-        shortlist = _loop_shortlist(data, spec, estimator, bounds)
+        shortlist = _loop_shortlist(data, spec, estimator, bounds, bar)
         ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
     elif target == "both":  # the loop LAE may come from either list
-        loop_designs = _loop_shortlist(data, spec, estimator, bounds)
-        ol_stage["loop_designs"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in loop_designs]
-        shortlist = shortlist + loop_designs
+        designs = _loop_shortlist(data, spec, estimator, bounds, bar)
+        ol_stage["loop_designs"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in designs]
+        shortlist = shortlist + designs
+    bar.close()
     draws = obj.draw_plants(k_plants, n_plants, spec, nominal=setup.rig, spread=setup.spread)
-    bar.total += ka_grid * (len(shortlist) - 1)
+    bar = stage_bar("tune", 3, 4, "Ka grid", ka_grid * len(shortlist) + ka_steps, not progress)
     theta, ka_stage = _ka_stage(shortlist, draws, spec, estimator, ka_grid, ka_steps, bar, setup)
     bar.close()
     tuned = TunableGains(**describe(theta, bounds))
@@ -520,7 +528,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     if estimator == "lae" or exported == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     held = evaluate(tuned, exported, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
-                    loop_lae=loop_lae, setup=setup,
+                    loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation",
                     held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]))
     loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
     report = {
