@@ -32,10 +32,6 @@ PAPER_WB_MAX_HZ = 400.0
 PAPER_RIPPLE_FRACTION = 0.05
 #: Relative plant spread of a model file without ``[tuning] spread``.
 DEFAULT_SPREAD = 0.2
-#: Capture clock of a model file without ``[encoder] clock_period``: Ts / this many ticks.
-DEFAULT_TICKS = 1000
-#: Sub-steps per period of a model file without ``[sampling] substeps``.
-DEFAULT_SUBSTEPS = 10
 
 
 class RigSetup(NamedTuple):
@@ -165,10 +161,6 @@ def paper_setup(spec: EncoderSpec | None = None, controller=None, law: Controlle
     )
 
 
-def _whole(ratio: float) -> bool:
-    return abs(ratio - round(ratio)) <= 1e-6 * max(1.0, abs(ratio))
-
-
 def rig_setup(model: dict, name: str = "model", spread: float | None = None) -> RigSetup:
     """The setup a checked model file describes.
 
@@ -201,21 +193,10 @@ def rig_setup(model: dict, name: str = "model", spread: float | None = None) -> 
         raise ValueError(f"{name}: [controller] is missing: tuning needs the rig's controller (kind, gains, u_max)")
     enc, sampling, tuning = model["encoder"], model["sampling"], model.get("tuning", {})
     Ts, resolution = float(sampling["Ts"]), float(enc["resolution"])
-    if "clock_period" in enc:
-        clock, source = float(enc["clock_period"]), "model file"
-    else:  # no capture clock in the data: a stated choice (docs/tuning.md)
-        clock, source = Ts / DEFAULT_TICKS, f"default: Ts/{DEFAULT_TICKS}"
-    if not clock < Ts or not _whole(Ts / clock):
-        raise ValueError(f"{name}: [encoder] clock_period = {clock!r} s: [sampling] Ts = {Ts!r} s must be a whole "
-                         f"number (> 1) of clock ticks, got {Ts / clock!r}")
-    ticks = int(round(Ts / clock))
-    substeps = sampling.get("substeps", DEFAULT_SUBSTEPS)
-    if ticks % substeps:
-        raise ValueError(f"{name}: [sampling] substeps = {substeps}: a sub-step must be a whole number of clock "
-                         f"ticks, but {ticks} ticks per period / {substeps} = {ticks / substeps!r}")
+    clock, source, substeps = mf.clock_and_substeps(model, name)
     spec = encoder_spec(resolution, Ts, clock, int(substeps))
     window = float(tuning.get("ripple_window_s", RIPPLE_WINDOW * Ts))
-    if not _whole(window / Ts) or round(window / Ts) < 2:
+    if not mf.is_whole(window / Ts) or round(window / Ts) < 2:
         raise ValueError(f"{name}: [tuning] ripple_window_s = {window!r} s must be a whole number (>= 2) of "
                          f"sampling periods (Ts = {Ts!r} s)")
     wb_max = float(tuning.get("wb_max_hz", PAPER_WB_MAX_HZ * (PAPER_TS / Ts)))

@@ -100,6 +100,8 @@ def _columns_csv(path):
             text = f.read()
     except UnicodeDecodeError as exc:
         raise ValueError(f"{path.name}: not UTF-8 text (byte {exc.start}); save the CSV as UTF-8") from None
+    if not text.strip():
+        raise ValueError(f"{path.name}: the log file is empty")
     header = text.split("\n", 1)[0]
     found = [d for d in DELIMITERS if d in header]
     if len(found) > 1:
@@ -155,7 +157,7 @@ def check_on_grid(name: str, x, resolution: float) -> None:
     if off.max() > GRID_TOLERANCE:
         i = int(np.argmax(off))
         raise ValueError(
-            f"{name}: position x[{i}] = {x[i]!r} m is not on the encoder grid of {resolution!r} m "
+            f"{name}: position x[{i}] = {float(x[i])!r} m is not on the encoder grid of {resolution!r} m "
             f"(off by {off[i]:.3g} count); wrong resolution or units (mm instead of m?)"
         )
 

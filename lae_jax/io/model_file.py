@@ -98,13 +98,21 @@ NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"
                ("tuning", "saturation_fraction"), ("controller", "velocity_filter_hz")}
 
 
-def _refuse_unknown(where: str, keys, known, name: str) -> None:
-    """Refuse the first key not in ``known``, naming the nearest known one."""
+def _refuse_unknown(where: str, keys, known, name: str, tables=None) -> None:
+    """Refuse the first key not in ``known``, naming the nearest known one (of another table when
+    ``tables``, ``{section: keys}``, holds a closer match than ``known`` does)."""
     for key in keys:
         if key not in known:
             near = difflib.get_close_matches(str(key), [str(k) for k in known], n=1)
-            hint = f"; did you mean {near[0]!r}?" if near else f"; known: {sorted(known)}"
-            raise ValueError(f"{name}: unknown key {key!r} in {where}{hint}")
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            for section, keys_there in (tables or {}).items():
+                if key in keys_there:
+                    hint = f"; it belongs in [{section}]"
+                    break
+                there = difflib.get_close_matches(str(key), [str(k) for k in keys_there], n=1, cutoff=0.8)
+                if there and not near:
+                    hint = f"; did you mean {there[0]!r} in [{section}]?"
+            raise ValueError(f"{name}: unknown key {key!r} in {where}{hint or f'; known: {sorted(known)}'}")
 
 
 def schema_version(model: dict, name: str = "model") -> int:
@@ -149,10 +157,18 @@ def read_model(path) -> dict:
     path = Path(path)
     if path.suffix.lower() != ".toml":
         raise ValueError(f"model file must be a .toml file, got {path.name!r}")
+    if path.is_dir():
+        raise ValueError(f"model file {str(path)!r} is a folder, not a file")
     if not path.is_file():
         raise ValueError(f"model file {str(path)!r} does not exist")
     try:
-        model = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path.name}: not UTF-8 text (byte {exc.start}): a binary file is no model file") from None
+    if not text.strip():
+        raise ValueError(f"{path.name}: the model file is empty")
+    try:
+        model = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path.name}: not valid TOML ({exc})") from None
     return check_model(model, path.name)
@@ -187,7 +203,7 @@ def check_model(model: dict, name: str = "model") -> dict:
             raise ValueError(f"{name}: [effects.{effect}] must be a table, got {table!r}")
     for section, known in schema.items():
         table = model.get(section, {})
-        _refuse_unknown(f"[{section}]", table, known, name)
+        _refuse_unknown(f"[{section}]", table, known, name, {s: k for s, k in schema.items() if s != section})
         for key in list(table):
             if (section, key) in CHOICES and section != "controller":
                 table[key] = _choice(section, key, table[key], name)
@@ -243,7 +259,61 @@ def check_model(model: dict, name: str = "model") -> dict:
             if f > 0 and ctrl.get("velocity") == "mt":
                 raise ValueError(f"{name}: [controller] velocity_filter_hz filters a difference velocity: it needs "
                                  "velocity = 'central' or 'backward', not 'mt'")
+    clock_and_substeps(model, name)  # every reader gets a consistent clock, whether it uses it or not
     return model
+
+
+#: Capture clock of a model file without ``[encoder] clock_period``: Ts / this many ticks.
+DEFAULT_TICKS = 1000
+#: Sub-steps per period of a model file without ``[sampling] substeps``.
+DEFAULT_SUBSTEPS = 10
+
+
+def is_whole(ratio: float) -> bool:
+    """Whether ``ratio`` is a whole number to a relative 1e-6 (periods and ticks of float times).
+
+    Parameters
+    ----------
+    ratio : float
+
+    Returns
+    -------
+    bool
+    """
+    return abs(ratio - round(ratio)) <= 1e-6 * max(1.0, abs(ratio))
+
+
+def clock_and_substeps(model: dict, name: str = "model") -> tuple:
+    """The capture clock and sub-steps of a model, defaults filled in, checked against ``Ts``.
+
+    Parameters
+    ----------
+    model : dict
+        Tables with ``[sampling] Ts``.
+    name : str
+        Used in messages.
+
+    Returns
+    -------
+    (float, str, int)
+        ``clock_period`` in s, where it came from (``"model file"`` or the stated default
+        ``Ts/1000`` for rigs without a capture clock in their data), and ``substeps``.
+    """
+    enc, sampling = model.get("encoder", {}), model["sampling"]
+    Ts = float(sampling["Ts"])
+    if "clock_period" in enc:
+        clock, source = float(enc["clock_period"]), "model file"
+    else:  # no capture clock in the data: a stated choice (docs/tuning.md)
+        clock, source = Ts / DEFAULT_TICKS, f"default: Ts/{DEFAULT_TICKS}"
+    if not clock < Ts or not is_whole(Ts / clock):
+        raise ValueError(f"{name}: [encoder] clock_period = {clock!r} s: [sampling] Ts = {Ts!r} s must be a whole "
+                         f"number (> 1) of clock ticks, got {Ts / clock!r}")
+    ticks = int(round(Ts / clock))
+    substeps = sampling.get("substeps", DEFAULT_SUBSTEPS)
+    if ticks % substeps:
+        raise ValueError(f"{name}: [sampling] substeps = {substeps}: a sub-step must be a whole number of clock "
+                         f"ticks, but {ticks} ticks per period / {substeps} = {ticks / substeps!r}")
+    return clock, source, int(substeps)
 
 
 def _choice(section, key, value, name):

@@ -98,6 +98,17 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
     return gains
 
 
+def _refuse_unknown(gains: dict, known) -> None:
+    """A key the file's version does not write is a misspelling or another file: refuse it by name."""
+    import difflib
+
+    for key in gains:
+        if key not in known:
+            near = difflib.get_close_matches(str(key), list(known), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else f"; known: {', '.join(sorted(known))}"
+            raise ValueError(f"gains file has an unknown key {key!r}{hint}")
+
+
 def validate(gains: dict) -> dict:
     """Check a gains dictionary; raise ValueError naming what is wrong.
 
@@ -119,6 +130,7 @@ def validate(gains: dict) -> dict:
     if version not in READS:
         raise ValueError(f"gains file has schema_version {version!r}; this version reads {READS}")
     required = REQUIRED if version == 1 else REQUIRED_V2
+    _refuse_unknown(gains, required + ("loop",))
     missing = [k for k in required if k not in gains]
     if missing:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
@@ -204,6 +216,7 @@ def _validate_peer(gains: dict) -> dict:
     name = gains["estimator"]
     if name not in REGISTRY or name in ESTIMATORS:
         raise ValueError(f"estimator must be one of {sorted(REGISTRY)}, got {name!r}")
+    _refuse_unknown(gains, PEER_REQUIRED + ("substeps",))
     missing = [k for k in PEER_REQUIRED if k not in gains]
     if missing:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
@@ -407,5 +420,9 @@ def read_gains(path) -> dict:
     except UnicodeDecodeError as exc:
         raise ValueError(f"gains file {str(path)!r} is not UTF-8 text (byte {exc.start}): not a gains.json") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"gains file {str(path)!r} is not valid JSON: {exc}") from None
-    return validate(gains)
+        what = "empty" if not path.read_bytes().strip() else f"not valid JSON: {exc}"
+        raise ValueError(f"gains file {str(path)!r} is {what}") from None
+    try:
+        return validate(gains)
+    except ValueError as exc:  # name the file: a user may hold several
+        raise ValueError(f"{path.name}: {exc}") from None
