@@ -138,7 +138,7 @@ def write_plots(out_dir, log, prep, before, after, x_before, x_after, report) ->
     ax[5].axis("off")
     ax[5].text(0, 1, report["summary"], va="top", ha="left", fontsize=6.5, family="monospace", wrap=True)
     rms = f"held-out RMS {report['rmse_before']:.3g} -> {report['rmse_after']:.3g} N"
-    for a, title in zip(ax[:5], (f"force residual against time ({rms})", "against velocity", "against position",
+    for a, title in zip(ax[:5], (f"force residual against time\n{rms}", "against velocity", "against position",
                                  "spectrum", "cross-correlation with the input u")):
         a.set_title(title, fontsize=10)
     for a in ax[:3]:
