@@ -14,6 +14,7 @@ import numpy as np
 
 from lae_jax import metrics
 from lae_jax import profiles
+from lae_jax.devices import over_devices
 from lae_jax.encoder.edges import read_encoder, substep_times
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.estimators.paper import nd
@@ -123,7 +124,9 @@ def estimation_set_from_motion(motion, offsets, spec: EncoderSpec, stale_bound: 
         mt = mt_velocity(r, spec, stale_bound=stale_bound)
         return r, mt.v, mt.dv, nd(mt, spec)
 
-    readings, v, dv, a_nd = jax.vmap(one, in_axes=(1, 1, 0), out_axes=1)(motion.x, motion.v, offsets)
+    # the profiles are split over every device (one code path for one or many)
+    readings, v, dv, a_nd = over_devices(jax.vmap(one, in_axes=(1, 1, 0), out_axes=1), (motion.x, motion.v, offsets),
+                                         (1, 1, 0), out_axis=1)
     S = spec.substeps
     n_periods = (motion.x.shape[0] - 1) // S
     a_true = motion.a[: n_periods * S : S]

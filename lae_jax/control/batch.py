@@ -6,6 +6,7 @@ from functools import partial
 import jax
 
 from lae_jax.control.loop import EstimatorGains, LoopConfig, closed_loop
+from lae_jax.devices import over_devices
 from lae_jax.params import EncoderSpec
 from lae_jax.plant.draws import PlantDraws
 
@@ -37,4 +38,5 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
     """
     run = lambda plant, offset: closed_loop(v_ref, a_ref, plant, controller, estimator, spec,  # noqa: E731
                                             config=config, offset=offset)
-    return jax.vmap(run, out_axes=1)(draws.plants, draws.offsets)
+    # the draws are split over every device (one code path for one or many)
+    return over_devices(jax.vmap(run, out_axes=1), (draws.plants, draws.offsets), (0, 0), out_axis=1)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jax
 
+from lae_jax.devices import device_report
 from lae_jax.io.atomic import write_json_atomic
 
 from tuning.progress import stage_bar
@@ -107,6 +108,7 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
         "held_out": held,
         "targets": {**comparison["targets"], "n_plants": comparison["n_plants"],
                     "enough_plants": comparison["enough_plants"]},
+        "devices": device_report(),
         "seconds": time.perf_counter() - started,
     }
     gains = make_gains(

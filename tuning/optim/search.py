@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lae_jax.devices import over_devices
 from tuning.optim.space import from_unconstrained
 
 
@@ -65,9 +66,10 @@ def batched(objective_one: Callable) -> Callable:
     Returns
     -------
     callable
-        ``thetas [n, 5] -> values [n]``.
+        ``thetas [n, 5] -> values [n]``, the population split over every device
+        (:func:`lae_jax.devices.over_devices`).
     """
-    return jax.jit(jax.vmap(objective_one))
+    return jax.jit(lambda thetas: over_devices(jax.vmap(objective_one), (thetas,), (0,)))
 
 
 def random_search(objective: Callable, key, theta0, active, n: int, batch: int = 64, scale: float = 2.5,

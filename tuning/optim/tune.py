@@ -33,6 +33,7 @@ from lae_jax import metrics
 from lae_jax.control.linear import lae_margins
 from lae_jax.control.scores import loop_scores, ripple
 from lae_jax.estimation_set import estimation_set, pooled_errors
+from lae_jax.devices import device_report
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.rig_setup import paper_setup, with_spread
@@ -369,7 +370,8 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
                                                          map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
     report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(), "profiles": family,
-              "motion": None if motion is None else motion[0].info, "seconds": time.perf_counter() - started}
+              "motion": None if motion is None else motion[0].info, "devices": device_report(),
+              "seconds": time.perf_counter() - started}
     gains = {"schema_version": GAINS_SCHEMA_VERSION, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
              "clock_period": spec.clock_period, "substeps": spec.substeps, "params": tuned["values"],
              "provenance": {"seed": seed, "profile_family": family,
@@ -551,6 +553,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         "ka_stage": ka_stage,
         "held_out": held,
         "generalisation": gen.generalisation_report(tuned, exported, data, val_set, spec, setup.vmax, MAPPING, bounds),
+        "devices": device_report(),
         "seconds": time.perf_counter() - started,
     }
     gains = make_gains(

@@ -17,6 +17,7 @@ import numpy as np
 
 from lae_jax import profiles
 from lae_jax import reference
+from lae_jax.devices import device_report
 from lae_jax.encoder.edges import substep_times
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.io.atomic import write_json_atomic
@@ -112,6 +113,7 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
         "machine": {
             "backend": jax.default_backend(),
             "devices": [str(d) for d in jax.devices()],
+            "device_use": device_report(),  # what the batches are split over (lae_jax.devices)
             "cpu_count": os.cpu_count(),
             "platform": platform.platform(),
             "jax": jax.__version__,

@@ -1,0 +1,103 @@
+"""Batches over every device: the batch axis of a vmapped computation split across all devices.
+
+One code path for one or many devices: :func:`over_devices` pads the batch to a multiple of the
+device count (repeating its last entry), constrains it to a 1-D mesh over ``jax.devices()``
+(``jax.sharding``, axis ``"batch"``), runs the computation and drops the padding. XLA's SPMD
+partitioner then runs each device's share of the batch; with one device the constraints are
+no-ops and the numbers are those of the plain computation. It works inside and outside ``jit``,
+under ``grad`` and ``vmap`` (``with_sharding_constraint`` has rules for all three).
+
+Search populations (:func:`tuning.optim.search.batched`), Monte-Carlo plant draws
+(:func:`lae_jax.control.batch.loop_batch`) and profile batches
+(:func:`lae_jax.estimation_set.estimation_set_from_motion`) go through it. Several hosts: start
+each process with ``jax.distributed.initialize()`` (docs/performance.md, "Devices").
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+#: Name of the mesh axis the batch is split over.
+AXIS = "batch"
+
+
+@lru_cache(maxsize=None)
+def _mesh(devices: tuple) -> Mesh:
+    return Mesh(np.asarray(devices, dtype=object), (AXIS,))
+
+
+def batch_mesh() -> Mesh:
+    """The 1-D mesh over every device (``jax.devices()``, all hosts), axis :data:`AXIS`.
+
+    Returns
+    -------
+    jax.sharding.Mesh
+    """
+    return _mesh(tuple(jax.devices()))
+
+
+def device_report() -> dict:
+    """The devices a run uses, for ``report.json`` and ``bench.json``.
+
+    Returns
+    -------
+    dict
+        ``platform``, ``count`` (all hosts), ``local_count``, ``process_count``, ``kinds``.
+    """
+    devices = jax.devices()
+    return {"platform": devices[0].platform, "count": len(devices), "local_count": jax.local_device_count(),
+            "process_count": jax.process_count(), "kinds": sorted({d.device_kind for d in devices})}
+
+
+def _batch_spec(ndim: int, axis: int) -> PartitionSpec:
+    return PartitionSpec(*[AXIS if i == axis else None for i in range(ndim)])
+
+
+def _pad(x, pad: int, axis: int):
+    if pad == 0:
+        return x
+    last = jax.lax.slice_in_dim(x, x.shape[axis] - 1, x.shape[axis], axis=axis)
+    return jnp.concatenate([x, jnp.repeat(last, pad, axis=axis)], axis=axis)
+
+
+def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
+    """``fn(*args)`` with the batch axis of every argument split over all devices.
+
+    Parameters
+    ----------
+    fn : callable
+        A batched computation (e.g. a ``vmap``): every leaf of its arguments carries the batch on
+        the axis ``in_axes`` gives, every leaf of its output on ``out_axis``, and batch entries
+        do not mix.
+    args : tuple
+        Its arguments (pytrees).
+    in_axes : tuple of int or None
+        The batch axis of each argument's leaves; None: not batched (replicated).
+    out_axis : int
+        The batch axis of the output's leaves.
+
+    Returns
+    -------
+    The output of ``fn``, of the unpadded batch size.
+    """
+    mesh = batch_mesh()
+    sizes = {leaf.shape[ax] for a, ax in zip(args, in_axes) if ax is not None for leaf in jax.tree_util.tree_leaves(a)}
+    if len(sizes) != 1:
+        raise ValueError(f"over_devices: the batched arguments must share one batch size, got sizes {sorted(sizes)}")
+    (n,) = sizes
+    pad = (-n) % mesh.size
+
+    def split(x, axis):
+        x = _pad(jnp.asarray(x), pad, axis)
+        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, _batch_spec(x.ndim, axis)))
+
+    placed = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: split(x, ax), a)
+                   for a, ax in zip(args, in_axes))
+    out = fn(*placed)
+    return jax.tree_util.tree_map(lambda y: jax.lax.slice_in_dim(
+        jax.lax.with_sharding_constraint(y, NamedSharding(mesh, _batch_spec(y.ndim, out_axis))), 0, n, axis=out_axis),
+        out)
