@@ -98,3 +98,29 @@ def test_the_device_report_names_what_runs():
     report = device_report()
     assert report["count"] == jax.device_count() == batch_mesh().size
     assert report["platform"] == jax.devices()[0].platform and report["process_count"] == 1
+
+
+def test_a_float32_run_keeps_the_float64_errors():
+    """What a GPU run in float32 changes: a count at a tie, and the RMS errors by far less than 1 %."""
+    from lae_jax import profiles
+    from lae_jax.encoder.edges import substep_times
+    from lae_jax.estimators.gains import lae_gains
+    from lae_jax.params import encoder_spec
+    from lae_jax.pipeline import open_loop_batch
+
+    spec = encoder_spec()
+    t = substep_times(1000, spec)
+    fam = profiles.random_family(jax.random.PRNGKey(0), 16, t, 0.1)
+    gains = lae_gains(50.0, 0.707, spec.Ts)
+    r64 = open_loop_batch(fam.x, fam.v, spec, gains)
+    with jax.enable_x64(False):
+        f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)  # noqa: E731
+        r32 = jax.tree_util.tree_map(np.asarray, open_loop_batch(f32(fam.x), f32(fam.v), spec,
+                                                                 jax.tree_util.tree_map(f32, gains)))
+    assert r32.lae.a.dtype == np.float32 and r32.combined.a.dtype == np.float32
+    assert np.mean(np.asarray(r64.readings.counts) == r32.readings.counts) > 0.999
+    a_true = np.asarray(fam.a[: 1000 * spec.substeps : spec.substeps])
+    for est64, est32 in ((r64.lae.a, r32.lae.a), (r64.combined.a, r32.combined.a)):
+        e64 = np.sqrt(np.mean((np.asarray(est64) - a_true) ** 2))
+        e32 = np.sqrt(np.mean((est32 - a_true) ** 2))
+        assert abs(e32 / e64 - 1) < 0.01, (e32, e64)
