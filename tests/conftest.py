@@ -1,11 +1,15 @@
 """Test configuration: float64 on, and JAX's strict dtype promotion where a test asks for it."""
 import gc
+import os
 import re
 
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# the commands the tests run keep no compilation cache on disk (a test run leaves nothing behind);
+# a test of the cache sets its own folder
+os.environ["LAE_JAX_CACHE_DIR"] = ""
 
 
 @pytest.fixture

@@ -57,10 +57,38 @@ def _check_tune(parser, args) -> None:
                      f"{', '.join(given)})")
 
 
-def _enable_x64() -> None:
+#: Where compiled programs are kept between runs (``LAE_JAX_CACHE_DIR``; empty: no cache).
+CACHE_ENV = "LAE_JAX_CACHE_DIR"
+
+
+def cache_dir():
+    """The persistent compilation cache's folder, or None when ``LAE_JAX_CACHE_DIR`` is set empty.
+
+    Default: ``$XDG_CACHE_HOME/lae_jax/xla`` (``~/.cache/lae_jax/xla``). A warm cache spares a
+    run the compilation of every kernel it ran before (docs/performance.md, "Wall time").
+
+    Returns
+    -------
+    pathlib.Path or None
+    """
+    import os
+    from pathlib import Path
+
+    given = os.environ.get(CACHE_ENV)
+    if given is not None:
+        return Path(given).expanduser() if given.strip() else None
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lae_jax" / "xla"
+
+
+def _start_jax() -> None:
+    """float64 on, and the persistent compilation cache where one is wanted."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    folder = cache_dir()
+    if folder is not None:
+        jax.config.update("jax_compilation_cache_dir", str(folder))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # what is worth a disk read
 
 
 def _cmd_paper(args) -> int:
@@ -456,7 +484,7 @@ def main(argv=None) -> int:
     why = outdir.problem(args.out, [p for p in inputs if p and p != "emps"])
     if why:
         parser.error(f"--out {args.out}: {why}")
-    _enable_x64()
+    _start_jax()
     args.out_name = args.out  # what the messages name; the files go to a staging folder first
     try:
         with outdir.staged(args.out, args.command, sys.argv[1:] if argv is None else argv) as stage:

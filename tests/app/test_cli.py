@@ -92,3 +92,26 @@ def test_tune_targets_both_by_default():
     target = next(a for a in tune._actions if a.dest == "target")
     assert set(target.choices) == {"estimation", "loop", "both"}
 
+
+
+def test_the_compilation_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    from tuning.cli import CACHE_ENV, cache_dir
+
+    monkeypatch.setenv(CACHE_ENV, "")
+    assert cache_dir() is None  # off
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "c"))
+    assert cache_dir() == tmp_path / "c"
+    monkeypatch.delenv(CACHE_ENV)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "lae_jax" / "xla"
+
+
+@pytest.mark.slow  # a command in a subprocess
+def test_a_command_fills_the_compilation_cache(tmp_path):
+    import os
+
+    env = {**os.environ, "LAE_JAX_CACHE_DIR": str(tmp_path / "cache")}
+    out = subprocess.run([sys.executable, "-m", "tuning.cli", "paper", "--out", str(tmp_path / "p"), "--quiet"],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert len(list((tmp_path / "cache").iterdir())) > 0

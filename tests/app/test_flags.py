@@ -55,7 +55,7 @@ BAD = [
 
 @pytest.mark.parametrize("argv, flag", BAD, ids=[" ".join(a) for a, _ in BAD])
 def test_a_bad_flag_is_refused_by_name_before_any_work(argv, flag, capsys, monkeypatch):
-    monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("work started"))
+    monkeypatch.setattr(cli, "_start_jax", lambda: pytest.fail("work started"))
     with pytest.raises(SystemExit) as exc:
         cli.main(argv)
     assert exc.value.code == 2
@@ -66,7 +66,7 @@ def test_a_bad_flag_is_refused_by_name_before_any_work(argv, flag, capsys, monke
 
 @pytest.mark.parametrize("command", [["tune"], ["compare"], ["paper"], ["diagnose", "emps"], ["bench"]])
 def test_an_out_that_is_a_file_or_below_one_is_refused_before_any_work(command, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("work started"))
+    monkeypatch.setattr(cli, "_start_jax", lambda: pytest.fail("work started"))
     a_file = tmp_path / "taken"
     a_file.write_text("a user's file\n")
     for out, why in ((a_file, "is a file, not a folder"), (a_file / "sub", f"{a_file} is a file")):
@@ -87,7 +87,7 @@ def test_an_unwritable_out_is_refused(tmp_path, capsys, monkeypatch):
     try:
         if os.access(locked, os.W_OK):  # root writes anywhere: nothing to refuse
             pytest.skip("running as a user who can write into a read-only folder")
-        monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("work started"))
+        monkeypatch.setattr(cli, "_start_jax", lambda: pytest.fail("work started"))
         with pytest.raises(SystemExit):
             cli.main(["tune", "--out", str(locked / "run")])
         assert f"{locked} is not writable" in capsys.readouterr().err
@@ -165,7 +165,7 @@ def test_a_failed_or_interrupted_run_leaves_the_folder_as_it_was(tmp_path, monke
 
 
 def test_a_folder_of_the_users_own_files_or_holding_an_input_is_refused(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(cli, "_enable_x64", lambda: pytest.fail("work started"))
+    monkeypatch.setattr(cli, "_start_jax", lambda: pytest.fail("work started"))
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "notes.txt").write_text("keep me")
