@@ -82,6 +82,10 @@ def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     assert report["speedup_vs_reference"] == pytest.approx(report["jax_samples_per_s"] / report["reference_samples_per_s"])
     loop = json.loads((tmp_path / "bench.json").read_text())["closed_loop"]
     assert loop["jax_periods_per_s"] > 0 and loop["gradient"]["cost_ratio"] > 0
+    grad = loop["gradient"]
+    assert grad["value_and_grad_periods_per_s"] == pytest.approx(grad["batch"] * grad["periods"] / grad["value_and_grad_s"])
+    machine = json.loads((tmp_path / "bench.json").read_text())["machine"]
+    assert machine["device_use"]["count"] >= 1 and machine["device_use"]["platform"] == machine["backend"]
     assert [round(r["horizon_s"], 4) for r in loop["gradient_vs_horizon"]["rows"]] == [0.01, 0.02]
 
 

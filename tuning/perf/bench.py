@@ -241,6 +241,8 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
             "forward_s": timings["forward"],
             "value_and_grad_s": timings["value_and_grad"],
             "cost_ratio": timings["value_and_grad"] / timings["forward"],
+            # the absolute rate beside the ratio: a ratio alone is met by slowing the forward run
+            "value_and_grad_periods_per_s": grad_batch * n_periods / timings["value_and_grad"],
             "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body",
         },
         "gradient_memory_mib": {"periods": memory_periods, **memory},
