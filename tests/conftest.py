@@ -43,6 +43,8 @@ def release_compiled_programs():
 
 #: Names of the figures checked in this run (listed at the end of the run).
 CHECKED_FIGURES = set()
+#: Legibility problems found since the last test ended (a module fixture's figures included).
+FIGURE_PROBLEMS = []
 
 
 def pytest_terminal_summary(terminalreporter):
@@ -51,17 +53,17 @@ def pytest_terminal_summary(terminalreporter):
                                     + ", ".join(sorted(CHECKED_FIGURES)))
 
 
-@pytest.fixture(autouse=True)
-def legible_figures(monkeypatch):
-    """Every figure a test saves is checked for legibility (``tests/figure_check.py``).
+@pytest.fixture(autouse=True, scope="session")
+def check_every_saved_figure():
+    """Every figure saved during the run is checked for legibility (``tests/figure_check.py``).
 
-    The check runs after the save, on the figure as drawn; the test fails with one line per problem.
+    Set up before any other fixture, so figures saved by module fixtures are checked too; the
+    check runs after the save, on the figure as drawn.
     """
     from matplotlib.figure import Figure
 
     from figure_check import legibility_problems
 
-    problems = []
     save = Figure.savefig
 
     def checked_savefig(fig, fname, *args, **kwargs):
@@ -69,9 +71,18 @@ def legible_figures(monkeypatch):
         name = str(getattr(fname, "name", fname)).rsplit("/", 1)[-1]
         name = re.sub(r"^\.(.+?\.\w+)\..*\.tmp$", r"\1", name)
         CHECKED_FIGURES.add(name)
-        problems.extend(legibility_problems(fig, name))
+        FIGURE_PROBLEMS.extend(legibility_problems(fig, name))
         return out
 
-    monkeypatch.setattr(Figure, "savefig", checked_savefig)
+    Figure.savefig = checked_savefig
     yield
-    assert not problems, "illegible figures:\n" + "\n".join(problems)
+    Figure.savefig = save
+
+
+@pytest.fixture(autouse=True)
+def legible_figures():
+    """A test fails when a figure saved during it (or by its module's fixtures) is hard to read."""
+    yield
+    found = list(FIGURE_PROBLEMS)
+    FIGURE_PROBLEMS.clear()
+    assert not found, "illegible figures:\n" + "\n".join(found)
