@@ -3,8 +3,9 @@
 One code path for one or many devices: :func:`over_devices` pads the batch to a multiple of the
 device count (repeating its last entry), constrains it to a 1-D mesh over ``jax.devices()``
 (``jax.sharding``, axis ``"batch"``), runs the computation and drops the padding. XLA's SPMD
-partitioner then runs each device's share of the batch; with one device the constraints are
-no-ops and the numbers are those of the plain computation. It works inside and outside ``jit``,
+partitioner then runs each device's share of the batch. With one device it calls the
+computation as it is: the constraints would change no number there, but they made a default
+``lae-tune tune`` 25 % slower to compile (177 s against 141 s). It works inside and outside ``jit``,
 under ``grad`` and ``vmap`` (``with_sharding_constraint`` has rules for all three).
 
 Search populations (:func:`tuning.optim.search.batched`), Monte-Carlo plant draws
@@ -84,10 +85,12 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
     -------
     The output of ``fn``, of the unpadded batch size.
     """
-    mesh = batch_mesh()
     sizes = {leaf.shape[ax] for a, ax in zip(args, in_axes) if ax is not None for leaf in jax.tree_util.tree_leaves(a)}
     if len(sizes) != 1:
         raise ValueError(f"over_devices: the batched arguments must share one batch size, got sizes {sorted(sizes)}")
+    mesh = batch_mesh()
+    if mesh.size == 1:  # nothing to split: the constraints would only slow compilation (25 % of a tune)
+        return fn(*args)
     (n,) = sizes
     pad = (-n) % mesh.size
 
