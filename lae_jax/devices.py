@@ -4,8 +4,7 @@ One code path for one or many devices: :func:`over_devices` pads the batch to a 
 device count (repeating its last entry), constrains it to a 1-D mesh over ``jax.devices()``
 (``jax.sharding``, axis ``"batch"``), runs the computation and drops the padding. XLA's SPMD
 partitioner then runs each device's share of the batch. With one device it calls the
-computation as it is: the constraints would change no number there, but they made a default
-``lae-tune tune`` 25 % slower to compile (177 s against 141 s). It works inside and outside ``jit``,
+computation as it is: there is nothing to split, and no constraint is compiled. It works inside and outside ``jit``,
 under ``grad`` and ``vmap`` (``with_sharding_constraint`` has rules for all three).
 
 Search populations (:func:`tuning.optim.search.batched`), Monte-Carlo plant draws
@@ -89,7 +88,7 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
     if len(sizes) != 1:
         raise ValueError(f"over_devices: the batched arguments must share one batch size, got sizes {sorted(sizes)}")
     mesh = batch_mesh()
-    if mesh.size == 1:  # nothing to split: the constraints would only slow compilation (25 % of a tune)
+    if mesh.size == 1:  # nothing to split: no constraint to compile
         return fn(*args)
     (n,) = sizes
     pad = (-n) % mesh.size
