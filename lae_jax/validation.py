@@ -13,6 +13,28 @@ import jax
 import numpy as np
 
 
+def nearest_key_hint(key, known) -> str:
+    """What to say after "unknown key": the nearest known key, or the known keys when none is near.
+
+    Parameters
+    ----------
+    key : str
+        The key given.
+    known : iterable of str
+        The keys allowed there.
+
+    Returns
+    -------
+    str
+        ``"; did you mean 'x'?"`` or ``"; known: [...]"``.
+    """
+    import difflib
+
+    known = [str(k) for k in known]
+    near = difflib.get_close_matches(str(key), known, n=1)
+    return f"; did you mean {near[0]!r}?" if near else f"; known: {sorted(known)}"
+
+
 def is_concrete(value) -> bool:
     """Return True when ``value`` holds numbers (not a JAX tracer).
 

@@ -31,21 +31,3 @@ def shared_legend(fig, axes, ncol: int | None = None, fontsize: float = 8):
             entries.setdefault(label, handle)
     return fig.legend(list(entries.values()), list(entries), loc="outside lower center",
                       ncol=ncol or min(4, len(entries)), fontsize=fontsize, frameon=False)
-
-
-def legend_beside(ax, handles=None, fontsize: float = 8):
-    """The legend of ``ax`` to its right, outside the axes.
-
-    Parameters
-    ----------
-    ax : matplotlib.axes.Axes
-    handles : list of artists, optional
-        What to name (default: every labelled artist of ``ax``), e.g. with a twin axes' artists.
-    fontsize : float
-
-    Returns
-    -------
-    matplotlib.legend.Legend
-    """
-    kwargs = {} if handles is None else {"handles": handles}
-    return ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=fontsize, **kwargs)

@@ -45,6 +45,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from lae_jax.validation import nearest_key_hint
+
 #: The version :func:`model_tables` writes.
 SCHEMA_VERSION = 3
 PLANT_KEYS = ("mass", "force_constant", "viscous", "coulomb", "offset")
@@ -100,19 +102,19 @@ NONNEGATIVE = {("plant", "viscous"), ("plant", "coulomb"), ("friction", "static"
 
 def _refuse_unknown(where: str, keys, known, name: str, tables=None) -> None:
     """Refuse the first key not in ``known``, naming the nearest known one (of another table when
-    ``tables``, ``{section: keys}``, holds a closer match than ``known`` does)."""
+    ``tables``, ``{section: keys}``, holds it or a close match and ``known`` holds none)."""
     for key in keys:
         if key not in known:
-            near = difflib.get_close_matches(str(key), [str(k) for k in known], n=1)
-            hint = f"; did you mean {near[0]!r}?" if near else ""
+            hint = nearest_key_hint(key, known)
+            close_here = hint.startswith("; did you mean")
             for section, keys_there in (tables or {}).items():
                 if key in keys_there:
                     hint = f"; it belongs in [{section}]"
                     break
                 there = difflib.get_close_matches(str(key), [str(k) for k in keys_there], n=1, cutoff=0.8)
-                if there and not near:
+                if there and not close_here:
                     hint = f"; did you mean {there[0]!r} in [{section}]?"
-            raise ValueError(f"{name}: unknown key {key!r} in {where}{hint or f'; known: {sorted(known)}'}")
+            raise ValueError(f"{name}: unknown key {key!r} in {where}{hint}")
 
 
 def schema_version(model: dict, name: str = "model") -> int:

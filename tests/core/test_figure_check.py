@@ -11,9 +11,14 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from figure_check import legibility_problems  # noqa: E402
-from tuning.figures import legend_beside, shared_legend  # noqa: E402
+from tuning.figures import shared_legend  # noqa: E402
 
 T = np.linspace(0.0, 1.0, 400)
+
+
+def legend_beside(ax):
+    """The legend to the right of the axes, outside them."""
+    return ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
 
 
 @pytest.fixture(autouse=True)

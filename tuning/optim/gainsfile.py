@@ -18,6 +18,7 @@ from pathlib import Path
 from lae_jax.estimators.gains import MAPPINGS, check_jury, lae_gains
 from lae_jax.io.atomic import write_json_atomic
 from lae_jax.params import LAEGains
+from lae_jax.validation import nearest_key_hint
 
 SCHEMA_VERSION = 2
 #: Versions this module reads.
@@ -100,13 +101,9 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
 
 def _refuse_unknown(gains: dict, known) -> None:
     """A key the file's version does not write is a misspelling or another file: refuse it by name."""
-    import difflib
-
     for key in gains:
         if key not in known:
-            near = difflib.get_close_matches(str(key), list(known), n=1)
-            hint = f"; did you mean {near[0]!r}?" if near else f"; known: {', '.join(sorted(known))}"
-            raise ValueError(f"gains file has an unknown key {key!r}{hint}")
+            raise ValueError(f"gains file has an unknown key {key!r}{nearest_key_hint(key, known)}")
 
 
 def validate(gains: dict) -> dict:
