@@ -10,7 +10,8 @@ random, that is everywhere but ``paper``, whose reproduction has no random draw)
 * ``paper``: reproduce the paper's figures and write ``DIR/results.json``;
 * ``diagnose``: what a rig model gets wrong on a measured log, why, and the gain of fixing it;
 * ``diagnose-bench``: hide effects in generated rigs (synthetic, independent) and count how often ``diagnose`` names them;
-* ``bench``: print the throughput of the batched pipeline against the NumPy reference, as JSON.
+* ``bench``: print the throughput of the batched pipeline against a compiled loop of the same computation
+  (numba, the ``bench`` extra) and the NumPy reference, as JSON.
 """
 from __future__ import annotations
 
@@ -304,7 +305,7 @@ def _cmd_bench(args) -> int:
     report = run_bench(
         batch=args.batch, n_samples=args.samples, reference_batch=args.reference_batch,
         seed=args.seed, out=args.out, progress=not args.quiet, grad_batch=args.grad_batch,
-        memory_periods=args.memory_periods, horizons_s=horizons,
+        memory_periods=args.memory_periods, horizons_s=horizons, repeats=args.repeats,
     )
     print(json.dumps(report, indent=2))
     return 0
@@ -441,7 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hide every effect for every seed (default: per seed one effect, in turn, and one `none` log)")
     p.set_defaults(func=_cmd_diagnose_bench)
 
-    p = sub.add_parser("bench", help="throughput of the batched pipeline against the NumPy reference (JSON)")
+    p = sub.add_parser("bench", help="throughput of the batched pipeline against a compiled loop and the NumPy reference (JSON)")
     common(p, "out/bench")
     p.add_argument("--batch", type=flags.count(1), default=1024, help="profiles in the JAX batch (default: 1024)")
     p.add_argument("--samples", type=flags.count(2), default=2500, help="sampling periods per profile (default: 2500)")
@@ -451,6 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="horizon of the gradient whose memory is measured (default: 10000)")
     p.add_argument("--horizons", default="0.05,0.1,0.2,0.5,1,2",
                    help="horizons in s of the gradient-norm study (default: 0.05,0.1,0.2,0.5,1,2)")
+    p.add_argument("--repeats", type=flags.count(1), default=5,
+                   help="interleaved runs of the pipeline and the compiled loop (numba, the bench extra) whose "
+                        "medians are compared (default: 5)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

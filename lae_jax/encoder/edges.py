@@ -14,6 +14,7 @@ surrogates of the count and the latch, and through edge times by the implicit-fu
 from __future__ import annotations
 
 from functools import partial
+from functools import reduce as functools_reduce
 from typing import NamedTuple
 
 import jax
@@ -25,8 +26,8 @@ from lae_jax.params import EncoderSpec
 from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.validation import check_finite_array, check_nonnegative, is_concrete
 
-_BISECTION_STEPS = 44  # 2^-44 of a sub-step: far below one clock tick in float64
-_MIN_SLOPE = 1e-3  # counts per sub-step; flatter crossings get no implicit gradient
+BISECTION_STEPS = 44  # 2^-44 of a sub-step: far below one clock tick in float64
+MIN_SLOPE = 1e-3  # counts per sub-step; flatter crossings get no implicit gradient
 
 
 class EdgeList(NamedTuple):
@@ -126,21 +127,53 @@ def _bisect(c, lo, hi, level, rising):
         hit = crossed(mid)
         return jnp.where(hit, lo, mid), jnp.where(hit, mid, hi)
 
-    return jax.lax.fori_loop(0, _BISECTION_STEPS, body, (lo, hi))[1]
+    return jax.lax.fori_loop(0, BISECTION_STEPS, body, (lo, hi))[1]
 
 
-def _edge_in_piece(c, brk, floors, piece, within):
-    """Local time (u) and count change of the ``within``-th crossing of a monotone piece."""
+def _first_tick(c, lo, hi, level, rising, ticks: int):
+    """``floor(u*ticks)`` of the first crossing ``u`` in ``(lo, hi]`` of a monotone piece, by
+    bisection over whole clock ticks: the latched tick needs no more than the tick the crossing
+    falls in (``ceil(log2(ticks)) + 1`` steps instead of :data:`BISECTION_STEPS`).
+
+    The search keeps ``crossed(g(lo_j))`` false and ``crossed(g(hi_j))`` true, with ``g(j)`` the
+    tick boundary ``j/ticks`` clamped into the piece, and ends at ``hi_j = lo_j + 1``: the crossing
+    lies in tick ``hi_j - 1``.  A crossing that falls on a tick boundary within rounding may be
+    latched one tick from where the bisection to :data:`BISECTION_STEPS` puts it.
+    """
+
+    def crossed(j):
+        q = _horner(c, jnp.clip(j / ticks, lo, hi))
+        return jnp.where(rising, q >= level, q < level)
+
+    def body(_, bounds):
+        lo_j, hi_j = bounds
+        mid = jnp.floor(0.5 * (lo_j + hi_j))
+        hit = crossed(mid)
+        return jnp.where(hit, lo_j, mid), jnp.where(hit, mid, hi_j)
+
+    steps = max(1, int(np.ceil(np.log2(ticks)))) + 1
+    bounds = (jnp.floor(lo * ticks), jnp.ceil(hi * ticks))
+    return jax.lax.fori_loop(0, steps, body, bounds)[1] - 1.0
+
+
+def _piece_bracket(brk, floors, piece, within):
+    """Bracket ``(lo, hi)``, count boundary and direction of the ``within``-th crossing of a piece."""
     take = lambda arr: jnp.take_along_axis(arr, piece[None], axis=0)[0]  # noqa: E731
     lo, hi = take(brk), take(jnp.roll(brk, -1, axis=0))
     f_lo, f_hi = take(floors), take(jnp.roll(floors, -1, axis=0))
     rising = f_hi > f_lo
     level = jnp.where(rising, f_lo + 1.0 + within, f_lo - within)
+    return lo, hi, level, rising
+
+
+def _edge_in_piece(c, brk, floors, piece, within):
+    """Local time (u) and count change of the ``within``-th crossing of a monotone piece."""
+    lo, hi, level, rising = _piece_bracket(brk, floors, piece, within)
     c_fixed = jax.tree_util.tree_map(jax.lax.stop_gradient, c)
     u = _bisect(c_fixed, lo, hi, level, rising)
     # Implicit-function gradient of the crossing time; its value is cancelled out exactly.
     slope = _slope(c, u)
-    slope = jnp.where(jnp.abs(slope) > _MIN_SLOPE, slope, jnp.where(slope >= 0, _MIN_SLOPE, -_MIN_SLOPE))
+    slope = jnp.where(jnp.abs(slope) > MIN_SLOPE, slope, jnp.where(slope >= 0, MIN_SLOPE, -MIN_SLOPE))
     correction = -(_horner(c, u) - level) / slope
     u = u + correction - jax.lax.stop_gradient(correction)
     count_after = jnp.where(rising, level, level - 1.0)
@@ -229,7 +262,67 @@ def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
     p = _counts_path(x, spec, offset, noise_std, key)
     m = v * (spec.substep_period / spec.resolution)  # tangent in counts per sub-step
     windows = lambda a: jnp.concatenate([a[:-1].reshape(K, S), a[S::S, None]], axis=1)  # noqa: E731
-    return period_readings(windows(p), windows(m), spec, quantizer)
+    # One period per scan step: a vmapped batch then works on [B, substeps] blocks that stay in
+    # cache, where the whole-record form wrote a dozen sub-step arrays to memory (4x slower).
+    step = lambda carry, pm: (carry, period_readings(pm[0], pm[1], spec, quantizer))  # noqa: E731
+    return jax.lax.scan(step, None, (windows(p), windows(m)))[1]
+
+
+def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
+    """:func:`period_readings` with the hard quantiser, by the work a latched tick needs.
+
+    The same edges and ticks as the general path, found with less arithmetic: a sub-step whose
+    local count changes between its ends has an edge; one whose Bezier hull (control points
+    ``p0, p0 + m0/3, p1 - m1/3, p1``, which the cubic cannot leave) stays within one count has
+    none; only the rest (a turn near a count boundary) needs the monotone pieces.  Those are
+    resolved first sub-step first, so each period splits one sub-step (rarely a few) into pieces,
+    not all of them, and the tick comes from :func:`_first_tick`.
+    """
+    # sub-steps on the leading axis: the lanes (periods, trajectories) are what vectorises
+    p, m = jnp.moveaxis(p, -1, 0), jnp.moveaxis(m, -1, 0)
+    n0, c = _local_cubic(p[:-1], p[1:], m[:-1], m[1:])  # [S, ...]
+    end = _horner(c, 1.0)
+    f_start = jnp.floor(c[0])
+    hull = (c[0], c[0] + c[1] / 3.0, end - m[1:] / 3.0, end)
+    lower, upper = functools_reduce(jnp.minimum, hull), functools_reduce(jnp.maximum, hull)
+    certain = f_start != jnp.floor(end)
+    candidate = certain | (jnp.floor(lower) != jnp.floor(upper))
+    substep = jnp.arange(n0.shape[0], dtype=jnp.int32).reshape((-1,) + (1,) * (n0.ndim - 1))
+    pick = lambda a, first: jnp.sum(jnp.where(substep == first, a, jnp.zeros_like(a)), axis=0)  # noqa: E731
+
+    def has_edge_at(first, sure):
+        _, floors = _pieces(tuple(pick(ci, first) for ci in c))
+        return sure | jnp.any(floors[1:] != floors[:-1], axis=0)
+
+    def unresolved(state):
+        return jnp.any(state[2])
+
+    def next_candidate(state):
+        candidate, first, pending, has = state
+        now = jnp.argmax(candidate, axis=0).astype(first.dtype)
+        sure = jnp.any((substep == now) & certain, axis=0)
+        found = candidate.any(axis=0) & has_edge_at(now, sure)
+        first = jnp.where(pending, now, first)
+        has = jnp.where(pending, found, has)
+        # a candidate without an edge is dropped; lanes with an edge or no candidate are done
+        candidate = candidate & ~((substep == now) & pending & ~found)
+        return candidate, first, pending & ~found & candidate.any(axis=0), has
+
+    lanes = jnp.zeros(n0.shape[1:], bool)
+    state = (candidate, jnp.zeros(n0.shape[1:], jnp.int32), lanes | True, lanes)
+    _, first_sub, _, has_edge = jax.lax.while_loop(unresolved, next_candidate, state)
+
+    c_first = tuple(pick(ci, first_sub) for ci in c)
+    brk, floors = _pieces(c_first)
+    piece = jnp.argmax(floors[1:] != floors[:-1], axis=0)
+    lo, hi, level, rising = _piece_bracket(brk, floors, piece, 0.0)
+    tick_in_sub = _first_tick(c_first, lo, hi, level, rising, ticks_sub)
+    count_local = jnp.where(rising, level, level - 1.0)
+    start = p[0]
+    counts = jnp.floor(start)
+    edge_tick = jnp.where(has_edge, (first_sub * ticks_sub).astype(p.dtype) + tick_in_sub + 1.0, 0.0)
+    edge_count = jnp.where(has_edge, pick(n0, first_sub) + count_local, counts)
+    return EncoderReadings(counts=counts, has_edge=has_edge, edge_tick=edge_tick, edge_count=edge_count)
 
 
 def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:
@@ -255,6 +348,8 @@ def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quanti
     EncoderReadings
         Fields shaped like ``p[..., 0]``.
     """
+    if quantizer.kind == "hard":
+        return _hard_period_readings(jax.lax.stop_gradient(p), jax.lax.stop_gradient(m), spec.ticks_per_substep)
     n0, c = _local_cubic(p[..., :-1], p[..., 1:], m[..., :-1], m[..., 1:])
     c_fixed = jax.tree_util.tree_map(jax.lax.stop_gradient, c)
     brk, floors = _pieces(c_fixed)  # [4, ..., S]
@@ -266,7 +361,6 @@ def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quanti
     pick_all = lambda a: jax.vmap(pick)(a)  # over the leading piece/breakpoint axis  # noqa: E731
     piece = jnp.argmax(pick_all(edges_per_piece) > 0, axis=0)
     u, count_local = _edge_in_piece(tuple(pick(ci) for ci in c), pick_all(brk), pick_all(floors), piece, 0.0)
-
     ticks_sub = spec.ticks_per_substep
     tick_in_sub = qz.apply(quantizer, u * ticks_sub)
     has_edge = has_edge_sub.any(axis=-1)

@@ -73,7 +73,7 @@ def test_bad_argument_reports_a_clear_error(capsys):
 @pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     args = ["bench", "--batch", "4", "--samples", "60", "--reference-batch", "1", "--grad-batch", "2",
-            "--memory-periods", "100", "--horizons", "0.01,0.02", "--out", str(tmp_path), "--quiet"]
+            "--memory-periods", "100", "--repeats", "2", "--horizons", "0.01,0.02", "--out", str(tmp_path), "--quiet"]
     assert main(args) == 0
     import json
 
@@ -84,6 +84,10 @@ def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     assert loop["jax_periods_per_s"] > 0 and loop["gradient"]["cost_ratio"] > 0
     grad = loop["gradient"]
     assert grad["value_and_grad_periods_per_s"] == pytest.approx(grad["batch"] * grad["periods"] / grad["value_and_grad_s"])
+    compiled = report["compiled_loop"]  # numba comes with the test extra
+    assert compiled["available"] and set(compiled["agreement"]["differing"].values()) == {0}
+    assert compiled["jax_over_loop_all_threads"] == pytest.approx(
+        compiled["jax_samples_per_s"] / compiled["loop_all_threads_samples_per_s"])
     machine = json.loads((tmp_path / "bench.json").read_text())["machine"]
     assert machine["device_use"]["count"] >= 1 and machine["device_use"]["platform"] == machine["backend"]
     assert [round(r["horizon_s"], 4) for r in loop["gradient_vs_horizon"]["rows"]] == [0.01, 0.02]

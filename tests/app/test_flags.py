@@ -45,6 +45,7 @@ BAD = [
     (["bench", "--reference-batch", "0"], "--reference-batch"),
     (["bench", "--grad-batch", "0"], "--grad-batch"),
     (["bench", "--memory-periods", "0"], "--memory-periods"),
+    (["bench", "--repeats", "0"], "--repeats"),
     (["chain", "--fraction", "0.5"], "--fraction"),
     (["chain", "--fraction", "0.01"], "--fraction"),
     (["chain", "--log-duration", "-8"], "--log-duration"),

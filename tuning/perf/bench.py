@@ -33,7 +33,8 @@ def _pipeline(x, v, spec, gains, switch):
 
 
 def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, out=None, progress=True,
-              grad_batch=64, memory_periods=10_000, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0)) -> dict:
+              grad_batch=64, memory_periods=10_000, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0),
+              repeats=5) -> dict:
     """Measure samples per second of the JAX pipeline and of :mod:`lae_jax.reference`.
 
     Parameters
@@ -54,6 +55,8 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
         Show a progress bar.
     grad_batch, memory_periods, horizons_s
         Sizes of the closed-loop gradient measurements (see :func:`closed_loop_bench`).
+    repeats : int
+        Interleaved runs of the JAX pipeline and the compiled loop whose medians are compared.
 
     Returns
     -------
@@ -63,7 +66,7 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     from tqdm import tqdm
 
     sizes = (("batch", batch), ("n_samples", n_samples), ("reference_batch", reference_batch), ("chunk", chunk),
-             ("grad_batch", grad_batch), ("memory_periods", memory_periods))
+             ("grad_batch", grad_batch), ("memory_periods", memory_periods), ("repeats", repeats))
     for name, val in sizes:
         if not isinstance(val, int) or val < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {val!r}")
@@ -81,10 +84,14 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     bar = tqdm(total=len(paths) + reference_batch + 1, desc="bench", disable=not progress)
     jax.block_until_ready(_pipeline(paths[0].x, paths[0].v, spec, gains, switch))  # compile
     bar.update()
+
+    def run_jax():
+        for p in paths:
+            jax.block_until_ready(_pipeline(p.x, p.v, spec, gains, switch))
+
     start = time.perf_counter()
-    for p in paths:
-        jax.block_until_ready(_pipeline(p.x, p.v, spec, gains, switch))
-        bar.update()
+    run_jax()
+    bar.update(len(paths))
     jax_s = time.perf_counter() - start
 
     x_ref = np.asarray(paths[0].x[:, :reference_batch])
@@ -119,6 +126,7 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
             "jax": jax.__version__,
         },
     }
+    report["open_loop"]["compiled_loop"] = compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats)
     if grad_batch > batch:
         raise ValueError(f"grad_batch ({grad_batch}) must not exceed batch ({batch})")
     if not horizons_s or min(horizons_s) <= 0:
@@ -127,6 +135,88 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     if out is not None:
         write_json_atomic(Path(out) / "bench.json", report)
     return report
+
+
+def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
+    """The JAX pipeline against a compiled loop of the same computation (:mod:`tuning.perf.compiled`).
+
+    The loop's results are checked against the JAX pipeline on the first chunk before anything is
+    timed (identical counts, edges and latched ticks; accelerations to 1e-12 relative), compilation
+    is excluded, and the two are timed ``repeats`` times interleaved: on a shared machine the
+    ratio of the medians is what means something.
+
+    Returns
+    -------
+    dict
+        ``{"available": False, "reason": ...}`` without numba; otherwise samples per second of the
+        loop on one thread and on all cores, the JAX pipeline's, the ratios and the agreement.
+    """
+    from tuning.perf import compiled
+
+    if not compiled.available():
+        return {"available": False, "reason": 'numba is not installed: pip install -e ".[bench]"'}
+    xs = [np.ascontiguousarray(np.asarray(p.x).T) for p in paths]
+    vs = [np.ascontiguousarray(np.asarray(p.v).T) for p in paths]
+    args = (spec, float(gains.KD1), float(gains.KD2), float(switch.vmin), float(switch.C))
+    agreement = check_compiled(paths[0], xs[0], vs[0], args, gains, switch)
+    threads = compiled.numba.config.NUMBA_NUM_THREADS
+
+    def run_loop(n_threads):
+        for x, v in zip(xs, vs):
+            compiled.open_loop(x, v, *args, threads=n_threads)
+
+    run_loop(1)  # compile
+    times = {"jax": [], "loop_1_thread": [], "loop_all_threads": []}
+    for _ in range(repeats):
+        for name, fn in (("jax", run_jax), ("loop_1_thread", lambda: run_loop(1)),
+                         ("loop_all_threads", lambda: run_loop(threads))):
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    samples = sum(x.shape[0] for x in xs) * ((xs[0].shape[1] - 1) // spec.substeps)
+    rate = {name: samples / float(np.median(t)) for name, t in times.items()}
+    return {
+        "available": True,
+        "loop": "numba njit(parallel=True), prange over trajectories, same algorithm (tuning/perf/compiled.py)",
+        "numba": compiled.numba.__version__,
+        "threads": threads,
+        "repeats": repeats,
+        "jax_samples_per_s": rate["jax"],
+        "loop_1_thread_samples_per_s": rate["loop_1_thread"],
+        "loop_all_threads_samples_per_s": rate["loop_all_threads"],
+        "jax_over_loop_all_threads": rate["jax"] / rate["loop_all_threads"],
+        "jax_over_loop_1_thread": rate["jax"] / rate["loop_1_thread"],
+        "agreement": agreement,
+    }
+
+
+def check_compiled(path, x, v, args, gains, switch) -> dict:
+    """Run the compiled loop and the JAX pipeline on one chunk; raise unless they agree.
+
+    Returns
+    -------
+    dict
+        Periods compared, differing counts/edges/ticks (0) and the largest relative difference
+        of the velocities and accelerations.
+    """
+    from tuning.perf import compiled
+
+    spec = args[0]
+    ref = jax.jit(lambda x, v: open_loop_batch(x, v, spec, gains, switch))(path.x, path.v)
+    loop = compiled.open_loop(x, v, *args)
+    exact = {"counts": (ref.readings.counts, loop.counts), "has_edge": (ref.readings.has_edge, loop.has_edge),
+             "edge_tick": (ref.readings.edge_tick, loop.edge_tick),
+             "edge_count": (ref.readings.edge_count, loop.edge_count)}
+    close = {"v": (ref.mt.v, loop.v), "dv": (ref.mt.dv, loop.dv), "a_nd": (ref.a_nd, loop.a_nd),
+             "a_lae": (ref.lae.a, loop.a_lae), "a_combined": (ref.combined.a, loop.a_combined)}
+    differing = {name: int(np.sum(np.asarray(a).T != b)) for name, (a, b) in exact.items()}
+    relative = {}
+    for name, (a, b) in close.items():
+        a = np.asarray(a).T
+        relative[name] = float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-300))
+    if any(differing.values()) or max(relative.values()) > 1e-12:
+        raise RuntimeError(f"the compiled loop disagrees with the JAX pipeline: {differing}, {relative}")
+    return {"periods": int(x.shape[0] * loop.counts.shape[1]), "differing": differing, "max_relative": relative}
 
 
 def _loop_batch_fn(spec, config):
