@@ -145,6 +145,21 @@ def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
     is excluded, and the two are timed ``repeats`` times interleaved: on a shared machine the
     ratio of the medians is what means something.
 
+    Parameters
+    ----------
+    paths : list of profile batches
+        The chunks the JAX pipeline runs (time-major ``x``, ``v``).
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    gains : LAEGains
+        LAE gains.
+    switch : SwitchParams
+        Thresholds of the combined rule.
+    run_jax : callable
+        Runs the JAX pipeline over every chunk, compiled, blocking until done.
+    repeats : int
+        Interleaved timed runs of each.
+
     Returns
     -------
     dict
@@ -192,6 +207,17 @@ def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
 
 def check_compiled(path, x, v, args, gains, switch) -> dict:
     """Run the compiled loop and the JAX pipeline on one chunk; raise unless they agree.
+
+    Parameters
+    ----------
+    path : profile batch
+        Time-major ``x``, ``v`` for the JAX pipeline.
+    x, v : array [B, K*substeps + 1]
+        The same motion, trajectory-major and contiguous, for the loop.
+    args : tuple
+        ``(spec, KD1, KD2, vmin, C)`` of :func:`tuning.perf.compiled.open_loop`.
+    gains, switch
+        The same gains and thresholds for the JAX pipeline.
 
     Returns
     -------
