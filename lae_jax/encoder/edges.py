@@ -5,7 +5,10 @@ The motion is given on the sub-step grid (``substeps`` points per sampling perio
 position and velocity at both ends, so reversals inside a sub-step are seen.  Each sub-step is
 split into at most three monotone pieces at the roots of the Hermite's derivative; on each piece
 the count boundaries crossed follow from the end values, and each crossing time is found by
-bisection.  Timing conventions are in :mod:`lae_jax.encoder.readings`.
+bisection.  With the hard quantiser a period needs only its first edge's clock tick: sub-steps are
+decided by their end counts and Bezier hulls where they can be, split into pieces where they
+cannot, and the tick is found by bisection over whole ticks.  Timing conventions are in
+:mod:`lae_jax.encoder.readings`.
 
 Gradients (for tuning through the encoder) pass through the :class:`~lae_jax.encoder.quantizer.Quantizer`
 surrogates of the count and the latch, and through edge times by the implicit-function rule
@@ -13,8 +16,7 @@ surrogates of the count and the latch, and through edge times by the implicit-fu
 """
 from __future__ import annotations
 
-from functools import partial
-from functools import reduce as functools_reduce
+from functools import partial, reduce
 from typing import NamedTuple
 
 import jax
@@ -284,7 +286,7 @@ def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
     end = _horner(c, 1.0)
     f_start = jnp.floor(c[0])
     hull = (c[0], c[0] + c[1] / 3.0, end - m[1:] / 3.0, end)
-    lower, upper = functools_reduce(jnp.minimum, hull), functools_reduce(jnp.maximum, hull)
+    lower, upper = reduce(jnp.minimum, hull), reduce(jnp.maximum, hull)
     certain = f_start != jnp.floor(end)
     candidate = certain | (jnp.floor(lower) != jnp.floor(upper))
     substep = jnp.arange(n0.shape[0], dtype=jnp.int32).reshape((-1,) + (1,) * (n0.ndim - 1))
