@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from lae_jax.encoder import quantizer as qz
-from lae_jax.encoder.edges import read_encoder
+from lae_jax.encoder.edges import read_encoder, read_encoder_batch
 from lae_jax.estimators.gains import check_jury
 from lae_jax.estimators.interface import readings_of, run_jit
 from lae_jax.estimators.paper import Combined, CombinedGains, CombinedResult, LAEResult, check_switch
@@ -108,6 +108,25 @@ def open_loop(
     readings = read_encoder(
         x, v, spec, offset=offset, quantizer=options.quantizer, noise_std=noise_std, key=key
     )
+    return OpenLoopResult(readings, *estimate(readings, spec, gains, switch, options))
+
+
+def estimate(readings: EncoderReadings, spec: EncoderSpec, gains: LAEGains, switch: SwitchParams = SwitchParams(),
+             options: EstimatorOptions = EstimatorOptions()):
+    """The estimators of the chain on one motion's readings: M/T, ND, the LAE and the combined rule.
+
+    Parameters
+    ----------
+    readings : EncoderReadings
+        Counts and latched edges, length K.
+    spec, gains, switch, options
+        As in :func:`open_loop`.
+
+    Returns
+    -------
+    tuple
+        ``(mt, a_nd, lae, combined)`` as in :class:`OpenLoopResult`.
+    """
     mt = mt_velocity(readings, spec, stale_bound=options.stale_bound)
     check_switch(switch)
     check_jury(gains, spec.Ts)  # an unstable LAE diverges to NaN within the run
@@ -117,7 +136,7 @@ def open_loop(
     gains = LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype))
     out = run_jit(estimator, CombinedGains(gains, switch, options.temperature), readings_of(readings, mt))
     est = LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v)
-    return OpenLoopResult(readings, mt, out.aux.a_nd, est, CombinedResult(out.a, out.aux.use_lae))
+    return mt, out.aux.a_nd, est, CombinedResult(out.a, out.aux.use_lae)
 
 
 def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, options=EstimatorOptions()):
@@ -135,5 +154,11 @@ def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, opt
     OpenLoopResult
         Arrays of shape ``[K, B]``.
     """
-    run = lambda xi, vi: open_loop(xi, vi, spec, gains, switch, offset=offset, options=options)  # noqa: E731
-    return jax.vmap(run, in_axes=(1, 1), out_axes=1)(x, v)
+    if options.quantizer.kind != "hard":
+        run = lambda xi, vi: open_loop(xi, vi, spec, gains, switch, offset=offset, options=options)  # noqa: E731
+        return jax.vmap(run, in_axes=(1, 1), out_axes=1)(x, v)
+    # the hard quantiser's encoder runs on the whole batch at once (the batch is what vectorises)
+    readings = read_encoder_batch(x, v, spec, offset=offset)
+    run = lambda r: estimate(r, spec, gains, switch, options)  # noqa: E731
+    mt, a_nd, lae, comb = jax.vmap(run, in_axes=1, out_axes=1)(readings)
+    return OpenLoopResult(readings, mt, a_nd, lae, comb)

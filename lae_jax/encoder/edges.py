@@ -160,9 +160,10 @@ def _first_tick(c, lo, hi, level, rising, ticks: int):
 
 def _piece_bracket(brk, floors, piece, within):
     """Bracket ``(lo, hi)``, count boundary and direction of the ``within``-th crossing of a piece."""
-    take = lambda arr: jnp.take_along_axis(arr, piece[None], axis=0)[0]  # noqa: E731
-    lo, hi = take(brk), take(jnp.roll(brk, -1, axis=0))
-    f_lo, f_hi = take(floors), take(jnp.roll(floors, -1, axis=0))
+    # piece is 0, 1 or 2: two selects instead of a gather, which XLA runs element by element
+    take = lambda arr, i: jnp.where(piece == 0, arr[i], jnp.where(piece == 1, arr[i + 1], arr[i + 2]))  # noqa: E731
+    lo, hi = take(brk, 0), take(brk, 1)
+    f_lo, f_hi = take(floors, 0), take(floors, 1)
     rising = f_hi > f_lo
     level = jnp.where(rising, f_lo + 1.0 + within, f_lo - within)
     return lo, hi, level, rising
@@ -271,7 +272,15 @@ def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
 
 
 def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
+    """:func:`period_readings` with the hard quantiser (sub-steps on the last axis)."""
+    return _hard_readings_substeps_first(jnp.moveaxis(p, -1, 0), jnp.moveaxis(m, -1, 0), ticks_sub)
+
+
+def _hard_readings_substeps_first(p, m, ticks_sub: int) -> EncoderReadings:
     """:func:`period_readings` with the hard quantiser, by the work a latched tick needs.
+
+    ``p`` and ``m`` are ``[substeps + 1, ...]``: the sub-steps lead and the lanes (periods,
+    trajectories) are what vectorises.
 
     The same edges and ticks as the general path, found with less arithmetic: a sub-step whose
     local count changes between its ends has an edge; one whose Bezier hull (control points
@@ -280,8 +289,6 @@ def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
     resolved first sub-step first, so each period splits one sub-step (rarely a few) into pieces,
     not all of them, and the tick comes from :func:`_first_tick`.
     """
-    # sub-steps on the leading axis: the lanes (periods, trajectories) are what vectorises
-    p, m = jnp.moveaxis(p, -1, 0), jnp.moveaxis(m, -1, 0)
     n0, c = _local_cubic(p[:-1], p[1:], m[:-1], m[1:])  # [S, ...]
     end = _horner(c, 1.0)
     f_start = jnp.floor(c[0])
@@ -290,32 +297,33 @@ def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
     certain = f_start != jnp.floor(end)
     candidate = certain | (jnp.floor(lower) != jnp.floor(upper))
     substep = jnp.arange(n0.shape[0], dtype=jnp.int32).reshape((-1,) + (1,) * (n0.ndim - 1))
-    pick = lambda a, first: jnp.sum(jnp.where(substep == first, a, jnp.zeros_like(a)), axis=0)  # noqa: E731
 
-    def has_edge_at(first, sure):
-        _, floors = _pieces(tuple(pick(ci, first) for ci in c))
-        return sure | jnp.any(floors[1:] != floors[:-1], axis=0)
+    def examine(candidate):
+        """The first candidate of each lane: its sub-step, coefficients, pieces and whether it has an edge."""
+        first = jnp.argmax(candidate, axis=0).astype(jnp.int32)
+        chosen = substep == first
+        pick = lambda a: jnp.sum(jnp.where(chosen, a, jnp.zeros_like(a)), axis=0)  # noqa: E731
+        c_first = tuple(pick(ci) for ci in c)
+        brk, floors = _pieces(c_first)
+        sure = jnp.any(chosen & certain, axis=0)
+        found = candidate.any(axis=0) & (sure | jnp.any(floors[1:] != floors[:-1], axis=0))
+        # a candidate without an edge is dropped; a lane is done at an edge or out of candidates
+        candidate = candidate & ~(chosen & ~found)
+        return candidate, (first, pick(n0), c_first, brk, floors, found), ~found & candidate.any(axis=0)
 
     def unresolved(state):
         return jnp.any(state[2])
 
     def next_candidate(state):
-        candidate, first, pending, has = state
-        now = jnp.argmax(candidate, axis=0).astype(first.dtype)
-        sure = jnp.any((substep == now) & certain, axis=0)
-        found = candidate.any(axis=0) & has_edge_at(now, sure)
-        first = jnp.where(pending, now, first)
-        has = jnp.where(pending, found, has)
-        # a candidate without an edge is dropped; lanes with an edge or no candidate are done
-        candidate = candidate & ~((substep == now) & pending & ~found)
-        return candidate, first, pending & ~found & candidate.any(axis=0), has
+        candidate, best, pending = state
+        candidate_next, now, still = examine(candidate)
+        keep = lambda new, old: jnp.where(pending, new, old)  # noqa: E731
+        return (jnp.where(pending, candidate_next, candidate), jax.tree_util.tree_map(keep, now, best),
+                pending & still)
 
-    lanes = jnp.zeros(n0.shape[1:], bool)
-    state = (candidate, jnp.zeros(n0.shape[1:], jnp.int32), lanes | True, lanes)
-    _, first_sub, _, has_edge = jax.lax.while_loop(unresolved, next_candidate, state)
-
-    c_first = tuple(pick(ci, first_sub) for ci in c)
-    brk, floors = _pieces(c_first)
+    # the first candidate decides nearly every period; the loop runs only while a lane's did not
+    state = examine(candidate)
+    _, (first_sub, n0_first, c_first, brk, floors, has_edge), _ = jax.lax.while_loop(unresolved, next_candidate, state)
     piece = jnp.argmax(floors[1:] != floors[:-1], axis=0)
     lo, hi, level, rising = _piece_bracket(brk, floors, piece, 0.0)
     tick_in_sub = _first_tick(c_first, lo, hi, level, rising, ticks_sub)
@@ -323,8 +331,51 @@ def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
     start = p[0]
     counts = jnp.floor(start)
     edge_tick = jnp.where(has_edge, (first_sub * ticks_sub).astype(p.dtype) + tick_in_sub + 1.0, 0.0)
-    edge_count = jnp.where(has_edge, pick(n0, first_sub) + count_local, counts)
+    edge_count = jnp.where(has_edge, n0_first + count_local, counts)
     return EncoderReadings(counts=counts, has_edge=has_edge, edge_tick=edge_tick, edge_count=edge_count)
+
+
+def read_encoder_batch(x, v, spec: EncoderSpec, *, offset=0.0) -> EncoderReadings:
+    """:func:`read_encoder` with the hard quantiser over a batch of motions stored time-major.
+
+    The same readings as ``jax.vmap(read_encoder, in_axes=1, out_axes=1)``, computed on
+    ``[substeps + 1, B]`` blocks, one period per scan step, so the batch is the vectorised axis.
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1, B]
+        Positions (m) and velocities (m/s) of B motions on the sub-step grid.
+    spec : EncoderSpec
+        Encoder, sampling and clock.
+    offset : float
+        Encoder phase in metres, shared by the batch.
+
+    Returns
+    -------
+    EncoderReadings
+        Fields shaped ``[K, B]``.
+    """
+    try:
+        x, v = jnp.asarray(x), jnp.asarray(v)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"x and v must be arrays of numbers ({exc})") from None
+    if jnp.ndim(x) != 2 or jnp.shape(x) != jnp.shape(v):
+        raise ValueError(f"x and v must be [K*substeps + 1, B] arrays of one shape, got {jnp.shape(x)} and "
+                         f"{jnp.shape(v)}")
+    _check_path(x[:, 0], v[:, 0], spec)  # grid length, dtype
+    check_finite_array("x", x)
+    check_finite_array("v", v)
+    return _read_encoder_batch(x, v, spec, offset)
+
+
+@partial(jax.jit, static_argnums=(2,))
+def _read_encoder_batch(x, v, spec, offset):
+    S, K, B = spec.substeps, (x.shape[0] - 1) // spec.substeps, x.shape[1]
+    p = (x + offset) / spec.resolution
+    m = v * (spec.substep_period / spec.resolution)
+    windows = lambda a: jnp.concatenate([a[:-1].reshape(K, S, B), a[S::S, None]], axis=1)  # [K, S+1, B]  # noqa: E731
+    step = lambda carry, pm: (carry, _hard_readings_substeps_first(pm[0], pm[1], spec.ticks_per_substep))  # noqa: E731
+    return jax.lax.scan(step, None, (windows(p), windows(m)))[1]
 
 
 def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:

@@ -22,10 +22,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from lae_jax.plant import effects as ef
 from lae_jax.plant import friction as fr
-from lae_jax.validation import check_nonnegative, check_positive
+from lae_jax.validation import check_nonnegative, check_positive, is_concrete
 
 #: The static choices and their allowed values (the first is the default).
 CHOICES = {
@@ -190,6 +191,11 @@ def delayed_inputs(buf, delay_periods, substeps: int):
     return w0 * buf[idx0] + (1 - w0) * buf[idx1]
 
 
+def _known_zero(value) -> bool:
+    """Whether ``value`` is a zero known before tracing (adding it changes no force)."""
+    return is_concrete(value) and np.ndim(value) == 0 and float(value) == 0.0
+
+
 def _substep(state: PlantState, u, rig, options: RigOptions, h, friction, disturbance, noise):
     if options.input_law == "delay":
         u_amp = jnp.broadcast_to(jnp.asarray(u, state.x.dtype), state.u_amp.shape)
@@ -201,7 +207,14 @@ def _substep(state: PlantState, u, rig, options: RigOptions, h, friction, distur
     force = rig.force_constant * u_amp
     if options.back_emf_law == "explicit":
         force = force - rig.back_emf * state.v
-    force = force + ef.periodic(state.x, rig.cogging) + ef.position_force(state.x, rig.position_force) - rig.offset
+    # A rig without cogging or position force (known when the model is built, not traced) skips
+    # them: XLA keeps 0*sin(x), which cost a third of the loop's time.
+    if not _known_zero(rig.cogging.amplitude):
+        force = force + ef.periodic(state.x, rig.cogging)
+    if not all(_known_zero(c) for c in rig.position_force.coefficients):
+        force = force + ef.position_force(state.x, rig.position_force)
+    if not _known_zero(rig.offset):
+        force = force - rig.offset
     if disturbance is not None:
         force = force + disturbance
     if noise is not None:

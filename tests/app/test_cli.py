@@ -88,6 +88,10 @@ def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     assert compiled["available"] and set(compiled["agreement"]["differing"].values()) == {0}
     assert compiled["jax_over_loop_all_threads"] == pytest.approx(
         compiled["jax_samples_per_s"] / compiled["loop_all_threads_samples_per_s"])
+    closed = loop["compiled_loop"]
+    assert closed["available"] and set(closed["agreement"]["differing"].values()) == {0}
+    assert grad["value_and_grad_over_loop_forward"] == pytest.approx(
+        grad["value_and_grad_periods_per_s"] / closed["loop_all_threads_periods_per_s"])
     machine = json.loads((tmp_path / "bench.json").read_text())["machine"]
     assert machine["device_use"]["count"] >= 1 and machine["device_use"]["platform"] == machine["backend"]
     assert [round(r["horizon_s"], 4) for r in loop["gradient_vs_horizon"]["rows"]] == [0.01, 0.02]

@@ -131,7 +131,8 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
         raise ValueError(f"grad_batch ({grad_batch}) must not exceed batch ({batch})")
     if not horizons_s or min(horizons_s) <= 0:
         raise ValueError(f"horizons_s must be positive seconds, got {horizons_s!r}")
-    report["closed_loop"] = closed_loop_bench(batch, n_samples, seed, grad_batch, memory_periods, horizons_s, progress)
+    report["closed_loop"] = closed_loop_bench(batch, n_samples, seed, grad_batch, memory_periods, horizons_s, progress,
+                                              repeats)
     if out is not None:
         write_json_atomic(Path(out) / "bench.json", report)
     return report
@@ -245,6 +246,76 @@ def check_compiled(path, x, v, args, gains, switch) -> dict:
     return {"periods": int(x.shape[0] * loop.counts.shape[1]), "differing": differing, "max_relative": relative}
 
 
+def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
+    """The bench's closed loop against its compiled loop (:func:`tuning.perf.compiled.closed_loop`).
+
+    Checked first on the first 16 references (identical counts, edges and latched ticks; position,
+    velocity and command within 1e-10 relative), then timed ``repeats`` times interleaved with the
+    JAX loop, compilation excluded.
+
+    Parameters
+    ----------
+    fam : profile batch
+        References ``v``, ``a`` time-major ``[K, B]``.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    run_jax : callable
+        Runs the compiled JAX loop over the whole batch, blocking until done.
+    repeats : int
+        Interleaved timed runs of each.
+
+    Returns
+    -------
+    dict
+        ``{"available": False, "reason": ...}`` without numba; otherwise periods per second of
+        both, their ratio and the agreement.
+    """
+    from lae_jax.control.loop import EstimatorGains, closed_loop
+    from lae_jax.plant.rig import paper_controller, paper_rig
+    from tuning.perf import compiled
+
+    if not compiled.available():
+        return {"available": False, "reason": 'numba is not installed: pip install -e ".[bench]"'}
+    v_ref, a_ref = np.ascontiguousarray(np.asarray(fam.v).T), np.ascontiguousarray(np.asarray(fam.a).T)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    args = (spec, paper_rig(), paper_controller(25.0), float(g.KD1), float(g.KD2))
+    n = min(16, v_ref.shape[0])
+    est = EstimatorGains(g, SwitchParams(jnp.asarray(0.0012), jnp.asarray(0.05)))
+    one = lambda vr, ar: closed_loop(vr, ar, paper_rig(), paper_controller(25.0), est, spec)  # noqa: E731
+    ref = jax.jit(jax.vmap(one, in_axes=(1, 1), out_axes=1))(fam.v[:, :n], fam.a[:, :n])
+    loop = compiled.closed_loop(v_ref[:n], a_ref[:n], *args)
+    differing = {name: int(np.sum(np.asarray(getattr(ref, name)).T != getattr(loop, name)))
+                 for name in ("counts", "has_edge", "edge_tick")}
+    relative = {}
+    for name in ("x", "v", "u"):
+        a = np.asarray(getattr(ref, name)).T
+        relative[name] = float(np.max(np.abs(a - getattr(loop, name))) / max(float(np.max(np.abs(a))), 1e-300))
+    if any(differing.values()) or max(relative.values()) > 1e-10:
+        raise RuntimeError(f"the compiled closed loop disagrees with the JAX loop: {differing}, {relative}")
+    threads = compiled.numba.config.NUMBA_NUM_THREADS
+    times = {"jax": [], "loop_1_thread": [], "loop_all_threads": []}
+    for _ in range(repeats):
+        for name, n_threads in (("jax", None), ("loop_1_thread", 1), ("loop_all_threads", threads)):
+            start = time.perf_counter()
+            run_jax() if name == "jax" else compiled.closed_loop(v_ref, a_ref, *args, threads=n_threads)
+            times[name].append(time.perf_counter() - start)
+    periods = v_ref.size
+    rate = {name: periods / float(np.median(t)) for name, t in times.items()}
+    return {
+        "available": True,
+        "loop": "numba njit(parallel=True), prange over references, same loop (tuning/perf/compiled.py)",
+        "threads": threads,
+        "repeats": repeats,
+        "jax_periods_per_s": rate["jax"],
+        "loop_1_thread_periods_per_s": rate["loop_1_thread"],
+        "loop_all_threads_periods_per_s": rate["loop_all_threads"],
+        "jax_over_loop_all_threads": rate["jax"] / rate["loop_all_threads"],
+        "jax_over_loop_1_thread": rate["jax"] / rate["loop_1_thread"],
+        "agreement": {"references": n, "periods": int(n * v_ref.shape[1]), "differing": differing,
+                      "max_relative": relative},
+    }
+
+
 def _loop_batch_fn(spec, config):
     from lae_jax.control.loop import EstimatorGains, closed_loop
     from lae_jax.plant.rig import paper_controller, paper_rig
@@ -258,7 +329,7 @@ def _loop_batch_fn(spec, config):
 
 
 def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_periods=10_000,
-                      horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0), progress=True) -> dict:
+                      horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0), progress=True, repeats=5) -> dict:
     """Closed-loop throughput, gradient cost and gradient memory.
 
     Parameters
@@ -278,12 +349,14 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
         Horizons of the gradient-norm study.
     progress : bool
         Show a progress bar.
+    repeats : int
+        Interleaved runs of the JAX loop and the compiled loop whose medians are compared.
 
     Returns
     -------
     dict
-        Periods per second (JAX and reference), gradient/forward time ratio, temporary memory of
-        the gradient in MiB, and the gradient norm against horizon.
+        Periods per second (JAX, the compiled loop and the reference), gradient/forward time
+        ratio, temporary memory of the gradient in MiB, and the gradient norm against horizon.
     """
     from tqdm import tqdm
 
@@ -301,6 +374,8 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     start = time.perf_counter()
     jax.block_until_ready(forward(fam.v, fam.a, 25.0))
     fwd_s = time.perf_counter() - start
+    compiled_loop = compiled_closed_loop_bench(fam, spec, lambda: jax.block_until_ready(forward(fam.v, fam.a, 25.0)),
+                                               repeats)
     bar.update()
 
     # gradient cost relative to the forward run, on the same (smaller) batch and surrogate model
@@ -351,6 +426,7 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
         "reference_seconds": ref_s,
         "reference_periods_per_s": ref_rate,
         "speedup_vs_reference": jax_rate / ref_rate,
+        "compiled_loop": compiled_loop,
         "gradient": {
             "batch": grad_batch,
             "periods": n_periods,
@@ -359,6 +435,11 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
             "cost_ratio": timings["value_and_grad"] / timings["forward"],
             # the absolute rate beside the ratio: a ratio alone is met by slowing the forward run
             "value_and_grad_periods_per_s": grad_batch * n_periods / timings["value_and_grad"],
+            # a gradient's worth of periods against one forward period of the compiled loop (which
+            # has no gradient: finite differences would need one forward run per parameter more)
+            "value_and_grad_over_loop_forward": (
+                grad_batch * n_periods / timings["value_and_grad"] / compiled_loop["loop_all_threads_periods_per_s"]
+                if compiled_loop["available"] else None),
             "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body",
         },
         "gradient_memory_mib": {"periods": memory_periods, **memory},

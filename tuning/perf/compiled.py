@@ -146,6 +146,83 @@ def _run(p, m, S, ticks_sub, N, R, dt, Ts, half_Ts2, KD1, KD2, vmin, C, out):
             out[8, b, k] = a_lae if use_lae else a_nd
 
 
+def _run_loop(v_ref, a_ref, S, ticks_sub, N, R, dt, Ts, half_Ts2, h, KD1, KD2, Kp, Ki, Ka, u_max,
+              mass, Ku, Kb, coulomb, viscous, static, vs, blend, out):
+    """The bench's closed loop for all references ``[B, K]``, as :func:`lae_jax.control.loop.closed_loop`
+    with the default configuration: the LAE feeds Ka, PI on the stale-bounded M/T velocity, the
+    amplifier lag, explicit back-EMF and the Moreau friction step on every sub-step."""
+    B, K = v_ref.shape
+    hump = max(static - coulomb, 0.0)
+    scale = h / R
+    for b in _prange(B):
+        x, v, u_amp, integral = 0.0, 0.0, 0.0, 0.0
+        age, n_open, v_mt, dv, length = -1.0, 0.0, 0.0, 0.0, 0.0
+        lead, vel, last = 0.0, 0.0, math.floor(x / R)
+        px = np.empty(S + 1)
+        pv = np.empty(S + 1)
+        for k in range(K):
+            count = math.floor(x / R)
+            # M/T output at t_k with the stale bound
+            open_ticks = age if age >= 0 else 0.0
+            v_seen = v_mt
+            if age >= 0 and length > 0 and open_ticks > length and open_ticks >= N:
+                cap = R / (max(open_ticks, 1.0) * dt)
+                v_seen = math.copysign(min(abs(v_mt), cap), v_mt) if v_mt != 0 else 0.0
+            # LAE
+            err = (count - last) - lead
+            acc = KD1 * err - KD2 * vel
+            lead = -err + Ts * vel + half_Ts2 * acc
+            vel = vel + Ts * acc
+            last = count
+            a_e = acc * R
+            # PI + Ka with clamping anti-windup
+            e = v_ref[b, k] - v_seen
+            u_raw = Kp * e + Ki * integral + Ka * (a_ref[b, k] - a_e)
+            u = min(max(u_raw, -u_max), u_max)
+            out[0, b, k] = x
+            out[1, b, k] = v
+            out[2, b, k] = count
+            out[5, b, k] = u
+            if not abs(u_raw) > u_max:
+                integral = integral + Ts * e
+            # plant over the period
+            px[0], pv[0] = x, v
+            for j in range(S):
+                u_amp = u_amp + blend * (u - u_amp)
+                force = Ku * u_amp - Kb * v
+                p_free = mass * v + h * force
+                direction = (p_free > 0) - (p_free < 0)
+                continuing = direction * ((v > 0) - (v < 0)) > 0
+                fmag = coulomb + hump * math.exp(-((v / vs) ** 2)) if continuing else max(static, coulomb)
+                v_new = direction * max(abs(p_free) - h * fmag, 0.0) / (mass + h * viscous)
+                x = x + 0.5 * h * (v + v_new)
+                v = v_new
+                px[j + 1], pv[j + 1] = x, v
+            # the encoder on the period's path, then the M/T update
+            has, tick, edge_count = False, 0.0, count
+            for s in range(S):
+                found, tick_in_sub, after = _first_edge(px[s] / R, px[s + 1] / R, pv[s] * scale,
+                                                        pv[s + 1] * scale, ticks_sub)
+                if found:
+                    has, tick, edge_count = True, float(s * ticks_sub) + tick_in_sub + 1.0, after
+                    break
+            out[3, b, k] = 1.0 if has else 0.0
+            out[4, b, k] = tick
+            if has:
+                if age >= 0:
+                    length = age + tick
+                    v_new_mt = (edge_count - n_open) * R / (length * dt)
+                    dv = v_new_mt - v_seen
+                    v_mt = v_new_mt
+                else:
+                    v_mt = v_seen
+                age, n_open = N - tick, edge_count
+            else:
+                v_mt = v_seen
+                if age >= 0:
+                    age = age + N
+
+
 _prange = range  # replaced by numba.prange in the compiled version
 
 
@@ -157,8 +234,9 @@ def _compiled():
     horner = jit(_horner)
     namespace = {"math": math, "_horner": horner}
     first_edge = jit(_rebind(_first_edge, namespace))
-    namespace.update(_first_edge=first_edge, _prange=numba.prange)
-    return numba.njit(parallel=True, fastmath=False)(_rebind(_run, namespace))
+    namespace.update(_first_edge=first_edge, _prange=numba.prange, np=np)
+    compile_ = numba.njit(parallel=True, fastmath=False)
+    return compile_(_rebind(_run, namespace)), compile_(_rebind(_run_loop, namespace))
 
 
 def _rebind(fn, namespace):
@@ -195,16 +273,86 @@ def open_loop(x, v, spec: EncoderSpec, KD1: float, KD2: float, vmin: float, C: f
     v = np.ascontiguousarray(v, dtype=np.float64)
     if x.ndim != 2 or x.shape != v.shape or (x.shape[1] - 1) % spec.substeps or x.shape[1] <= spec.substeps:
         raise ValueError(f"x and v must be [B, K*substeps + 1] arrays of one shape, got {x.shape} and {v.shape}")
-    run = _compiled()
+    run = _compiled()[0]
     p = x / spec.resolution  # as the kernel: (x + offset)/R with offset 0
     m = v * (spec.substep_period / spec.resolution)
     K = (x.shape[1] - 1) // spec.substeps
     out = np.empty((9, x.shape[0], K))
-    previous = numba.get_num_threads()
-    numba.set_num_threads(threads or numba.config.NUMBA_NUM_THREADS)
-    try:
+    with _threads(threads):
         run(p, m, spec.substeps, float(spec.ticks_per_substep), float(spec.ticks_per_period), spec.resolution,
             spec.clock_period, spec.Ts, spec.Ts * spec.Ts / 2, float(KD1), float(KD2), float(vmin), float(C), out)
-    finally:
-        numba.set_num_threads(previous)
     return CompiledOpenLoop(out[0], out[1].astype(bool), *out[2:])
+
+
+class CompiledClosedLoop(NamedTuple):
+    """Outputs of :func:`closed_loop`, trajectory-major ``[B, K]``: the true position and
+    velocity and the count at ``t_k``, the period's first edge and its latched tick, the command."""
+
+    x: np.ndarray
+    v: np.ndarray
+    counts: np.ndarray
+    has_edge: np.ndarray
+    edge_tick: np.ndarray
+    u: np.ndarray
+
+
+def closed_loop(v_ref, a_ref, spec: EncoderSpec, rig, controller, KD1: float, KD2: float,
+                threads: int | None = None) -> CompiledClosedLoop:
+    """The closed loop of ``lae-tune bench`` (:func:`lae_jax.control.loop.closed_loop` with the
+    default :class:`~lae_jax.control.loop.LoopConfig`, a PI controller, no cogging, position
+    force, offset or disturbance, starting at rest at 0) as a compiled loop.
+
+    Parameters
+    ----------
+    v_ref, a_ref : array [B, K]
+        Reference velocity (m/s) and acceleration (m/s^2), one reference per row.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    rig : RigModel
+        The axis (:func:`lae_jax.plant.rig.paper_rig`); its cogging and position force must be zero.
+    controller : PIVelocity
+        Kp, Ki, Ka and u_max.
+    KD1, KD2 : float
+        Gains of the LAE that feeds Ka.
+    threads : int, optional
+        Threads of the ``prange`` loop (default: all cores).
+
+    Returns
+    -------
+    CompiledClosedLoop
+    """
+    import jax.numpy as jnp
+
+    v_ref = np.ascontiguousarray(v_ref, dtype=np.float64)
+    a_ref = np.ascontiguousarray(a_ref, dtype=np.float64)
+    if v_ref.ndim != 2 or v_ref.shape != a_ref.shape:
+        raise ValueError(f"v_ref and a_ref must be [B, K] arrays of one shape, got {v_ref.shape} and {a_ref.shape}")
+    if float(rig.cogging.amplitude) != 0 or any(float(c) != 0 for c in rig.position_force.coefficients) \
+            or float(rig.offset) != 0:
+        raise ValueError("the compiled loop models no cogging, position force or force offset; the rig has one")
+    h = spec.substep_period
+    # the amplifier's blend as the kernel computes it, so the two loops see the same number
+    blend = float(-jnp.expm1(-2 * jnp.pi * jnp.asarray(float(rig.amplifier_hz)) * h)) if float(rig.amplifier_hz) > 0 else 1.0
+    out = np.empty((6,) + v_ref.shape)
+    static = max(float(rig.stribeck.static), float(rig.coulomb))
+    with _threads(threads):
+        _compiled()[1](v_ref, a_ref, spec.substeps, float(spec.ticks_per_substep), float(spec.ticks_per_period),
+                       spec.resolution, spec.clock_period, spec.Ts, spec.Ts * spec.Ts / 2, h, float(KD1), float(KD2),
+                       float(controller.Kp), float(controller.Ki), float(controller.Ka), float(controller.u_max),
+                       float(rig.mass), float(rig.force_constant), float(rig.back_emf), float(rig.coulomb),
+                       float(rig.viscous), static, float(rig.stribeck.velocity), blend, out)
+    return CompiledClosedLoop(out[0], out[1], out[2], out[3].astype(bool), out[4], out[5])
+
+
+class _threads:
+    """Run numba's parallel loops on ``n`` threads (None: all), restoring the setting after."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __enter__(self):
+        self.previous = numba.get_num_threads()
+        numba.set_num_threads(self.n or numba.config.NUMBA_NUM_THREADS)
+
+    def __exit__(self, *exc):
+        numba.set_num_threads(self.previous)
