@@ -47,6 +47,18 @@ CHECKED_FIGURES = set()
 FIGURE_PROBLEMS = []
 
 
+def pytest_sessionfinish(session):
+    """A pytest-xdist worker hands its figure names to the controller, which lists them."""
+    workeroutput = getattr(session.config, "workeroutput", None)
+    if workeroutput is not None:
+        workeroutput["checked_figures"] = sorted(CHECKED_FIGURES)
+
+
+@pytest.hookimpl(optionalhook=True)  # a pytest-xdist hook
+def pytest_testnodedown(node, error):
+    CHECKED_FIGURES.update(getattr(node, "workeroutput", {}).get("checked_figures", ()))
+
+
 def pytest_terminal_summary(terminalreporter):
     if CHECKED_FIGURES:
         terminalreporter.write_line(f"legibility checked on {len(CHECKED_FIGURES)} figures: "

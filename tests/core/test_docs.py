@@ -101,7 +101,8 @@ def test_readme_test_command_is_what_ci_runs():
     for step in ('pip install -e ".[test]"', "python -m pytest -q"):
         assert step in blocks[1] and step in ci, step
     # the quick run leaves the slow marker out (pyproject's addopts); CI runs that part as well
-    assert "python -m pytest -q -m slow" in ci and "`python -m pytest -q -m slow`" in (ROOT / "README.md").read_text()
+    slow = "python -m pytest -q -m slow -n 0"  # one test at a time (the quick run is on every core)
+    assert slow in ci.splitlines() and f"`{slow}`" in (ROOT / "README.md").read_text()
 
 
 def test_top_level_exports_exist_and_are_public():
