@@ -182,6 +182,18 @@ def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
             compiled.open_loop(x, v, *args, threads=n_threads)
 
     run_loop(1)  # compile
+    samples = sum(x.shape[0] for x in xs) * ((xs[0].shape[1] - 1) // spec.substeps)
+    return {
+        "available": True,
+        "loop": "numba njit(parallel=True), prange over trajectories, same algorithm (tuning/perf/compiled.py)",
+        "numba": compiled.numba.__version__,
+        **_interleaved(run_jax, run_loop, threads, repeats, samples, "samples"),
+        "agreement": agreement,
+    }
+
+
+def _interleaved(run_jax, run_loop, threads, repeats, count, unit) -> dict:
+    """Time the kernels and the loop on 1 and on all threads, interleaved; rates of the medians."""
     times = {"jax": [], "loop_1_thread": [], "loop_all_threads": []}
     for _ in range(repeats):
         for name, fn in (("jax", run_jax), ("loop_1_thread", lambda: run_loop(1)),
@@ -189,20 +201,13 @@ def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
-    samples = sum(x.shape[0] for x in xs) * ((xs[0].shape[1] - 1) // spec.substeps)
-    rate = {name: samples / float(np.median(t)) for name, t in times.items()}
+    rate = {name: count / float(np.median(t)) for name, t in times.items()}
     return {
-        "available": True,
-        "loop": "numba njit(parallel=True), prange over trajectories, same algorithm (tuning/perf/compiled.py)",
-        "numba": compiled.numba.__version__,
         "threads": threads,
         "repeats": repeats,
-        "jax_samples_per_s": rate["jax"],
-        "loop_1_thread_samples_per_s": rate["loop_1_thread"],
-        "loop_all_threads_samples_per_s": rate["loop_all_threads"],
+        **{f"{name}_{unit}_per_s": value for name, value in rate.items()},
         "jax_over_loop_all_threads": rate["jax"] / rate["loop_all_threads"],
         "jax_over_loop_1_thread": rate["jax"] / rate["loop_1_thread"],
-        "agreement": agreement,
     }
 
 
@@ -293,24 +298,11 @@ def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
     if any(differing.values()) or max(relative.values()) > 1e-10:
         raise RuntimeError(f"the compiled closed loop disagrees with the JAX loop: {differing}, {relative}")
     threads = compiled.numba.config.NUMBA_NUM_THREADS
-    times = {"jax": [], "loop_1_thread": [], "loop_all_threads": []}
-    for _ in range(repeats):
-        for name, n_threads in (("jax", None), ("loop_1_thread", 1), ("loop_all_threads", threads)):
-            start = time.perf_counter()
-            run_jax() if name == "jax" else compiled.closed_loop(v_ref, a_ref, *args, threads=n_threads)
-            times[name].append(time.perf_counter() - start)
-    periods = v_ref.size
-    rate = {name: periods / float(np.median(t)) for name, t in times.items()}
+    run_loop = lambda n_threads: compiled.closed_loop(v_ref, a_ref, *args, threads=n_threads)  # noqa: E731
     return {
         "available": True,
         "loop": "numba njit(parallel=True), prange over references, same loop (tuning/perf/compiled.py)",
-        "threads": threads,
-        "repeats": repeats,
-        "jax_periods_per_s": rate["jax"],
-        "loop_1_thread_periods_per_s": rate["loop_1_thread"],
-        "loop_all_threads_periods_per_s": rate["loop_all_threads"],
-        "jax_over_loop_all_threads": rate["jax"] / rate["loop_all_threads"],
-        "jax_over_loop_1_thread": rate["jax"] / rate["loop_1_thread"],
+        **_interleaved(run_jax, run_loop, threads, repeats, v_ref.size, "periods"),
         "agreement": {"references": n, "periods": int(n * v_ref.shape[1]), "differing": differing,
                       "max_relative": relative},
     }
@@ -385,12 +377,15 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     loss = lambda Ka: jnp.mean((vr - run(vr, ar, Ka)) ** 2)  # noqa: E731
     f_small = jax.jit(loss)
     g_small = jax.jit(jax.value_and_grad(loss))
-    timings = {}
-    for name, fn in (("forward", f_small), ("value_and_grad", g_small)):
-        jax.block_until_ready(fn(25.0))
-        start = time.perf_counter()
-        jax.block_until_ready(fn(25.0))
-        timings[name] = time.perf_counter() - start
+    runs = {"forward": [], "value_and_grad": []}
+    for fn in (f_small, g_small):
+        jax.block_until_ready(fn(25.0))  # compile
+    for _ in range(repeats):  # interleaved, the medians compared
+        for name, fn in (("forward", f_small), ("value_and_grad", g_small)):
+            start = time.perf_counter()
+            jax.block_until_ready(fn(25.0))
+            runs[name].append(time.perf_counter() - start)
+    timings = {name: float(np.median(t)) for name, t in runs.items()}
     bar.update()
 
     # temporary memory of the gradient over a long horizon, with and without rematerialisation
@@ -441,6 +436,7 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
                 grad_batch * n_periods / timings["value_and_grad"] / compiled_loop["loop_all_threads_periods_per_s"]
                 if compiled_loop["available"] else None),
             "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body",
+            "repeats": repeats,
         },
         "gradient_memory_mib": {"periods": memory_periods, **memory},
         "gradient_vs_horizon": horizon,

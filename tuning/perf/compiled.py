@@ -101,36 +101,50 @@ def _first_edge(p0, p1, m0, m1, ticks_sub):
     return True, hi_j - 1.0, n0 + count_local
 
 
+def _period_edge(p, m, S, ticks_sub, count):
+    """First edge of a period from its ``S + 1`` points: ``(has_edge, edge_tick, edge_count)``."""
+    for s in range(S):
+        found, tick_in_sub, after = _first_edge(p[s], p[s + 1], m[s], m[s + 1], ticks_sub)
+        if found:
+            return True, float(s * ticks_sub) + tick_in_sub + 1.0, after
+    return False, 0.0, count
+
+
+def _mt_step(has, tick, edge_count, age, n_open, dv, length, v_seen, N, R, dt):
+    """The M/T counter after the period's first edge (as ``mt.mt_update``): ``(age, n_open, v, dv, length)``."""
+    v = v_seen
+    if has:
+        if age >= 0:
+            length = age + tick
+            v = (edge_count - n_open) * R / (length * dt)
+            dv = v - v_seen
+        age, n_open = N - tick, edge_count
+    elif age >= 0:
+        age = age + N
+    return age, n_open, v, dv, length
+
+
+def _lae_step(increment, lead, vel, KD1, KD2, Ts, half_Ts2):
+    """One LAE step in counts (as ``paper.lae_step``): ``(acceleration, lead, velocity)``."""
+    err = increment - lead
+    acc = KD1 * err - KD2 * vel
+    return acc, -err + Ts * vel + half_Ts2 * acc, vel + Ts * acc
+
+
 def _run(p, m, S, ticks_sub, N, R, dt, Ts, half_Ts2, KD1, KD2, vmin, C, out):
     """All trajectories: ``p``, ``m`` ``[B, K*S + 1]`` in counts and counts per sub-step."""
     B = p.shape[0]
     K = (p.shape[1] - 1) // S
     for b in _prange(B):
-        age, n_open, v, dv, = -1.0, 0.0, 0.0, 0.0
+        age, n_open, v, dv, length = -1.0, 0.0, 0.0, 0.0, 0.0
         lead, vel, last = 0.0, 0.0, math.floor(p[b, 0])
         for k in range(K):
             count = math.floor(p[b, k * S])
-            has, tick, edge_count = False, 0.0, count
-            for s in range(S):
-                j = k * S + s
-                found, tick_in_sub, after = _first_edge(p[b, j], p[b, j + 1], m[b, j], m[b, j + 1], ticks_sub)
-                if found:
-                    has, tick, edge_count = True, float(s * ticks_sub) + tick_in_sub + 1.0, after
-                    break
-            v_seen, dv_seen = v, dv  # what the controller reads at t_k
-            if has:
-                if age >= 0:
-                    length = age + tick
-                    v_new = (edge_count - n_open) * R / (length * dt)
-                    dv = v_new - v_seen
-                    v = v_new
-                age, n_open = N - tick, edge_count
-            elif age >= 0:
-                age = age + N
-            err = (count - last) - lead
-            acc = KD1 * err - KD2 * vel
-            lead = -err + Ts * vel + half_Ts2 * acc
-            vel = vel + Ts * acc
+            has, tick, edge_count = _period_edge(p[b, k * S:k * S + S + 1], m[b, k * S:k * S + S + 1], S, ticks_sub,
+                                                 count)
+            v_seen, dv_seen = v, dv  # what the estimators read at t_k
+            age, n_open, v, dv, length = _mt_step(has, tick, edge_count, age, n_open, dv, length, v_seen, N, R, dt)
+            acc, lead, vel = _lae_step(count - last, lead, vel, KD1, KD2, Ts, half_Ts2)
             last = count
             a_lae = acc * R
             a_nd = dv_seen / Ts
@@ -158,8 +172,8 @@ def _run_loop(v_ref, a_ref, S, ticks_sub, N, R, dt, Ts, half_Ts2, h, KD1, KD2, K
         x, v, u_amp, integral = 0.0, 0.0, 0.0, 0.0
         age, n_open, v_mt, dv, length = -1.0, 0.0, 0.0, 0.0, 0.0
         lead, vel, last = 0.0, 0.0, math.floor(x / R)
-        px = np.empty(S + 1)
-        pv = np.empty(S + 1)
+        pc = np.empty(S + 1)  # the period's path in counts and counts per sub-step
+        mc = np.empty(S + 1)
         for k in range(K):
             count = math.floor(x / R)
             # M/T output at t_k with the stale bound
@@ -168,11 +182,7 @@ def _run_loop(v_ref, a_ref, S, ticks_sub, N, R, dt, Ts, half_Ts2, h, KD1, KD2, K
             if age >= 0 and length > 0 and open_ticks > length and open_ticks >= N:
                 cap = R / (max(open_ticks, 1.0) * dt)
                 v_seen = math.copysign(min(abs(v_mt), cap), v_mt) if v_mt != 0 else 0.0
-            # LAE
-            err = (count - last) - lead
-            acc = KD1 * err - KD2 * vel
-            lead = -err + Ts * vel + half_Ts2 * acc
-            vel = vel + Ts * acc
+            acc, lead, vel = _lae_step(count - last, lead, vel, KD1, KD2, Ts, half_Ts2)
             last = count
             a_e = acc * R
             # PI + Ka with clamping anti-windup
@@ -186,7 +196,7 @@ def _run_loop(v_ref, a_ref, S, ticks_sub, N, R, dt, Ts, half_Ts2, h, KD1, KD2, K
             if not abs(u_raw) > u_max:
                 integral = integral + Ts * e
             # plant over the period
-            px[0], pv[0] = x, v
+            pc[0], mc[0] = x / R, v * scale
             for j in range(S):
                 u_amp = u_amp + blend * (u - u_amp)
                 force = Ku * u_amp - Kb * v
@@ -197,30 +207,13 @@ def _run_loop(v_ref, a_ref, S, ticks_sub, N, R, dt, Ts, half_Ts2, h, KD1, KD2, K
                 v_new = direction * max(abs(p_free) - h * fmag, 0.0) / (mass + h * viscous)
                 x = x + 0.5 * h * (v + v_new)
                 v = v_new
-                px[j + 1], pv[j + 1] = x, v
+                pc[j + 1], mc[j + 1] = x / R, v * scale
             # the encoder on the period's path, then the M/T update
-            has, tick, edge_count = False, 0.0, count
-            for s in range(S):
-                found, tick_in_sub, after = _first_edge(px[s] / R, px[s + 1] / R, pv[s] * scale,
-                                                        pv[s + 1] * scale, ticks_sub)
-                if found:
-                    has, tick, edge_count = True, float(s * ticks_sub) + tick_in_sub + 1.0, after
-                    break
+            has, tick, edge_count = _period_edge(pc, mc, S, ticks_sub, count)
             out[3, b, k] = 1.0 if has else 0.0
             out[4, b, k] = tick
-            if has:
-                if age >= 0:
-                    length = age + tick
-                    v_new_mt = (edge_count - n_open) * R / (length * dt)
-                    dv = v_new_mt - v_seen
-                    v_mt = v_new_mt
-                else:
-                    v_mt = v_seen
-                age, n_open = N - tick, edge_count
-            else:
-                v_mt = v_seen
-                if age >= 0:
-                    age = age + N
+            age, n_open, v_mt, dv, length = _mt_step(has, tick, edge_count, age, n_open, dv, length, v_seen, N, R,
+                                                     dt)
 
 
 _prange = range  # replaced by numba.prange in the compiled version
@@ -233,8 +226,9 @@ def _compiled():
     jit = numba.njit(cache=False, fastmath=False)
     horner = jit(_horner)
     namespace = {"math": math, "_horner": horner}
-    first_edge = jit(_rebind(_first_edge, namespace))
-    namespace.update(_first_edge=first_edge, _prange=numba.prange, np=np)
+    namespace["_first_edge"] = jit(_rebind(_first_edge, namespace))
+    namespace.update(_period_edge=jit(_rebind(_period_edge, namespace)), _mt_step=jit(_mt_step), _lae_step=jit(_lae_step),
+                     _prange=numba.prange, np=np)
     compile_ = numba.njit(parallel=True, fastmath=False)
     return compile_(_rebind(_run, namespace)), compile_(_rebind(_run_loop, namespace))
 
