@@ -88,3 +88,22 @@ def test_compiled_loop_refuses_bad_shapes():
 
     with pytest.raises(ValueError, match=r"\[B, K\*substeps \+ 1\]"):
         compiled.open_loop(np.zeros((2, 12)), np.zeros((2, 12)), encoder_spec(), 1.0, 1.0, 1e-3, 0.05)
+
+
+def test_batch_reader_equals_vmapped_reader_and_refuses_bad_shapes():
+    from lae_jax.encoder.edges import read_encoder_batch
+
+    spec = SPECS["other"]
+    t = substep_times(200, spec)
+    fam = profiles.random_family(jax.random.PRNGKey(11), 5, t)
+    batch = read_encoder_batch(fam.x, fam.v, spec, offset=0.3e-6)
+    one = jax.vmap(lambda x, v: read_encoder(x, v, spec, offset=0.3e-6), in_axes=1, out_axes=1)(fam.x, fam.v)
+    for field in ("counts", "has_edge", "edge_tick", "edge_count"):
+        np.testing.assert_array_equal(np.asarray(getattr(batch, field)), np.asarray(getattr(one, field)), err_msg=field)
+    with pytest.raises(ValueError, match=r"\[K\*substeps \+ 1, B\]"):
+        read_encoder_batch(fam.x[:, 0], fam.v[:, 0], spec)
+    with pytest.raises(ValueError, match="K\\*substeps \\+ 1"):
+        read_encoder_batch(fam.x[:-1], fam.v[:-1], spec)
+    bad = fam.x.at[3, 1].set(jnp.nan)
+    with pytest.raises(ValueError, match="x"):
+        read_encoder_batch(bad, fam.v, spec)
