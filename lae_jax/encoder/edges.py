@@ -259,16 +259,22 @@ def read_encoder(
     return _read_encoder(x, v, spec, offset, quantizer, noise_std, key)
 
 
-@partial(jax.jit, static_argnums=(2, 4))
-def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
+def _period_windows(x, v, spec: EncoderSpec, offset, noise_std=0.0, key=None):
+    """Position in counts and tangent in counts per sub-step, one row per period with both ends:
+    ``[K, substeps + 1, ...]`` from a path ``[K*substeps + 1, ...]``."""
     S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
     p = _counts_path(x, spec, offset, noise_std, key)
-    m = v * (spec.substep_period / spec.resolution)  # tangent in counts per sub-step
-    windows = lambda a: jnp.concatenate([a[:-1].reshape(K, S), a[S::S, None]], axis=1)  # noqa: E731
+    m = v * (spec.substep_period / spec.resolution)
+    windows = lambda a: jnp.concatenate([a[:-1].reshape((K, S) + a.shape[1:]), a[S::S, None]], axis=1)  # noqa: E731
+    return windows(p), windows(m)
+
+
+@partial(jax.jit, static_argnums=(2, 4))
+def _read_encoder(x, v, spec, offset, quantizer, noise_std, key):
     # One period per scan step: a vmapped batch then works on [B, substeps] blocks that stay in
     # cache, where the whole-record form wrote a dozen sub-step arrays to memory (4x slower).
     step = lambda carry, pm: (carry, period_readings(pm[0], pm[1], spec, quantizer))  # noqa: E731
-    return jax.lax.scan(step, None, (windows(p), windows(m)))[1]
+    return jax.lax.scan(step, None, _period_windows(x, v, spec, offset, noise_std, key))[1]
 
 
 def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
@@ -370,12 +376,8 @@ def read_encoder_batch(x, v, spec: EncoderSpec, *, offset=0.0) -> EncoderReading
 
 @partial(jax.jit, static_argnums=(2,))
 def _read_encoder_batch(x, v, spec, offset):
-    S, K, B = spec.substeps, (x.shape[0] - 1) // spec.substeps, x.shape[1]
-    p = (x + offset) / spec.resolution
-    m = v * (spec.substep_period / spec.resolution)
-    windows = lambda a: jnp.concatenate([a[:-1].reshape(K, S, B), a[S::S, None]], axis=1)  # [K, S+1, B]  # noqa: E731
     step = lambda carry, pm: (carry, _hard_readings_substeps_first(pm[0], pm[1], spec.ticks_per_substep))  # noqa: E731
-    return jax.lax.scan(step, None, (windows(p), windows(m)))[1]
+    return jax.lax.scan(step, None, _period_windows(x, v, spec, offset))[1]  # [K, S+1, B] blocks
 
 
 def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:

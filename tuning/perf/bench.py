@@ -241,14 +241,21 @@ def check_compiled(path, x, v, args, gains, switch) -> dict:
              "edge_count": (ref.readings.edge_count, loop.edge_count)}
     close = {"v": (ref.mt.v, loop.v), "dv": (ref.mt.dv, loop.dv), "a_nd": (ref.a_nd, loop.a_nd),
              "a_lae": (ref.lae.a, loop.a_lae), "a_combined": (ref.combined.a, loop.a_combined)}
+    differing, relative = _agreement(exact, close, 1e-12, "the compiled loop disagrees with the JAX pipeline")
+    return {"periods": int(x.shape[0] * loop.counts.shape[1]), "differing": differing, "max_relative": relative}
+
+
+def _agreement(exact, close, rtol, message):
+    """Count differing entries of ``exact`` and the largest relative difference of ``close``
+    (pairs of a time-major JAX array and a trajectory-major loop array); raise past ``rtol``."""
     differing = {name: int(np.sum(np.asarray(a).T != b)) for name, (a, b) in exact.items()}
     relative = {}
     for name, (a, b) in close.items():
         a = np.asarray(a).T
         relative[name] = float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-300))
-    if any(differing.values()) or max(relative.values()) > 1e-12:
-        raise RuntimeError(f"the compiled loop disagrees with the JAX pipeline: {differing}, {relative}")
-    return {"periods": int(x.shape[0] * loop.counts.shape[1]), "differing": differing, "max_relative": relative}
+    if any(differing.values()) or max(relative.values()) > rtol:
+        raise RuntimeError(f"{message}: {differing}, {relative}")
+    return differing, relative
 
 
 def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
@@ -289,14 +296,9 @@ def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
     one = lambda vr, ar: closed_loop(vr, ar, paper_rig(), paper_controller(25.0), est, spec)  # noqa: E731
     ref = jax.jit(jax.vmap(one, in_axes=(1, 1), out_axes=1))(fam.v[:, :n], fam.a[:, :n])
     loop = compiled.closed_loop(v_ref[:n], a_ref[:n], *args)
-    differing = {name: int(np.sum(np.asarray(getattr(ref, name)).T != getattr(loop, name)))
-                 for name in ("counts", "has_edge", "edge_tick")}
-    relative = {}
-    for name in ("x", "v", "u"):
-        a = np.asarray(getattr(ref, name)).T
-        relative[name] = float(np.max(np.abs(a - getattr(loop, name))) / max(float(np.max(np.abs(a))), 1e-300))
-    if any(differing.values()) or max(relative.values()) > 1e-10:
-        raise RuntimeError(f"the compiled closed loop disagrees with the JAX loop: {differing}, {relative}")
+    pairs = lambda names: {name: (getattr(ref, name), getattr(loop, name)) for name in names}  # noqa: E731
+    differing, relative = _agreement(pairs(("counts", "has_edge", "edge_tick")), pairs(("x", "v", "u")), 1e-10,
+                                     "the compiled closed loop disagrees with the JAX loop")
     threads = compiled.numba.config.NUMBA_NUM_THREADS
     run_loop = lambda n_threads: compiled.closed_loop(v_ref, a_ref, *args, threads=n_threads)  # noqa: E731
     return {
