@@ -70,8 +70,8 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
     z : complex array
         Points of the z-plane (``exp(1j*w*Ts)`` for a frequency response).
     plant : lae_jax.plant.effects.RigModel
-        Mass, force constant, back-EMF and viscous friction are used; friction nonlinearities,
-        cogging and the amplifier lag are left out.
+        Mass, force constant, back-EMF, viscous friction and the input delay are used; friction
+        nonlinearities, cogging and the amplifier lag are left out.
     ctrl : PIVelocity or PDPosition
         Kp, Ki, Ka, or kp, kv, Ka.
     KD1, KD2 : float
@@ -123,6 +123,9 @@ def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computat
         L = float(ctrl.kp) * float(ctrl.kv) * x_u + float(ctrl.kv) * v_u + float(ctrl.Ka) * a_u
     else:
         L = (float(ctrl.Kp) + float(ctrl.Ki) * Ts / (z - 1.0)) * v_u + float(ctrl.Ka) * a_u
+    delay = float(getattr(plant, "input_delay", 0.0)) / Ts  # the rig's input delay, in periods
+    if delay > 0:  # e^{-jw tau} on the unit circle (the aliases of a fractional delay are neglected)
+        L = L * z ** (-delay)
     return L / z if computation_delay else L
 
 

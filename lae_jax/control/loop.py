@@ -13,11 +13,13 @@ paper's pair (ND, LAE, rule) that the loop records whatever feeds Ka.
 """
 from __future__ import annotations
 
+import math
 from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from lae_jax.encoder import quantizer as qz
 from lae_jax.encoder.edges import period_readings
@@ -44,9 +46,9 @@ from lae_jax.control.law import (
     pd_unsaturated,
     pi_velocity,
 )
-from lae_jax.plant.axis import PlantState, RigOptions, check_options, plant_init, plant_period
-from lae_jax.plant.effects import RigModel
-from lae_jax.validation import check_finite_array
+from lae_jax.plant.axis import PlantState, RigOptions, check_options, delayed_inputs, plant_init, plant_period
+from lae_jax.plant.effects import RigModel, disturbance as input_disturbance, periodic
+from lae_jax.validation import check_finite_array, is_concrete
 
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
 TIMESTAMP_SLOTS = 128
@@ -187,6 +189,18 @@ class LoopConfig(NamedTuple):
         The controller's velocity (``"mt"``: the M/T velocity; ``"central"``, ``"backward"``:
         differences of the measured positions) and Ka convention; Ka always acts on ``a_e``.  No
         velocity filter (``velocity_filter_hz = 0``; a nonzero one is refused).
+    input_delay_periods : int
+        Applied commands kept for the rig's input delay, in periods: the plant receives them
+        delayed by ``plant.input_delay`` (at most this many periods), averaged over each sub-step
+        (:func:`lae_jax.plant.axis.delayed_inputs`); 0: no input delay.
+    encoder_cyclic : bool
+        The encoder reads ``x + encoder_cyclic(x)`` (counts and edges), not ``x``.
+    input_disturbance : bool
+        The rig's ``input_disturbance(t_k)`` (in units of u) is added to the applied command,
+        then clipped at ``u_max``, as :mod:`lae_jax.plant.rigsim` does.
+
+    The three effects are static switches (:func:`loop_effects` sets them from a model), so a
+    rig without them pays nothing; :func:`closed_loop` refuses a rig whose effect is switched off.
     """
 
     estimator: str = "lae"
@@ -198,6 +212,79 @@ class LoopConfig(NamedTuple):
     timestamp: tuple = (8, 2, 1)
     plant: RigOptions = RigOptions()
     law: ControllerLaw = PAPER_LAW
+    input_delay_periods: int = 0
+    encoder_cyclic: bool = False
+    input_disturbance: bool = False
+
+
+def _nonzero(tree) -> bool:
+    return any(bool(np.any(np.asarray(leaf) != 0)) for leaf in jax.tree_util.tree_leaves(tree))
+
+
+def loop_effects(plant: RigModel, Ts: float, spread: float = 0.0) -> dict:
+    """The :class:`LoopConfig` switches that simulate a model's input delay, disturbance and cyclic error.
+
+    Parameters
+    ----------
+    plant : lae_jax.plant.effects.RigModel
+        Nominal model, or a batch of drawn plants (concrete; the longest delay counts).
+    Ts : float
+        Sampling period in s.
+    spread : float
+        Relative spread of draws still to come from a nominal model (the buffer holds the
+        longest of them).
+
+    Returns
+    -------
+    dict
+        ``input_delay_periods``, ``encoder_cyclic``, ``input_disturbance``.
+    """
+    delay = float(np.max(np.asarray(plant.input_delay))) * (1.0 + float(spread or 0.0))
+    return {"input_delay_periods": int(math.ceil(delay / Ts - 1e-9)) if delay > 0 else 0,
+            "encoder_cyclic": _nonzero(plant.encoder_cyclic.amplitude),
+            "input_disturbance": _nonzero([plant.input_disturbance.bias, plant.input_disturbance.amplitude,
+                                           plant.input_disturbance.harmonics])}
+
+
+def check_effects(plant: RigModel, config: LoopConfig, Ts: float) -> None:
+    """Raise ValueError when a concrete rig has an effect the loop's switches leave out.
+
+    Parameters
+    ----------
+    plant : lae_jax.plant.effects.RigModel
+        The rig (not checked while traced).
+    config : LoopConfig
+        Its switches.
+    Ts : float
+        Sampling period in s.
+    """
+    if not all(is_concrete(leaf) for leaf in jax.tree_util.tree_leaves(plant)):
+        return
+    need = loop_effects(plant, Ts)
+    if need["input_delay_periods"] > config.input_delay_periods:
+        raise ValueError(f"plant.input_delay = {float(np.max(plant.input_delay))!r} s needs "
+                         f"config.input_delay_periods >= {need['input_delay_periods']} (it is "
+                         f"{config.input_delay_periods}); lae_jax.control.loop.loop_effects sets it from the model")
+    for name in ("encoder_cyclic", "input_disturbance"):
+        if need[name] and not getattr(config, name):
+            raise ValueError(f"plant.{name} is nonzero but config.{name} is False: the loop would leave it out "
+                             "(lae_jax.control.loop.loop_effects sets the switches from the model)")
+
+
+class InputHistory(NamedTuple):
+    """The applied commands the delayed input reads.
+
+    Attributes
+    ----------
+    buf : array [D]
+        ``buf[-1]`` the latest applied command, ``buf[-1-i]`` the one ``i`` periods before.
+    started : bool array
+        False before the first command (then the buffer is filled with it, the rig
+        simulation's "u[0] before the log starts").
+    """
+
+    buf: object
+    started: object
 
 
 class LoopState(NamedTuple):
@@ -224,6 +311,8 @@ class LoopState(NamedTuple):
     xm1, xm2 : array
         Measured positions at ``t_k-1`` and ``t_k-2`` (:func:`measured_position`; both the
         first measurement before the start), for the "central" and "backward" velocities.
+    inputs : InputHistory or None
+        The applied commands, with ``config.input_delay_periods > 0``.
     """
 
     plant: PlantState
@@ -236,6 +325,7 @@ class LoopState(NamedTuple):
     last_slots: object
     xm1: object
     xm2: object
+    inputs: object = None
 
 
 class LoopEstimators(NamedTuple):
@@ -376,12 +466,35 @@ def _control(ctrl, config: LoopConfig, state: LoopState, seen, x_m, v_ref, a_ref
     return pi_velocity(ctrl, v_ref, v, a_ref, a_e, state.integral, Ts, config.law)
 
 
+def _encoder_frame(x, v, plant: RigModel, config: LoopConfig):
+    """Position and velocity as the encoder reads them: with its cyclic error when switched on."""
+    if not config.encoder_cyclic:
+        return x, v
+    cyc = plant.encoder_cyclic
+    slope = cyc.amplitude * (2 * math.pi / cyc.period) * jnp.cos((2 * math.pi) * x / cyc.period + cyc.phase)
+    return x + periodic(x, cyc), v * (1.0 + slope)
+
+
+def _plant_input(state: LoopState, u_applied, u_dist, plant: RigModel, ctrl, spec: EncoderSpec, config: LoopConfig):
+    """What the plant receives over the period, the period's mean of it and the next command history."""
+    if config.input_disturbance:  # the rig's disturbance rides on the command, as in the rig simulation
+        u_applied = jnp.clip(u_applied + u_dist, -ctrl.u_max, ctrl.u_max)
+    if not config.input_delay_periods:
+        return u_applied, u_applied, state.inputs
+    hist = state.inputs
+    pushed = jnp.concatenate([hist.buf[1:], u_applied[None]])
+    buf = jnp.where(hist.started, pushed, jnp.full_like(hist.buf, u_applied))
+    u_in = delayed_inputs(buf, plant.input_delay / spec.Ts, spec.substeps)
+    return u_in, jnp.mean(u_in), InputHistory(buf, jnp.ones((), bool))
+
+
 def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl, est: LoopEstimators,
                spec: EncoderSpec, config: LoopConfig, offset):
-    v_ref, a_ref, disturbance, x_ref = inputs
+    v_ref, a_ref, disturbance, x_ref, u_dist = inputs
     R, Ts = spec.resolution, spec.Ts
     # -- measurement at t_k
-    count = qz.apply(config.quantizer, (state.plant.x + offset) / R)
+    x_enc, _ = _encoder_frame(state.plant.x, state.plant.v, plant, config)
+    count = qz.apply(config.quantizer, (x_enc + offset) / R)
     x_m = measured_position(count, spec, config, offset)
     seen = mt_output(state.mt, spec, config.stale_bound)
     now = _reading(count, seen, state.last_edge, state.last_slots)
@@ -391,15 +504,17 @@ def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl, est: LoopEstimat
     a_e = chosen.a
     # -- controller: PI or PD on the chosen velocity, Ka (a_r - a_e)
     u, saturated, integral = _control(ctrl, config, state, seen, x_m, v_ref, a_ref, x_ref, a_e, Ts)
-    u_applied = state.u_prev if config.computation_delay else u
+    u_in, u_applied, inputs_next = _plant_input(state, state.u_prev if config.computation_delay else u, u_dist,
+                                                plant, ctrl, spec, config)
     # -- plant over the period, and the encoder on its path
-    plant_next, path = plant_period(state.plant, u_applied, plant, spec, disturbance, options=config.plant)
+    plant_next, path = plant_period(state.plant, u_in, plant, spec, disturbance, options=config.plant)
+    path_x, path_v = _encoder_frame(path.x, path.v, plant, config)
     scale = spec.substep_period / R
-    reading = period_readings((path.x + offset) / R, path.v * scale, spec, config.quantizer)
+    reading = period_readings((path_x + offset) / R, path_v * scale, spec, config.quantizer)
     mt_next = mt_update(state.mt, seen, reading, spec)
     slots = state.last_slots
     if est.chosen.needs_edge_slots:  # every edge of the period, not only the first
-        stream, _ = edge_rows(path.x, path.v, offset, spec, est.chosen.needs_edge_slots)
+        stream, _ = edge_rows(path_x, path_v, offset, spec, est.chosen.needs_edge_slots)
         slots = jax.tree_util.tree_map(lambda f: f[0], stream)
     out = LoopResult(
         x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
@@ -410,11 +525,11 @@ def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl, est: LoopEstimat
     )
     last_edge = EncoderReadings(count, reading.has_edge, reading.edge_tick, reading.edge_count)
     return LoopState(plant_next, mt_next, monitor_state, integral, u, chosen_state, last_edge, slots, x_m,
-                     state.xm1), out
+                     state.xm1, inputs_next), out
 
 
 def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, dtype=None,
-              peer_params=None, gains: EstimatorGains | None = None) -> LoopState:
+              peer_params=None, gains: EstimatorGains | None = None, plant: RigModel | None = None) -> LoopState:
     """Loop at rest at ``x0`` with empty estimator histories.
 
     Parameters
@@ -433,13 +548,19 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
         Parameters of a peer estimator (``EstimatorGains.peer``), when ``gains`` is not given.
     gains : EstimatorGains, optional
         The loop's estimator gains (what the estimators' ``init`` may read).
+    plant : RigModel, optional
+        The rig, required when ``config.encoder_cyclic`` (the first count reads its cyclic error).
 
     Returns
     -------
     LoopState
     """
+    rig = plant
+    if config.encoder_cyclic and rig is None:
+        raise ValueError("config.encoder_cyclic needs the rig (plant=) for the first count")
     plant = plant_init(x0, dtype)
-    count0 = qz.apply(config.quantizer, (plant.x + offset) / spec.resolution)
+    x_enc, _ = _encoder_frame(plant.x, plant.v, rig, config)
+    count0 = qz.apply(config.quantizer, (x_enc + offset) / spec.resolution)
     zero = jnp.zeros_like(plant.x)
     est = loop_estimators(config, spec, gains if gains is not None else EstimatorGains(None, SwitchParams(), peer_params))
     mt0 = mt_init(plant.x.dtype)
@@ -452,12 +573,16 @@ def loop_init(x0, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0
     first = _reading(count0, mt_output(mt0, spec, config.stale_bound), no_edge, slots)
     monitor = est.monitor.init(est.monitor_params, first)
     xm0 = measured_position(count0, spec, config, offset)
-    return LoopState(plant, mt0, monitor, zero, zero, est.chosen.init(est.params, first), no_edge, slots, xm0, xm0)
+    inputs = None
+    if config.input_delay_periods:
+        inputs = InputHistory(jnp.zeros((config.input_delay_periods + 2,), plant.x.dtype), jnp.zeros((), bool))
+    return LoopState(plant, mt0, monitor, zero, zero, est.chosen.init(est.params, first), no_edge, slots, xm0, xm0,
+                     inputs)
 
 
 def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, controller: ControllerGains,
             estimator: EstimatorGains, spec: EncoderSpec, config: LoopConfig = LoopConfig(), offset=0.0, *,
-            x_ref=None):
+            x_ref=None, t0=0.0):
     """Scan the loop from a given state (the kernel under :func:`closed_loop`).
 
     Exposed so that long horizons can be cut into segments (truncated back-propagation,
@@ -477,6 +602,8 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, contro
     x_ref : array [K], optional
         Reference position in m; required by :class:`lae_jax.control.law.PDPosition` (a
         segment's own, e.g. from :func:`reference_position`), ignored by the PI law.
+    t0 : float
+        Time of the first instant in s (where the rig's input disturbance is read; a segment's own).
 
     Returns
     -------
@@ -491,7 +618,11 @@ def rollout(state: LoopState, v_ref, a_ref, disturbance, plant: RigModel, contro
     step = partial(_loop_step, plant=plant, ctrl=controller, est=est, spec=spec, config=config, offset=offset)
     if config.checkpoint:
         step = jax.checkpoint(step)
-    return jax.lax.scan(step, state, (v_ref, a_ref, disturbance, x_ref))
+    u_dist = None
+    if config.input_disturbance:
+        t = t0 + spec.Ts * jnp.arange(jnp.shape(v_ref)[0], dtype=jnp.asarray(v_ref).dtype)
+        u_dist = input_disturbance(t, plant.input_disturbance)
+    return jax.lax.scan(step, state, (v_ref, a_ref, disturbance, x_ref, u_dist))
 
 
 def reference_position(v_ref, Ts, x0=0.0):
@@ -522,7 +653,7 @@ def reference_position(v_ref, Ts, x0=0.0):
 
 @partial(jax.jit, static_argnames=("spec", "config"))
 def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref):
-    init = loop_init(x0, spec, config, offset, v_ref.dtype, gains=estimator)
+    init = loop_init(x0, spec, config, offset, v_ref.dtype, gains=estimator, plant=plant)
     if isinstance(controller, PDPosition) and x_ref is None:
         x_ref = reference_position(v_ref, spec.Ts, x0)
     return rollout(init, v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, offset,
@@ -585,6 +716,7 @@ def closed_loop(
     check_controller(controller)
     check_options(config.plant)
     check_law(config.law, Ts=spec.Ts)
+    check_effects(plant, config, spec.Ts)
     if config.law.velocity_filter_hz:  # the loop carries no filter state; the rig simulation does
         raise ValueError(f"config.law.velocity_filter_hz = {config.law.velocity_filter_hz!r} Hz: the tuning loop "
                          "feeds back the unfiltered difference only; a filtered velocity is simulated by "

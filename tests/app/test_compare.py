@@ -110,3 +110,20 @@ def test_compare_end_to_end_small(tmp_path):
     assert table.count("\n") == len(rows) + 2
     for name in ("compare_errors.png", "compare_frequency_response.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_probe_motions_follow_the_rig():
+    """Sweeps and constant-speed runs scale with the rig's peak speed; sweeps stay below 0.2/Ts."""
+    from lae_jax.params import encoder_spec
+    from tuning.optim import compare as cmp
+
+    paper = cmp.probe_motions(0.1)
+    assert paper["sweep_speed"] == pytest.approx(0.02)
+    assert paper["noise_speeds"] == pytest.approx([0.002, 0.01, 0.05])  # the paper rig's numbers stay
+    fast = cmp.probe_motions(2.0)
+    assert fast["sweep_speed"] == pytest.approx(0.4) and fast["noise_speeds"][-1] == pytest.approx(1.0)
+    assert cmp.sweep_hz(encoder_spec()) == cmp.SWEEP_HZ  # 80 Hz at 2.5 kHz
+    slow = encoder_spec(1e-6, 0.01, 1e-5, 10)
+    assert cmp.sweep_hz(slow) == (1.0, 2.0, 5.0, 10.0, 20.0)  # 20 Hz = 0.2 / 10 ms
+    ramps = cmp._ramp_set(slow, 50, fast["noise_speeds"])
+    np.testing.assert_allclose(np.asarray(ramps.v_true[0]), fast["noise_speeds"])

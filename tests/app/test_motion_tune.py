@@ -78,3 +78,22 @@ def test_a_peer_is_tuned_and_scored_on_the_windows(tmp_path):
     assert "moves.npz" in report["profiles"] and report["motion"]["logs"][0]["held_out_windows"] == 2
     gains = json.loads((out / "gains.json").read_text())
     assert "moves.npz" in gains["provenance"]["profile_family"]
+
+
+def test_tune_controller_with_motion_trains_the_estimation_lae_on_the_windows(tmp_path, capsys):
+    from tuning.cli import main
+
+    log = _write_log(tmp_path / "moves.npz", n=3600)
+    out = tmp_path / "out"
+    args = ["tune", "--tune-controller", "--out", str(out), "--quiet", "--motion", str(log), "--duration", "0.2",
+            "--budget", "8", "--grad-steps", "2", "--plants", "2", "--ka-steps", "1", "--eval-plants", "2"]
+    assert main(args) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["tune_controller"] is True
+    assert report["setup"]["motion"]["logs"][0]["held_out_windows"] == 2
+    assert "moves.npz" in report["setup"]["profile_family"]
+    assert "moves.npz" in report["held_out"]["setup"]["open_loop_profiles"]
+    assert report["held_out"]["setup"]["n_profiles"] == 2
+    assert set(report["generalisation"]["sets"]) == {"training", "validation", "test"}
+    gains = json.loads((out / "gains.json").read_text())
+    assert gains["estimator"] == report["generalisation"]["exported_estimator"]

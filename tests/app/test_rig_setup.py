@@ -175,3 +175,35 @@ def test_tune_with_a_model_file_end_to_end(tmp_path):
     header = (out / "lae_gains.h").read_text()
     assert "#define LAE_TS" in header and "0.001" in header and "LAE_TICKS_PER_PERIOD 2000" in header.replace("  ", " ").replace("  ", " ")
     assert paper_rig() is not None
+
+
+EFFECTS_TOML = RIG_TOML + """[effects.input_delay]
+delay = 0.0023
+[effects.encoder_cyclic]
+amplitude = 2e-6
+period = 4e-5
+phase = 0.3
+[effects.input_disturbance]
+bias = 0.05
+amplitude = 0.2
+frequency = 3.0
+phase = 0.0
+"""
+
+
+def test_a_model_files_loop_effects_reach_the_tuning_loop():
+    """Input delay, cyclic error and disturbance of a model file are simulated by every tuning loop."""
+    setup, plain = rig_setup(_model(EFFECTS_TOML)), rig_setup(_model())
+    config = obj.loop_config(setup)
+    assert (config.input_delay_periods, config.encoder_cyclic, config.input_disturbance) == (3, True, True)  # 2.3 ms x 1.1
+    plain_config = obj.loop_config(plain)
+    assert (plain_config.input_delay_periods, plain_config.encoder_cyclic, plain_config.input_disturbance) == (0, False, False)
+    ref = obj.calibration(setup.spec, 0.6, vmax=setup.vmax)
+    runs = {}
+    for name, s in (("effects", setup), ("plain", plain)):
+        draws = draw_plants(jax.random.PRNGKey(0), 3, s.spec, s.rig, s.spread)
+        runs[name] = obj.loop_batch(obj.baseline_gains(s), draws, ref.v, ref.a, s.spec, obj.loop_config(s),
+                                    controller=s.controller)
+    assert np.all(np.isfinite(np.asarray(runs["effects"].x)))
+    u_gap = np.abs(np.asarray(runs["effects"].u_applied) - np.asarray(runs["plain"].u_applied))
+    assert u_gap.max() > 0.1  # the 0.2 V disturbance rides on the applied command

@@ -46,7 +46,7 @@ def _loop_setup(name, values, setup=None):
         "levant": lambda v: levant.LevantParams(v["L"]),
         "foaw": lambda v: foaw.FOAWParams(v["d"]),
     }
-    rig = {} if setup is None else {"plant": setup.options, "law": setup.law}
+    rig = {} if setup is None else obj.rig_choices(setup)
     if name in peers:
         return {}, peers[name](values), obj.LoopConfig(estimator=name, **rig)
     if name == "timestamp":
@@ -54,8 +54,44 @@ def _loop_setup(name, values, setup=None):
         return {}, None, obj.LoopConfig(estimator=name, timestamp=settings, **rig)
     return dict(values), None, obj.LoopConfig(estimator=name, **rig)
 SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
-SWEEP_SPEED = 0.02  # m/s amplitude of the sweep motions
-NOISE_SPEEDS = (0.002, 0.01, 0.05)  # m/s, constant-speed motions
+#: Sweeps above this fraction of the sampling rate are left out (a sine a few samples long).
+SWEEP_MAX_FRACTION_OF_FS = 0.2
+#: Speeds as fractions of the rig's peak speed ``vmax`` (0.02 m/s and 2, 10, 50 mm/s on the paper rig).
+SWEEP_SPEED_FRACTION = 0.2  # amplitude of the sweep motions
+NOISE_SPEED_FRACTIONS = (0.02, 0.1, 0.5)  # constant-speed motions
+#: Encoder phases of the sweeps and the constant-speed runs, in counts.
+SWEEP_PHASE, RAMP_PHASE = 0.26, 0.42
+
+
+def sweep_hz(spec) -> tuple:
+    """The sweep frequencies the rig's sampling can show (at most :data:`SWEEP_MAX_FRACTION_OF_FS` / Ts).
+
+    Parameters
+    ----------
+    spec : EncoderSpec
+        Sampling.
+
+    Returns
+    -------
+    tuple of float
+    """
+    return tuple(f for f in SWEEP_HZ if f <= SWEEP_MAX_FRACTION_OF_FS / spec.Ts)
+
+
+def probe_motions(vmax: float) -> dict:
+    """Speeds of the sweeps and the constant-speed runs for a rig of peak speed ``vmax`` (m/s).
+
+    Parameters
+    ----------
+    vmax : float
+        The rig's peak speed.
+
+    Returns
+    -------
+    dict
+        ``sweep_speed`` and ``noise_speeds`` in m/s.
+    """
+    return {"sweep_speed": SWEEP_SPEED_FRACTION * vmax, "noise_speeds": [f * vmax for f in NOISE_SPEED_FRACTIONS]}
 
 
 def _objective(entry, data, spec, temperature=None):
@@ -147,23 +183,24 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
             "start_objective": float(hard(theta0)), "evaluations": evals}
 
 
-def _sine_set(spec, n_periods):
+def _sine_set(spec, n_periods, speed):
     t = substep_times(n_periods, spec)
-    w = 2 * jnp.pi * jnp.asarray(SWEEP_HZ)
-    amp = SWEEP_SPEED / w
+    w = 2 * jnp.pi * jnp.asarray(sweep_hz(spec))
+    amp = speed / w
     x = amp * jnp.sin(w * t[:, None]) + 1e-3
-    v = SWEEP_SPEED * jnp.cos(w * t[:, None])
-    a = -SWEEP_SPEED * w * jnp.sin(w * t[:, None])
-    return estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(len(SWEEP_HZ), 0.13e-6), spec)
+    v = speed * jnp.cos(w * t[:, None])
+    a = -speed * w * jnp.sin(w * t[:, None])
+    return estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(w.shape[0], SWEEP_PHASE * spec.resolution),
+                                      spec)
 
 
-def _ramp_set(spec, n_periods):
+def _ramp_set(spec, n_periods, speeds):
     t = substep_times(n_periods, spec)
-    speeds = jnp.asarray(NOISE_SPEEDS)
+    speeds = jnp.asarray(speeds)
     x = 1e-3 + speeds * t[:, None]
     v = jnp.broadcast_to(speeds, x.shape)
     return estimation_set_from_motion(profiles.Trajectory(t, x, v, jnp.zeros_like(x)),
-                                      jnp.full(len(NOISE_SPEEDS), 0.21e-6), spec)
+                                      jnp.full(speeds.shape[0], RAMP_PHASE * spec.resolution), spec)
 
 
 def frequency_response(a, data, spec) -> dict:
@@ -184,9 +221,10 @@ def frequency_response(a, data, spec) -> dict:
         ``freq_hz``, ``magnitude_db``, ``phase_deg``.
     """
     t = jnp.arange(a.shape[0]) * spec.Ts
-    resp = np.asarray(sine_projection(a, t, SWEEP_HZ)) / np.asarray(sine_projection(data.a_true, t, SWEEP_HZ))
+    hz = sweep_hz(spec)
+    resp = np.asarray(sine_projection(a, t, hz)) / np.asarray(sine_projection(data.a_true, t, hz))
     magnitude_db, phase_deg = bode(resp)
-    return {"freq_hz": list(SWEEP_HZ), "magnitude_db": magnitude_db.tolist(), "phase_deg": phase_deg.tolist()}
+    return {"freq_hz": list(hz), "magnitude_db": magnitude_db.tolist(), "phase_deg": phase_deg.tolist()}
 
 
 def _delay(a, data, spec, max_shift=40):
@@ -285,7 +323,8 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     train = estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec, vmax=setup.vmax)
     k_prof, k_plant = jax.random.split(held_out_key(seed))
     held = estimation_set(k_prof, eval_profiles, n_periods, spec, vmax=setup.vmax)
-    sweep, ramps = _sine_set(spec, 5000), _ramp_set(spec, 2500)
+    probes = probe_motions(setup.vmax)  # the sweeps and constant-speed runs follow the rig's speed
+    sweep, ramps = _sine_set(spec, 5000, probes["sweep_speed"]), _ramp_set(spec, 2500, probes["noise_speeds"])
     draws = obj.draw_plants(k_plant, n_plants, spec, nominal=setup.rig, spread=setup.spread)
     rows, extras = [], {}
     jobs = [(e, False) for e in entries] + [(registry.get("lae"), True)]
@@ -310,6 +349,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             "ns_per_sample": _ns_per_sample(entry, tuned["values"], held_e, spec),
             **_loop(entry.name, tuned["values"], spec, draws, ka_grid, setup),
             "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
+            "probe_motions": probes,
             "params": tuned["values"],
             "training_objective": tuned["objective"],
             "evaluations": tuned["evaluations"],
@@ -383,5 +423,6 @@ def _plots(out_dir, rows):
     shared_legend(fig, (a1, a2), ncol=min(6, len(rows)))
     for ax in (a1, a2):
         ax.grid(alpha=0.3, which="both")
-    fig.suptitle(f"Frequency response of the estimates (sine sweeps, {SWEEP_SPEED} m/s)", fontsize=10)
+    speed = rows[0]["probe_motions"]["sweep_speed"]
+    fig.suptitle(f"Frequency response of the estimates (sine sweeps, {speed:g} m/s)", fontsize=10)
     save_figure_atomic(fig, out_dir / "compare_frequency_response.png")

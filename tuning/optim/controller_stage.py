@@ -32,7 +32,7 @@ from lae_jax import metrics
 from lae_jax.control import batch
 from lae_jax.control.law import PAPER_LAW, PDPosition, PIVelocity
 from lae_jax.control.linear import margins
-from lae_jax.control.loop import EstimatorGains, LoopConfig
+from lae_jax.control.loop import EstimatorGains, LoopConfig, loop_effects
 from lae_jax.control.scores import LIMITS, RIPPLE_WINDOW, SETTLE_S, loop_scores, ripple
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.estimators.gains import lae_gains
@@ -307,7 +307,7 @@ class ControllerProblem(NamedTuple):
         -------
         LoopConfig
         """
-        cfg = LoopConfig(estimator="lae", law=self.law)
+        cfg = LoopConfig(estimator="lae", law=self.law, **loop_effects(self.draws.plants, self.spec.Ts))
         if self.options is not None:
             cfg = cfg._replace(plant=self.options)
         return cfg if quantiser is None else cfg._replace(quantizer=quantiser)
@@ -562,7 +562,7 @@ def held_out_comparison(tuned: Candidate, nominal: Candidate, draws, spec, plant
     from tuning.optim.objectives import calibration
 
     ref = reference if reference is not None else calibration(spec)
-    config = LoopConfig(estimator="lae", law=law)
+    config = LoopConfig(estimator="lae", law=law, **loop_effects(draws.plants, spec.Ts))
     if options is not None:
         config = config._replace(plant=options)
     out = {"n_plants": int(np.shape(draws.offsets)[0]), "quantiser": "hard"}

@@ -30,7 +30,8 @@ MAPPING = "pole_matched"
 
 def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, seed: int, n_periods: int,
                         n_plants: int, budget: int, grad_steps: int, eval_profiles: int, eval_plants: int,
-                        progress: bool, started: float, bounds=None, settings=None) -> dict:
+                        progress: bool, started: float, bounds=None, settings=None, exported: str | None = None,
+                        training=None, validation=None, held_out=None) -> dict:
     """Controller stage, held-out evaluation and export; write the files of ``lae-tune tune``.
 
     Parameters
@@ -65,6 +66,14 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
         Bounds of the estimator's search space (:func:`tuning.optim.space.bounds_for`).
     settings : dict, optional
         Run settings to record in ``report.json``.
+    exported : {"lae", "combined"}, optional
+        The estimator the validation stage chose to export (default ``estimator``).
+    training, validation : optional
+        The open-loop training set and the validation :class:`lae_jax.motion_kinds.KindSet`: with
+        both, ``report.json`` gets the generalisation report (training, validation, test suite).
+    held_out : tuple, optional
+        ``(EstimationSet, label)`` of the user's held-out windows (``--motion``), which replace
+        the held-out family in the open-loop evaluation.
 
     Returns
     -------
@@ -74,7 +83,10 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     from tuning.optim.export import write_header
     from tuning.optim.tune import _plots, same_design
 
+    from tuning.optim import generalise as gen
+
     out_dir = Path(out_dir)
+    estimator = exported or estimator  # what validation chose: the combined rule only where it earns its place
     _, k_plants = jax.random.split(jax.random.PRNGKey(seed))
     draws = obj.draw_plants(k_plants, n_plants, setup.spec, nominal=setup.rig, spread=setup.spread)
     problem = cs.setup_problem(setup, draws, MAPPING)
@@ -89,7 +101,7 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     loop = tuned._replace(wb_hz=chosen.wb_hz, zeta=chosen.zeta)
     loop_lae = None if same_design(loop, tuned) else (float(chosen.wb_hz), float(chosen.zeta))
     held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress,
-                    setup.spec, loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation")
+                    setup.spec, loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation", held_out=held_out)
     comparison = cs.held_out_targets(setup, chosen, seed, eval_plants, MAPPING)
     cs.merge_held_out(held, comparison)
     report = {
@@ -111,6 +123,9 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
         "devices": device_report(),
         "seconds": time.perf_counter() - started,
     }
+    if training is not None and validation is not None:
+        report["generalisation"] = gen.generalisation_report(tuned, estimator, training, validation, setup.spec,
+                                                             setup.vmax, MAPPING, bounds)
     gains = make_gains(
         estimator, setup.spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
         controller=chosen.controller, law=setup.law,
@@ -125,5 +140,6 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     write_gains(out_dir / "gains.json", gains)
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
-    _plots(out_dir, report, held, setup.spec, estimator, tuned, seed, setup.vmax)
+    _plots(out_dir, report, held, setup.spec, estimator, tuned, seed, setup.vmax,
+           held_data=None if held_out is None else held_out[0])
     return report

@@ -23,7 +23,7 @@ from lae_jax.estimation_set import EstimationSet, estimation_set, estimation_set
 from lae_jax.estimators.interface import Reading, run_columns
 from lae_jax.estimators.paper import LAE, Combined, CombinedGains, check_switch
 from lae_jax.estimators.gains import lae_gains
-from lae_jax.control.loop import EstimatorGains, LoopConfig
+from lae_jax.control.loop import EstimatorGains, LoopConfig, loop_effects
 from lae_jax.params import EncoderSpec, SwitchParams
 from lae_jax.plant.draws import PLANT_RANGES, PlantDraws, draw_plants  # noqa: F401  (re-exported)
 from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
@@ -204,7 +204,7 @@ def reference_scores(scores: dict, Ts: float) -> dict:
 
 
 def loop_config(setup, **choices) -> LoopConfig:
-    """The loop configuration of a rig: its plant options and controller law, Ka on the LAE.
+    """The loop configuration of a rig: its plant options, controller law and effects, Ka on the LAE.
 
     Parameters
     ----------
@@ -217,7 +217,23 @@ def loop_config(setup, **choices) -> LoopConfig:
     -------
     LoopConfig
     """
-    return LoopConfig(**{"estimator": LOOP_ESTIMATOR, "plant": setup.options, "law": setup.law, **choices})
+    return LoopConfig(**{"estimator": LOOP_ESTIMATOR, **rig_choices(setup), **choices})
+
+
+def rig_choices(setup) -> dict:
+    """The loop choices a rig fixes: plant options, controller law and the model's loop effects.
+
+    Parameters
+    ----------
+    setup : lae_jax.rig_setup.RigSetup
+        The rig (its spread sizes the input-delay buffer).
+
+    Returns
+    -------
+    dict
+        ``plant``, ``law`` and :func:`lae_jax.control.loop.loop_effects`.
+    """
+    return {"plant": setup.options, "law": setup.law, **loop_effects(setup.rig, setup.spec.Ts, setup.spread or 0.0)}
 
 
 def baseline_gains(setup) -> TunableGains:

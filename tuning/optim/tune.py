@@ -456,9 +456,6 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     from tuning.optim import registry
 
     registry.get(estimator)  # a clear error for unknown names
-    if motion is not None and tune_controller:
-        raise ValueError("motion files with tune_controller are not supported: the controller stage evaluates on "
-                         "the embedded profiles; leave out one of them")
     # motion files are read and checked before any work, so a bad file writes nothing
     user_motion = None if motion is None else _motion_sets(motion, motion_truth, with_spread(setup or paper_setup(),
                                                                                                spread), duration_s, seed)
@@ -500,7 +497,10 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         bar.close()
         return tune_controller_run(out_dir, estimator, setup, best, ol_stage, seed, n_periods, n_plants,
                                    max(4, budget // 2), ka_steps, eval_profiles, eval_plants, progress, started, bounds,
-                                   {"n_profiles": n_profiles, "duration_s": duration_s})
+                                   {"n_profiles": n_profiles, "duration_s": duration_s, "profile_family": family,
+                                    "motion": None if user_motion is None else user_motion[0].info},
+                                   exported=exported, training=data, validation=val_set,
+                                   held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]))
     if target == "loop":
         shortlist = _loop_shortlist(data, spec, estimator, bounds, bar)
         ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
