@@ -127,7 +127,7 @@ def motion_from_logs(logs, spec: EncoderSpec, duration_s: float, key, train_frac
         PRNG key of the encoder phases.
     train_fraction : float
         Share of each log, from its start, that gives training windows (the rest: held-out), in
-        (0, 1).
+        [0, 1); 0: every window is held out (an evaluation, ``train`` is an empty batch).
     resolution_check : bool
         Also require the measured positions on the encoder grid of ``spec``.
 
@@ -142,8 +142,9 @@ def motion_from_logs(logs, spec: EncoderSpec, duration_s: float, key, train_frac
         held-out window, or whose reference does not move one count per period anywhere in a part.
     """
     check_positive("duration_s", duration_s, "s")
-    if not 0.0 < float(train_fraction) < 1.0:
-        raise ValueError(f"train_fraction must be in (0, 1), got {train_fraction!r}")
+    if not 0.0 <= float(train_fraction) < 1.0:
+        raise ValueError(f"train_fraction must be in [0, 1), got {train_fraction!r}")
+    needed = ("held_out",) if float(train_fraction) == 0.0 else ("train", "held_out")
     logs = list(logs) if not isinstance(logs, (str, Path, Log)) else [logs]
     if not logs:
         raise ValueError("logs must name at least one motion file")
@@ -165,9 +166,13 @@ def motion_from_logs(logs, spec: EncoderSpec, duration_s: float, key, train_frac
         k_total = int(np.floor((float(log.t[-1]) - t0) / spec.Ts + 1e-6))  # periods in the log
         k_split = int(np.floor(train_fraction * k_total))
         # training windows end at or before k_split; held-out windows start after it
-        spans = {"train": (0, k_split), "held_out": (k_split + 1, k_total)}
+        spans = {"train": (0, k_split), "held_out": (k_split + 1 if k_split else 0, k_total)}
         counts = {p: (b - a) // n_periods for p, (a, b) in spans.items()}
-        if min(counts.values()) < 1:
+        if len(needed) == 1 and counts["held_out"] < 1:
+            raise ValueError(
+                f"{name}: too little motion for one window of duration_s = {duration_s!r} s: the log lasts "
+                f"{k_total * spec.Ts:.6g} s; give a longer log or a shorter --duration")
+        if min(counts[p] for p in needed) < 1:
             need = (n_periods + 1) * spec.Ts / min(train_fraction, 1 - train_fraction)
             raise ValueError(
                 f"{name}: too little motion for one window of duration_s = {duration_s!r} s in each part: the log "
@@ -191,7 +196,7 @@ def motion_from_logs(logs, spec: EncoderSpec, duration_s: float, key, train_frac
                 parts[part].append((position(tt), v, position(tt, 2)))
                 windows.append({"log": name, "part": part, "start_s": start * spec.Ts, "column": column})
                 kept[part] += 1
-        for part in kept:
+        for part in needed:
             if kept[part] == 0:
                 raise ValueError(
                     f"{name}: too little motion in the {part} part: the {column} reference moves less than one "
@@ -205,6 +210,8 @@ def motion_from_logs(logs, spec: EncoderSpec, duration_s: float, key, train_frac
     t = jnp.asarray(local, dtype)
 
     def batch(rows):
+        if not rows:  # an evaluation's empty training part
+            return Trajectory(t, *(jnp.zeros((t.shape[0], 0), dtype) for _ in range(3)))
         x, v, a = (jnp.asarray(np.stack([r[j] for r in rows], axis=1), dtype) for j in range(3))
         return Trajectory(t, x, v, a)
 
@@ -304,7 +311,8 @@ class MotionSets(NamedTuple):
     Attributes
     ----------
     train, held_out : lae_jax.estimation_set.EstimationSet
-        The hard encoder readings of the training and held-out windows, with their truth.
+        The hard encoder readings of the training and held-out windows, with their truth
+        (``train`` None for an evaluation, ``train_fraction = 0``).
     info : dict
         ``truth``, ``duration_s``, ``train_fraction``, ``logs`` and ``windows`` (see
         :class:`MotionWindows`), for the report.
@@ -333,7 +341,7 @@ def motion_sets(logs, spec: EncoderSpec, duration_s: float, key, truth: str = "r
         The reference itself, or the motion of ``plant`` in its closed loop driven by it
         (:func:`closed_loop_truth`).
     train_fraction : float
-        Share of each log that gives training windows.
+        Share of each log that gives training windows; 0: every window held out (``train`` None).
     plant, controller, config
         The rig model, its controller and loop choices, for ``truth = "closed_loop"``.
 
@@ -350,6 +358,9 @@ def motion_sets(logs, spec: EncoderSpec, duration_s: float, key, truth: str = "r
     mw = motion_from_logs(logs, spec, duration_s, key, train_fraction)
     sets = []
     for motion, offsets in ((mw.train, mw.train_offsets), (mw.held_out, mw.held_out_offsets)):
+        if motion.x.shape[1] == 0:  # train_fraction = 0: nothing to train on
+            sets.append(None)
+            continue
         if truth == "closed_loop":
             motion = closed_loop_truth(motion, offsets, plant, controller, spec, config=config)
         sets.append(estimation_set_from_motion(motion, offsets, spec))

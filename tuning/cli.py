@@ -37,13 +37,32 @@ class _Given(argparse.Action):
         namespace.given = (*getattr(namespace, "given", ()), option_string)
 
 
+def motion_flags(p, split: str) -> None:
+    """``--motion FILE...`` and ``--motion-truth`` of a command; ``split`` says how the windows are used."""
+    p.add_argument("--motion", nargs="+", default=None, metavar="FILE",
+                   help="your own logs (.npz, .csv, EMPS .mat with x_ref or v_ref): cut into windows of --duration, "
+                        + split)
+    p.add_argument("--motion-truth", choices=("reference", "closed_loop"), default="reference",
+                   help="truth of the --motion windows: the reference itself (default) or the rig model's closed "
+                        "loop driven by it")
+
+
+def _check_motion(parser, args, counts) -> None:
+    """Refuse profile counts with --motion (the windows are the profiles) and --motion-truth without it."""
+    if args.motion is None:
+        if args.motion_truth != "reference":
+            parser.error("--motion-truth applies to the windows of --motion FILE...; give the motion files")
+        return
+    given = [f for f in counts if f in getattr(args, "given", ())]
+    if given:
+        parser.error(f"{given[0]} does not apply with --motion: the windows come from the motion files (cut with "
+                     "--duration)")
+
+
 def _check_tune(parser, args) -> None:
     """Refuse options that ``tune`` would silently ignore: loop options with a peer, profile counts with --motion."""
     if args.motion is not None:
-        counts = [f for f in ("--profiles", "--eval-profiles") if f in getattr(args, "given", ())]
-        if counts:
-            parser.error(f"{counts[0]} does not apply with --motion: the training and held-out windows come from the "
-                         "motion files (cut with --duration)")
+        _check_motion(parser, args, ("--profiles", "--eval-profiles"))
     if args.estimator in LOOP_ESTIMATORS:
         if args.tune_controller and args.target != "both":
             parser.error(f"--tune-controller tunes the loop LAE beside the estimation LAE: leave out --target "
@@ -222,8 +241,16 @@ def _cmd_evaluate(args) -> int:
     if model is None:
         setup = with_spread(setup, args.spread)
     tuned = TunableGains(gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
+    motion = None
+    if args.motion:  # every window of the user's logs is held out
+        from tuning.optim.tune import read_motion
+
+        motion = read_motion(args.motion, args.motion_truth, setup, args.duration, args.seed, train_fraction=0.0)
     held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / setup.spec.Ts)),
-                    args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"), setup=setup)
+                    args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"), setup=setup,
+                    held_out=None if motion is None else (motion[0].held_out, motion[1]))
+    if motion is not None:
+        held["setup"]["motion"] = motion[0].info
     from lae_jax.io.atomic import write_json_atomic
 
     write_json_atomic(f"{args.out}/evaluation.json", held)
@@ -247,10 +274,16 @@ def _floats(flag, text, positive=False):
 def _cmd_compare(args) -> int:
     from tuning.optim.compare import compare, markdown_table
 
+    setup = _setup(args)
+    motion = None
+    if args.motion:
+        from tuning.optim.tune import read_motion
+
+        motion = read_motion(args.motion, args.motion_truth, setup, args.duration, args.seed)
     rows = compare(args.out, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration, budget=args.budget,
                    grad_steps=args.grad_steps, eval_profiles=args.eval_profiles, n_plants=args.plants,
                    names=args.estimators.split(",") if args.estimators else None, ka_grid=_floats("--ka-grid", args.ka_grid) if args.ka_grid else None,
-                   progress=not args.quiet, setup=_setup(args))
+                   progress=not args.quiet, setup=setup, motion=motion)
     print(markdown_table(rows))
     print(f"wrote compare.json, compare.md and plots to {args.out_name}")
     return 0
@@ -362,13 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-profiles", action=_Given, type=flags.count(1), default=64, help="held-out profiles (default: 64)")
     p.add_argument("--eval-plants", action=_Given, type=flags.count(1), default=None,
                    help="held-out plant draws (default: 32; 128 with --tune-controller)")
-    p.add_argument("--motion", nargs="+", default=None, metavar="FILE",
-                   help="your own logs (.npz, .csv, EMPS .mat with x_ref or v_ref): cut into windows of --duration, "
-                        "the first 70%% of each for training, the rest held out (replaces --profiles and "
-                        "--eval-profiles; see docs/tuning.md)")
-    p.add_argument("--motion-truth", choices=("reference", "closed_loop"), default="reference",
-                   help="truth of the --motion windows: the reference itself (default) or the rig model's closed "
-                        "loop driven by it")
+    motion_flags(p, "the first 70%% of each for training, the rest held out (replaces --profiles and "
+                    "--eval-profiles; see docs/tuning.md)")
     p.add_argument("--tune-controller", action="store_true",
                    help="tune the controller gains (Kp, Ki or kp, kv) jointly with Ka and the loop LAE instead of Ka "
                         "alone: p95 stop region subject to an RMS velocity error no worse than the rig's controller, "
@@ -379,25 +407,27 @@ def build_parser() -> argparse.ArgumentParser:
     common(p, "out/evaluate")
     p.add_argument("--gains", required=True, help="gains.json written by lae-tune tune (its rig is used)")
     rig(p)
-    p.add_argument("--profiles", type=flags.count(1), default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--profiles", action=_Given, type=flags.count(1), default=64, help="held-out profiles (default: 64)")
     p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--plants", type=flags.count(1), default=32, help="plant draws (default: 32)")
-    p.set_defaults(func=_cmd_evaluate)
+    motion_flags(p, "every window held out (replaces --profiles)")
+    p.set_defaults(func=_cmd_evaluate, check=lambda args, p=p: _check_motion(p, args, ("--profiles",)))
 
     p = sub.add_parser("compare", help="tune every estimator the same way and compare them on held-out work")
     common(p, "out/compare")
     p.add_argument("--estimators", default="", help="comma-separated names (default: every registered estimator)")
     rig(p)
-    p.add_argument("--profiles", type=flags.count(1), default=32, help="training profiles (default: 32)")
+    p.add_argument("--profiles", action=_Given, type=flags.count(1), default=32, help="training profiles (default: 32)")
     p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
     p.add_argument("--budget", type=flags.count(4), default=512,
                    help="evaluations of each batched search, per estimator, >= 4 (default: 512)")
     p.add_argument("--grad-steps", type=flags.count(1), default=60, help="gradient steps for differentiable estimators (default: 60)")
-    p.add_argument("--eval-profiles", type=flags.count(1), default=64, help="held-out profiles (default: 64)")
+    p.add_argument("--eval-profiles", action=_Given, type=flags.count(1), default=64, help="held-out profiles (default: 64)")
+    motion_flags(p, "the first 70%% of each for training, the rest held out (replaces --profiles and --eval-profiles)")
     p.add_argument("--plants", type=flags.count(1), default=8, help="plant draws for the stop region (default: 8)")
     p.add_argument("--ka-grid", default="", help="Ka values tried in the loop (default: 0,5,...,40 on the paper "
                                                  "rig, scaled by the rig's mass over force constant)")
-    p.set_defaults(func=_cmd_compare)
+    p.set_defaults(func=_cmd_compare, check=lambda args, p=p: _check_motion(p, args, ("--profiles", "--eval-profiles")))
 
     from tuning.chain_cli import add_parser as add_chain  # light: tuning.chain is imported when it runs
 

@@ -75,3 +75,21 @@ def test_scores_and_targets(val):
     assert s["pooled"]["ratio"] == pytest.approx(1.0) and set(s["per_kind"]) == set(mk.KINDS)
     t = gen.targets(s)
     assert not t["pooled"]["met"] and not t["per_kind"]["met"] and t["pooled"]["target"] == 0.30
+
+
+def test_peer_generalisation_scores_a_peer_against_the_paper():
+    """The peer's report equals its own estimates scored by hand; the paper's LAE alone is not the paper's rule."""
+    from lae_jax.estimation_set import estimation_set, pooled_errors
+    from tuning.optim import registry
+
+    train = estimation_set(jax.random.PRNGKey(3), 3, 500, SPEC)
+    entry = registry.get("lae_edge")
+    values = np.array([120.0, 0.4])
+    rep = gen.peer_generalisation(entry, values, train, SPEC, seed=0, per_kind=2)
+    assert set(rep["sets"]) == {"training", "validation", "test"} and rep["exported_estimator"] == "lae_edge"
+    a = entry.estimate(values, train, SPEC, None)
+    a_p, _ = obj.estimate(PAPER, train, SPEC, "combined", "hard")
+    expected = float(pooled_errors(a, train)[0]) / float(pooled_errors(a_p, train)[0])
+    assert rep["sets"]["training"]["pooled"]["ratio"] == pytest.approx(expected, rel=1e-12)
+    assert set(rep["sets"]["test"]["per_kind"]) == set(mk.KINDS)
+    assert rep["targets"]["pooled"]["met"] == (rep["sets"]["test"]["pooled"]["ratio"] <= gen.TARGET_POOLED)

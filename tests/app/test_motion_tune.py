@@ -97,3 +97,31 @@ def test_tune_controller_with_motion_trains_the_estimation_lae_on_the_windows(tm
     assert set(report["generalisation"]["sets"]) == {"training", "validation", "test"}
     gains = json.loads((out / "gains.json").read_text())
     assert gains["estimator"] == report["generalisation"]["exported_estimator"]
+
+
+def test_evaluate_and_compare_score_on_the_users_windows(tmp_path, capsys):
+    from tuning.cli import main
+    from tuning.optim.gainsfile import make_gains, write_gains
+
+    log = _write_log(tmp_path / "moves.npz", n=3600)
+    gains = tmp_path / "gains.json"
+    write_gains(gains, make_gains("lae", SPEC, 80.0, 0.5, 0.0012, 0.05, 20.0))
+    out = tmp_path / "evaluate"
+    assert main(["evaluate", "--gains", str(gains), "--out", str(out), "--quiet", "--motion", str(log),
+                 "--duration", "0.2", "--plants", "2"]) == 0
+    held = json.loads((out / "evaluation.json").read_text())
+    assert held["setup"]["n_profiles"] == 7 == held["setup"]["motion"]["logs"][0]["held_out_windows"]  # 3599 // 500
+    assert "every window held out" in held["setup"]["open_loop_profiles"]
+    out = tmp_path / "compare"
+    assert main(["compare", "--out", str(out), "--quiet", "--motion", str(log), "--duration", "0.2", "--estimators",
+                 "nd,lae", "--budget", "4", "--grad-steps", "1", "--plants", "1", "--ka-grid", "0"]) == 0
+    rows = json.loads((out / "compare.json").read_text())
+    assert all("moves.npz" in r["profiles"] and "split by time" in r["profiles"] for r in rows)
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["compare", "--out", str(tmp_path / "c2"), "--motion", str(log), "--eval-profiles", "3"])
+    assert "--eval-profiles does not apply with --motion" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--gains", str(gains), "--out", str(tmp_path / "e2"), "--motion-truth", "closed_loop"])
+    assert "--motion-truth applies" in capsys.readouterr().err
+    assert not (tmp_path / "c2").exists() and not (tmp_path / "e2").exists()

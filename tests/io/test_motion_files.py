@@ -138,6 +138,16 @@ def test_still_windows_are_left_out_and_counted(spec):
     assert (np.abs(np.asarray(mw.train.v)).max(axis=0) >= spec.resolution / spec.Ts).all()
 
 
+def test_an_evaluation_holds_out_every_window(spec):
+    """``train_fraction = 0``: no training part, the whole log cut into held-out windows from its start."""
+    mw = motion_from_logs([_log(spec, n=5000)], spec, 0.25, jax.random.PRNGKey(0), train_fraction=0.0)
+    assert mw.train.x.shape[1] == 0
+    assert mw.held_out.x.shape[1] == mw.logs[0]["held_out_windows"] == 4999 // 625
+    assert [w["start_s"] for w in mw.windows] == pytest.approx([i * 0.25 for i in range(7)])
+    with pytest.raises(ValueError, match="too little motion for one window of duration_s = 0.25 s"):
+        motion_from_logs([_log(spec, n=600)], spec, 0.25, jax.random.PRNGKey(0), train_fraction=0.0)
+
+
 def test_bad_arguments_name_themselves(spec):
     log = _log(spec)
     for kwargs, match in ((dict(duration_s=-1.0), "duration_s"), (dict(duration_s=0.01), "at least 200"),

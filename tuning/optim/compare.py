@@ -277,7 +277,7 @@ def _loop(name, values, spec, draws, ka_grid=None, setup=None) -> dict:
 
 def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0, budget: int = 512,
             grad_steps: int = 60, eval_profiles: int = 64, n_plants: int = 8, names=None, ka_grid=None,
-            progress: bool = True, setup=None) -> list:
+            progress: bool = True, setup=None, motion=None) -> list:
     """Tune every estimator the same way and compare them on the same held-out work.
 
     Parameters
@@ -303,11 +303,15 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
         Show a progress bar.
     setup : lae_jax.rig_setup.RigSetup, optional
         The rig (default: the paper setup).
+    motion : tuple, optional
+        ``(MotionSets, label)`` of the user's logs (:func:`tuning.optim.tune.read_motion`): their
+        training and held-out windows replace the training and held-out profiles.
 
     Returns
     -------
     list of dict
-        The rows of ``compare.json``.
+        The rows of ``compare.json`` (each with ``profiles``, what the estimators were tuned and
+        scored on).
     """
     from tqdm import tqdm
 
@@ -320,9 +324,13 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     setup = setup or paper_setup()
     spec = setup.spec
     n_periods = int(round(duration_s / spec.Ts))
-    train = estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec, vmax=setup.vmax)
     k_prof, k_plant = jax.random.split(held_out_key(seed))
-    held = estimation_set(k_prof, eval_profiles, n_periods, spec, vmax=setup.vmax)
+    if motion is None:
+        train = estimation_set(jax.random.PRNGKey(seed), n_profiles, n_periods, spec, vmax=setup.vmax)
+        held = estimation_set(k_prof, eval_profiles, n_periods, spec, vmax=setup.vmax)
+        profiles = f"lae_jax.profiles.random_family (vmax {setup.vmax:g} m/s)"
+    else:  # the user's windows
+        (train, held), profiles = motion[0][:2], motion[1]
     probes = probe_motions(setup.vmax)  # the sweeps and constant-speed runs follow the rig's speed
     sweep, ramps = _sine_set(spec, 5000, probes["sweep_speed"]), _ramp_set(spec, 2500, probes["noise_speeds"])
     draws = obj.draw_plants(k_plant, n_plants, spec, nominal=setup.rig, spread=setup.spread)
@@ -350,6 +358,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             **_loop(entry.name, tuned["values"], spec, draws, ka_grid, setup),
             "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
             "probe_motions": probes,
+            "profiles": profiles,
             "params": tuned["values"],
             "training_objective": tuned["objective"],
             "evaluations": tuned["evaluations"],

@@ -37,6 +37,8 @@ BOUND_TOLERANCE = 0.01
 #: The targets on the test suite: tuned over paper pooled, and in each kind.
 TARGET_POOLED = 0.30
 TARGET_PER_KIND = 0.40
+#: Validation motions of each kind drawn by ``lae-tune tune`` (48 motions in all).
+VALIDATION_PER_KIND = 16
 
 
 def noise_gain_db(gains: TunableGains, spec, mapping: str = "pole_matched"):
@@ -221,6 +223,23 @@ def set_scores(gains: TunableGains, estimator: str, data, spec, kind=None, kinds
         ``{"pooled": {tuned, paper, ratio}, "per_kind": {name: {...}}, "profiles": B}``.
     """
     a_t, _ = obj.estimate(gains, data, spec, estimator, "hard", mapping=mapping)
+    return scores_against_paper(a_t, data, spec, kind, kinds, mapping)
+
+
+def scores_against_paper(a_t, data, spec, kind=None, kinds=(), mapping: str = "pole_matched") -> dict:
+    """:func:`set_scores` of given estimates ``a_t`` (any estimator's, e.g. a peer's).
+
+    Parameters
+    ----------
+    a_t : array [K, B]
+        The tuned estimator's accelerations on ``data``.
+    data, spec, kind, kinds, mapping
+        As in :func:`set_scores`.
+
+    Returns
+    -------
+    dict
+    """
     a_p, _ = obj.estimate(PAPER, data, spec, "combined", "hard", mapping=mapping)
 
     def score(cols):
@@ -233,6 +252,52 @@ def set_scores(gains: TunableGains, estimator: str, data, spec, kind=None, kinds
     if kind is not None:
         out["per_kind"] = {name: score(np.nonzero(np.asarray(kind) == i)[0]) for i, name in enumerate(kinds)}
     return out
+
+
+def peer_generalisation(entry, values, training, spec, seed: int, vmax: float = 0.1,
+                        per_kind: int = VALIDATION_PER_KIND) -> dict:
+    """Training, validation and test side by side for a peer estimator (nothing is chosen on validation).
+
+    Parameters
+    ----------
+    entry : tuning.optim.registry.Entry
+        The peer.
+    values : dict or array
+        Its tuned values (as ``entry.estimate`` takes them).
+    training : EstimationSet
+        Its training set.
+    spec : EncoderSpec
+        Encoder and sampling.
+    seed : int
+        Run seed (the validation key is :func:`lae_jax.motion_kinds.validation_key`).
+    vmax : float
+        Peak speed of the validation motions and the test suite in m/s.
+    per_kind : int
+        Validation motions of each kind.
+
+    Returns
+    -------
+    dict
+        As the ``generalisation`` block of the LAE's report, without bounds and noise gain.
+    """
+    from lae_jax.motion_kinds import motion_set, test_suite, validation_key
+    from tuning.optim import registry
+
+    n_periods = int(training.a_true.shape[0])
+    val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
+    test = test_suite(spec, n_periods=n_periods, vmax=vmax)
+
+    def estimate(data):
+        return entry.estimate(values, registry.prepare(entry, data, spec), spec, None)
+
+    sets = {"training": scores_against_paper(estimate(training), training, spec),
+            "validation": scores_against_paper(estimate(val.data), val.data, spec, val.kind, val.kinds),
+            "test": scores_against_paper(estimate(test.data), test.data, spec, test.kind, test.kinds)}
+    sets["training"]["set"] = "the tuning's training set"
+    sets["validation"]["set"] = "lae_jax.motion_kinds.motion_set(validation_key(seed)), reported only"
+    sets["test"]["set"] = "lae_jax.motion_kinds.test_suite (fixed key)"
+    return {"baseline": "the paper's gains in the paper's combined estimator", "exported_estimator": entry.name,
+            "sets": sets, "targets": targets(sets["test"])}
 
 
 def targets(test: dict, pooled: float = TARGET_POOLED, per_kind: float = TARGET_PER_KIND) -> dict:
@@ -253,10 +318,6 @@ def targets(test: dict, pooled: float = TARGET_POOLED, per_kind: float = TARGET_
     return {"pooled": {"ratio": test["pooled"]["ratio"], "target": pooled, "met": test["pooled"]["ratio"] <= pooled},
             "per_kind": {"worst_kind": worst, "ratio": test["per_kind"][worst]["ratio"], "target": per_kind,
                          "met": all(v["ratio"] <= per_kind for v in test["per_kind"].values())}}
-
-
-#: Validation motions of each kind drawn by ``lae-tune tune`` (48 motions in all).
-VALIDATION_PER_KIND = 16
 
 
 def validation_stage(stage: dict, shortlist, spec, estimator: str, seed: int, n_periods: int, vmax: float = 0.1,

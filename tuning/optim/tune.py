@@ -306,14 +306,36 @@ def _loop_shortlist(data, spec, estimator, bounds=None, bar=None):
 MOTION_SALT = 2_000_003
 
 
-def _motion_sets(motion, truth, setup, duration_s, seed):
-    """The user's training and held-out windows (:mod:`lae_jax.motion_files`), read before any work."""
+def read_motion(motion, truth, setup, duration_s, seed, train_fraction: float = 0.7):
+    """The user's training and held-out windows (:mod:`lae_jax.motion_files`), read before any work.
+
+    Parameters
+    ----------
+    motion : sequence of str or Path
+        Motion files.
+    truth : {"reference", "closed_loop"}
+        Truth of the windows.
+    setup : lae_jax.rig_setup.RigSetup
+        The rig (its spec, and its closed loop for ``truth = "closed_loop"``).
+    duration_s : float
+        Window length in s.
+    seed : int
+        Run seed (the encoder phases come from ``PRNGKey(seed + MOTION_SALT)``).
+    train_fraction : float
+        Share of each log for training; 0: every window held out (``evaluate``).
+
+    Returns
+    -------
+    tuple
+        ``(MotionSets, label)``.
+    """
     from lae_jax.motion_files import motion_sets
 
-    sets = motion_sets(motion, setup.spec, duration_s, jax.random.PRNGKey(seed + MOTION_SALT), truth,
+    sets = motion_sets(motion, setup.spec, duration_s, jax.random.PRNGKey(seed + MOTION_SALT), truth, train_fraction,
                        plant=setup.rig, controller=setup.controller, config=obj.loop_config(setup))
     names = ", ".join(log["name"] for log in sets.info["logs"])
-    label = f"motion files {names} ({truth} truth, windows of {duration_s:g} s, split by time)"
+    how = "split by time" if train_fraction else "every window held out"
+    label = f"motion files {names} ({truth} truth, windows of {duration_s:g} s, {how})"
     return sets, label
 
 
@@ -364,14 +386,16 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     held = registry.prepare(entry, held, spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
-        a = est.estimate(jnp.asarray([vals[p] for p in est.params]), held, spec, None)
+        a = est.estimate(dict(vals) if est.choices else jnp.asarray([vals[p] for p in est.params]), held, spec, None)
         err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
         out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
                                                          map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
+    vals = dict(tuned["values"]) if entry.choices else jnp.asarray([tuned["values"][p] for p in entry.params])
     report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(), "profiles": family,
-              "motion": None if motion is None else motion[0].info, "devices": device_report(),
-              "seconds": time.perf_counter() - started}
+              "motion": None if motion is None else motion[0].info,
+              "generalisation": gen.peer_generalisation(entry, vals, train, spec, seed, vmax),
+              "devices": device_report(), "seconds": time.perf_counter() - started}
     gains = {"schema_version": GAINS_SCHEMA_VERSION, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
              "clock_period": spec.clock_period, "substeps": spec.substeps, "params": tuned["values"],
              "provenance": {"seed": seed, "profile_family": family,
@@ -457,7 +481,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
 
     registry.get(estimator)  # a clear error for unknown names
     # motion files are read and checked before any work, so a bad file writes nothing
-    user_motion = None if motion is None else _motion_sets(motion, motion_truth, with_spread(setup or paper_setup(),
+    user_motion = None if motion is None else read_motion(motion, motion_truth, with_spread(setup or paper_setup(),
                                                                                                spread), duration_s, seed)
     if estimator not in ESTIMATOR_PARAMS:
         return tune_peer(out_dir, estimator, seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress,
