@@ -38,7 +38,15 @@ class _Given(argparse.Action):
 
 
 def motion_flags(p, split: str) -> None:
-    """``--motion FILE...`` and ``--motion-truth`` of a command; ``split`` says how the windows are used."""
+    """Add ``--motion FILE...`` and ``--motion-truth`` to a command.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The command's parser.
+    split : str
+        How the command uses the windows (the end of ``--motion``'s help).
+    """
     p.add_argument("--motion", nargs="+", default=None, metavar="FILE",
                    help="your own logs (.npz, .csv, EMPS .mat with x_ref or v_ref): cut into windows of --duration, "
                         + split)

@@ -260,6 +260,8 @@ FILE_FLAGS = [
     ("tune --model", ["tune", "--model", "{}"], ".toml"),
     ("tune --motion", ["tune", "--motion", "{}"], ".csv"),
     ("compare --model", ["compare", "--model", "{}"], ".toml"),
+    ("compare --motion", ["compare", "--motion", "{}"], ".csv"),
+    ("evaluate --motion", ["evaluate", "--gains", "{gains}", "--motion", "{}"], ".csv"),
     ("evaluate --gains", ["evaluate", "--gains", "{}"], ".json"),
     ("evaluate --model", ["evaluate", "--gains", "{gains}", "--model", "{}"], ".toml"),
     ("diagnose LOG", ["diagnose", "{}", "--model", "{model}"], ".csv"),

@@ -307,7 +307,8 @@ class ControllerProblem(NamedTuple):
         -------
         LoopConfig
         """
-        cfg = LoopConfig(estimator="lae", law=self.law, **loop_effects(self.draws.plants, self.spec.Ts))
+        rigs = self.plant if self.draws is None else self.draws.plants  # the buffer holds the longest drawn delay
+        cfg = LoopConfig(estimator="lae", law=self.law, **loop_effects(rigs, self.spec.Ts))
         if self.options is not None:
             cfg = cfg._replace(plant=self.options)
         return cfg if quantiser is None else cfg._replace(quantizer=quantiser)
