@@ -215,18 +215,20 @@ def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
     -------
     tuple
         ``(EdgeStream, most)``: the stream (excess edges dropped) and, per period, the number of
-        edges it should hold (compare with ``P``).
+        edges it should hold (compare with ``P``; above ``P`` also when a sub-step held more
+        than its :func:`substep_slots`).
     """
     S, N, ts = spec.substeps, spec.ticks_per_period, spec.ticks_per_substep
     K = (jnp.shape(x)[0] - 1) // S
     x, v = jnp.asarray(x), jnp.asarray(v)
     dtype = x.dtype
-    edges = find_edges(x, v, spec, offset=offset, max_edges=P)  # [K*S, P]
+    Q = substep_slots(P, S)
+    edges = find_edges(x, v, spec, offset=offset, max_edges=Q)  # [K*S, Q]
     M = K * S
     time = edges.time.reshape(-1)
     after = edges.count_after.reshape(-1)
     valid = edges.valid.reshape(-1)
-    j = jnp.repeat(jnp.arange(M, dtype=jnp.int32), P)  # sub-step of each slot
+    j = jnp.repeat(jnp.arange(M, dtype=jnp.int32), Q)  # sub-step of each slot
     # Latched tick floor(t_e/dt) + 1, kept inside the sub-step's own ticks (guards rounding).
     local = jnp.clip(jnp.floor(time / spec.clock_period) - (j * ts).astype(dtype), 0, ts)
     L = j * ts + local.astype(jnp.int32) + 1
@@ -234,7 +236,7 @@ def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
     valid = valid & (period < K)
     # Boundary crossed: the larger of the counts before and after the edge.
     n_init = jnp.floor((x[0] + offset) / spec.resolution)
-    idx = jnp.where(valid, jnp.arange(M * P, dtype=jnp.int32), -1)
+    idx = jnp.where(valid, jnp.arange(M * Q, dtype=jnp.int32), -1)
     last = jax.lax.cummax(idx)
     prev_idx = jnp.concatenate([jnp.full((1,), -1, jnp.int32), last[:-1]])
     before = jnp.where(prev_idx >= 0, after[jnp.maximum(prev_idx, 0)], n_init)
@@ -253,7 +255,31 @@ def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
     # Edges per period for the size check: those latched in it, or (when a sub-step overflowed
     # its slots) those found in its sub-steps, whichever is more.
     found = edges.n_edges.reshape(K, S).sum(axis=1)
-    return stream, jnp.maximum(per, found)
+    # a sub-step past its slots lost edges even if the period's total fits: report it as too many
+    spilled = jnp.any(edges.n_edges.reshape(K, S) > Q, axis=1)
+    return stream, jnp.where(spilled, jnp.maximum(found, P + 1), jnp.maximum(per, found))
+
+
+def substep_slots(P: int, substeps: int) -> int:
+    """Edge slots searched in each sub-step for ``P`` slots per period.
+
+    Twice a sub-step's share of ``P``, plus two: a sub-step exceeds it only where the speed
+    more than doubles within one period (the size check of :func:`edge_rows` reports it).  Each
+    slot costs a bisection in every sub-step, so ``P`` per sub-step cost ``substeps / 2`` times more.
+
+    Parameters
+    ----------
+    P : int
+        Slots per period.
+    substeps : int
+        Sub-steps per period.
+
+    Returns
+    -------
+    int
+        At most ``P``.
+    """
+    return min(int(P), 2 * -(-int(P) // int(substeps)) + 2)
 
 
 # --- kernel -----------------------------------------------------------------------------------

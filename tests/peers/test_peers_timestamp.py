@@ -222,3 +222,19 @@ def test_too_many_edges_per_period_raise(motion_400):
         edge_stream(m.x, m.v, SPEC, offset=OFFSET, max_per_period=2)
     with pytest.raises(ValueError, match=r"max_per_period must be an integer >= 1, got 0"):
         edge_stream(m.x, m.v, SPEC, max_per_period=0)
+
+
+def test_a_substep_past_its_slots_is_reported_though_the_period_fits():
+    """Each sub-step searches ``substep_slots(P, S)`` edges; one that holds more is an error, not a loss."""
+    from lae_jax.peers.timestamp import edge_stream, substep_slots
+
+    spec = encoder_spec()
+    S, R = spec.substeps, spec.resolution
+    assert substep_slots(64, S) == 16 and substep_slots(128, S) == 28 and substep_slots(4, S) == 4
+    x = np.zeros(2 * S + 1)
+    x[4:] = 20.5 * R  # 20 edges in sub-step 3 of period 0 (zero slopes: a monotone Hermite piece)
+    v = np.zeros_like(x)
+    with pytest.raises(ValueError, match="raise max_per_period"):
+        edge_stream(jnp.asarray(x), jnp.asarray(v), spec, offset=0.1 * R, max_per_period=64)
+    ok = edge_stream(jnp.asarray(x), jnp.asarray(v), spec, offset=0.1 * R, max_per_period=128)  # 28 per sub-step
+    assert int(ok.n_edges[0]) == 20
