@@ -118,12 +118,13 @@ def test_probe_motions_follow_the_rig():
     from tuning.optim import compare as cmp
 
     paper = cmp.probe_motions(0.1)
-    assert paper["sweep_speed"] == pytest.approx(0.02)
-    assert paper["noise_speeds"] == pytest.approx([0.002, 0.01, 0.05])  # the paper rig's numbers stay
+    # the paper rig's speeds to the last bit: at them edges fall on clock ticks (see the module)
+    assert paper["sweep_speed"] == 0.02 and paper["noise_speeds"] == [0.002, 0.01, 0.05]
     fast = cmp.probe_motions(2.0)
     assert fast["sweep_speed"] == pytest.approx(0.4) and fast["noise_speeds"][-1] == pytest.approx(1.0)
     assert cmp.sweep_hz(encoder_spec()) == cmp.SWEEP_HZ  # 80 Hz at 2.5 kHz
     slow = encoder_spec(1e-6, 0.01, 1e-5, 10)
     assert cmp.sweep_hz(slow) == (1.0, 2.0, 5.0, 10.0, 20.0)  # 20 Hz = 0.2 / 10 ms
+    assert encoder_spec().resolution * cmp.RAMP_PHASE_50THS / 50 == 0.21e-6  # the paper rig's phase, exactly
     ramps = cmp._ramp_set(slow, 50, fast["noise_speeds"])
     np.testing.assert_allclose(np.asarray(ramps.v_true[0]), fast["noise_speeds"])

@@ -56,11 +56,15 @@ def _loop_setup(name, values, setup=None):
 SWEEP_HZ = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 80.0)
 #: Sweeps above this fraction of the sampling rate are left out (a sine a few samples long).
 SWEEP_MAX_FRACTION_OF_FS = 0.2
-#: Speeds as fractions of the rig's peak speed ``vmax`` (0.02 m/s and 2, 10, 50 mm/s on the paper rig).
-SWEEP_SPEED_FRACTION = 0.2  # amplitude of the sweep motions
-NOISE_SPEED_FRACTIONS = (0.02, 0.1, 0.5)  # constant-speed motions
-#: Encoder phases of the sweeps and the constant-speed runs, in counts.
-SWEEP_PHASE, RAMP_PHASE = 0.26, 0.42
+#: Speeds as the rig's peak speed ``vmax`` over these divisors (0.02 m/s and 2, 10, 50 mm/s on the
+#: paper rig; divisors, not fractions, because ``0.1 / 50`` is the double ``0.002`` and ``0.02 * 0.1``
+#: is not: at these round speeds edges fall on clock ticks, and the time-stamped estimators' noise
+#: at constant speed changes with the last bit, e.g. ND 0.0330 against 0.0116 m/s^2).
+SWEEP_SPEED_DIVISOR = 5  # amplitude of the sweep motions
+NOISE_SPEED_DIVISORS = (50, 10, 2)  # constant-speed motions
+#: Encoder phases of the sweeps and the constant-speed runs, in fiftieths of a count (13/50 and
+#: 21/50 of R: 0.13 and 0.21 um on the paper rig, to the last bit, for the same reason).
+SWEEP_PHASE_50THS, RAMP_PHASE_50THS = 13, 21
 
 
 def sweep_hz(spec) -> tuple:
@@ -91,7 +95,7 @@ def probe_motions(vmax: float) -> dict:
     dict
         ``sweep_speed`` and ``noise_speeds`` in m/s.
     """
-    return {"sweep_speed": SWEEP_SPEED_FRACTION * vmax, "noise_speeds": [f * vmax for f in NOISE_SPEED_FRACTIONS]}
+    return {"sweep_speed": vmax / SWEEP_SPEED_DIVISOR, "noise_speeds": [vmax / d for d in NOISE_SPEED_DIVISORS]}
 
 
 def _objective(entry, data, spec, temperature=None):
@@ -190,7 +194,7 @@ def _sine_set(spec, n_periods, speed):
     x = amp * jnp.sin(w * t[:, None]) + 1e-3
     v = speed * jnp.cos(w * t[:, None])
     a = -speed * w * jnp.sin(w * t[:, None])
-    return estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(w.shape[0], SWEEP_PHASE * spec.resolution),
+    return estimation_set_from_motion(profiles.Trajectory(t, x, v, a), jnp.full(w.shape[0], spec.resolution * SWEEP_PHASE_50THS / 50),
                                       spec)
 
 
@@ -200,7 +204,7 @@ def _ramp_set(spec, n_periods, speeds):
     x = 1e-3 + speeds * t[:, None]
     v = jnp.broadcast_to(speeds, x.shape)
     return estimation_set_from_motion(profiles.Trajectory(t, x, v, jnp.zeros_like(x)),
-                                      jnp.full(speeds.shape[0], RAMP_PHASE * spec.resolution), spec)
+                                      jnp.full(speeds.shape[0], spec.resolution * RAMP_PHASE_50THS / 50), spec)
 
 
 def frequency_response(a, data, spec) -> dict:
