@@ -79,6 +79,12 @@ def test_peer_gains_files_are_checked():
         validate({**good, "params": {"bw_hz": 60.0, "bw": 1.0}})
     with pytest.raises(ValueError, match="bw_hz must lie in"):
         validate({**good, "params": {"bw_hz": True}})
+    # a peer of discrete settings (time-stamping) takes one of its settings, nothing else
+    stamp = {**good, "estimator": "timestamp", "params": {"n_edges": 16, "order": 2, "skip": 4}}
+    validate(stamp)
+    for bad in ({"n_edges": 5, "order": 2, "skip": 4}, {"n_edges": 16, "order": 2}, {"bw_hz": 60.0}):
+        with pytest.raises(ValueError, match="params of timestamp must be one of its settings"):
+            validate({**stamp, "params": bad})
 
 
 def test_a_gains_file_that_is_a_folder_or_binary_is_named_as_such(tmp_path):

@@ -78,6 +78,23 @@ def test_a_peer_is_tuned_and_scored_on_the_windows(tmp_path):
     assert "moves.npz" in report["profiles"] and report["motion"]["logs"][0]["held_out_windows"] == 2
     gains = json.loads((out / "gains.json").read_text())
     assert "moves.npz" in gains["provenance"]["profile_family"]
+    assert set(report["generalisation"]["sets"]) == {"training", "validation", "test"}
+
+
+def test_a_peer_of_discrete_settings_is_tuned_and_its_gains_file_reads(tmp_path):
+    """Time-stamping's settings are static sizes: tuned by trying them, exported as one of them."""
+    from tuning.cli import main
+    from tuning.optim.gainsfile import read_gains
+    from tuning.optim.registry import get
+
+    out = tmp_path / "stamp"
+    assert main(["tune", "--estimator", "timestamp", "--out", str(out), "--quiet", "--profiles", "2", "--duration",
+                 "0.2", "--budget", "4", "--eval-profiles", "2"]) == 0
+    gains = read_gains(out / "gains.json")
+    assert gains["params"] in [dict(c) for c in get("timestamp").choices[:4]]
+    report = json.loads((out / "report.json").read_text())
+    assert report["held_out"]["tuned"]["params"] == gains["params"]
+    assert report["generalisation"]["exported_estimator"] == "timestamp"
 
 
 def test_tune_controller_with_motion_trains_the_estimation_lae_on_the_windows(tmp_path, capsys):

@@ -228,6 +228,11 @@ def _validate_peer(gains: dict) -> dict:
     if not isinstance(params, dict):
         raise ValueError(f"params must be a JSON object of {name}'s parameters {list(entry.params)}, got "
                          f"{type(params).__name__}")
+    if entry.choices:  # discrete settings (static sizes): the params must be one of them
+        if params not in [dict(c) for c in entry.choices]:
+            raise ValueError(f"params of {name} must be one of its settings {[dict(c) for c in entry.choices]}, "
+                             f"got {params!r}")
+        return gains
     unknown = sorted(set(params) - set(entry.params))
     if unknown:
         raise ValueError(f"params of {name} has unknown key(s) {unknown}; it has {list(entry.params)}")
