@@ -19,6 +19,7 @@ from lae_jax.io.atomic import write_json_atomic
 
 from tuning.progress import stage_bar
 from tuning.optim import controller_stage as cs
+from tuning.optim import generalise as gen
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import make_gains, write_gains
@@ -82,8 +83,6 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     """
     from tuning.optim.export import write_header
     from tuning.optim.tune import _plots, same_design
-
-    from tuning.optim import generalise as gen
 
     out_dir = Path(out_dir)
     estimator = exported or estimator  # what validation chose: the combined rule only where it earns its place
