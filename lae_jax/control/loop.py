@@ -47,7 +47,7 @@ from lae_jax.control.law import (
     pi_velocity,
 )
 from lae_jax.plant.axis import PlantState, RigOptions, check_options, delayed_inputs, plant_init, plant_period
-from lae_jax.plant.effects import RigModel, disturbance as input_disturbance, periodic
+from lae_jax.plant.effects import RigModel, disturbance as input_disturbance, has_effect, periodic
 from lae_jax.validation import check_finite_array, is_concrete
 
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
@@ -217,10 +217,6 @@ class LoopConfig(NamedTuple):
     input_disturbance: bool = False
 
 
-def _nonzero(tree) -> bool:
-    return any(bool(np.any(np.asarray(leaf) != 0)) for leaf in jax.tree_util.tree_leaves(tree))
-
-
 def loop_effects(plant: RigModel, Ts: float, spread: float = 0.0) -> dict:
     """The :class:`LoopConfig` switches that simulate a model's input delay, disturbance and cyclic error.
 
@@ -241,9 +237,8 @@ def loop_effects(plant: RigModel, Ts: float, spread: float = 0.0) -> dict:
     """
     delay = float(np.max(np.asarray(plant.input_delay))) * (1.0 + float(spread or 0.0))
     return {"input_delay_periods": int(math.ceil(delay / Ts - 1e-9)) if delay > 0 else 0,
-            "encoder_cyclic": _nonzero(plant.encoder_cyclic.amplitude),
-            "input_disturbance": _nonzero([plant.input_disturbance.bias, plant.input_disturbance.amplitude,
-                                           plant.input_disturbance.harmonics])}
+            "encoder_cyclic": has_effect(plant, "encoder_cyclic"),
+            "input_disturbance": has_effect(plant, "input_disturbance")}
 
 
 def check_effects(plant: RigModel, config: LoopConfig, Ts: float) -> None:

@@ -33,6 +33,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from lae_jax.plant import friction as fr
 from lae_jax.validation import check_finite_array, check_nonnegative, check_positive
@@ -504,7 +505,12 @@ def has_harmonics(d: Disturbance) -> bool:
     -------
     bool
     """
-    return any(float(c) != 0.0 for c in d.harmonics)
+    return any(_nonzero(c) for c in d.harmonics)
+
+
+def _nonzero(value) -> bool:
+    """Whether a strength is nonzero (in any draw of a batch of models)."""
+    return bool(np.any(np.asarray(value) != 0.0))
 
 
 def has_effect(model: RigModel, name: str) -> bool:
@@ -513,6 +519,7 @@ def has_effect(model: RigModel, name: str) -> bool:
     Parameters
     ----------
     model : RigModel
+        A model, or a batch of drawn models (then: in any of them).
     name : str
         A name of :data:`VOCABULARY`.
 
@@ -525,12 +532,12 @@ def has_effect(model: RigModel, name: str) -> bool:
     if name == "mass":
         return True
     if name == "stribeck":
-        return float(model.stribeck.static) > float(model.coulomb)
+        return bool(np.any(np.asarray(model.stribeck.static) > np.asarray(model.coulomb)))
     if name in ("cogging", "encoder_cyclic"):
-        return float(getattr(model, name).amplitude) != 0.0
+        return _nonzero(getattr(model, name).amplitude)
     if name == "position_force":
-        return any(float(c) != 0.0 for c in model.position_force.coefficients)
+        return any(_nonzero(c) for c in model.position_force.coefficients)
     if name == "input_disturbance":
         d = model.input_disturbance
-        return float(d.bias) != 0.0 or float(d.amplitude) != 0.0 or has_harmonics(d)
-    return float(getattr(model, name)) != 0.0
+        return _nonzero(d.bias) or _nonzero(d.amplitude) or has_harmonics(d)
+    return _nonzero(getattr(model, name))

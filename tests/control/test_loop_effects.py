@@ -119,3 +119,20 @@ def test_margins_count_the_input_delay():
     none = margins(paper_rig(), pi, float(g.KD1), float(g.KD2), TS)
     two = margins(_rig(delay=2.5 * TS), pi, float(g.KD1), float(g.KD2), TS)
     assert two.phase_margin_deg < one.phase_margin_deg < none.phase_margin_deg
+
+
+def test_the_cyclic_error_needs_the_rig_at_the_first_count():
+    from lae_jax.control.loop import loop_init
+
+    with pytest.raises(ValueError, match="config.encoder_cyclic needs the rig"):
+        loop_init(0.0, SPEC, LoopConfig(encoder_cyclic=True))
+
+
+def test_loop_effects_reads_a_batch_of_drawn_rigs():
+    """The longest drawn delay sizes the buffer; an effect present in any draw switches it on."""
+    from lae_jax.plant.draws import draw_plants
+
+    draws = draw_plants(jax.random.PRNGKey(0), 4, SPEC, _rig(delay=2.6 * TS, amplitude=0.1), spread=0.2)
+    fx = loop_effects(draws.plants, TS)
+    longest = float(np.max(np.asarray(draws.plants.input_delay)))
+    assert fx == {"input_delay_periods": int(np.ceil(longest / TS)), "encoder_cyclic": False, "input_disturbance": True}

@@ -347,7 +347,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
         else:
             label, tuned = entry.name, tune_entry(entry, train_e, spec, seed, budget, grad_steps)
-        vals = tuned["values"] if entry.choices else jnp.asarray([tuned["values"][n] for n in entry.params])
+        vals = registry.estimate_values(entry, tuned["values"])
         a = entry.estimate(vals, held_e, spec, None)
         rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held_e))
         err = metrics.region_errors(a, held_e.a_true, held_e.v_true, spec.Ts)

@@ -153,6 +153,23 @@ def from_values(entry: Entry, values: dict):
     return jnp.asarray([unsquash(name, values[name], *entry.bounds[name]) for name in entry.params], dtype=float)
 
 
+def estimate_values(entry: Entry, values: dict):
+    """Tuned values as ``entry.estimate`` takes them: the setting itself, or the vector in ``params`` order.
+
+    Parameters
+    ----------
+    entry : Entry
+        Estimator.
+    values : dict
+        Tunables (or, for an entry of discrete ``choices``, the setting) by name.
+
+    Returns
+    -------
+    dict or jax.Array
+    """
+    return dict(values) if entry.choices else jnp.asarray([values[name] for name in entry.params])
+
+
 # -- peers ----------------------------------------------------------------------------------
 
 #: Edges per period the time-stamping estimator holds: 0.1 m/s is 80 edges per Ts on the paper's encoder.

@@ -386,15 +386,15 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     held = registry.prepare(entry, held, spec)
     out = {}
     for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
-        a = est.estimate(dict(vals) if est.choices else jnp.asarray([vals[p] for p in est.params]), held, spec, None)
+        a = est.estimate(registry.estimate_values(est, vals), held, spec, None)
         err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
         out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
                                                          map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
-    vals = dict(tuned["values"]) if entry.choices else jnp.asarray([tuned["values"][p] for p in entry.params])
     report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(), "profiles": family,
               "motion": None if motion is None else motion[0].info,
-              "generalisation": gen.peer_generalisation(entry, vals, train, spec, seed, vmax),
+              "generalisation": gen.peer_generalisation(entry, registry.estimate_values(entry, tuned["values"]), train,
+                                                        spec, seed, vmax),
               "devices": device_report(), "seconds": time.perf_counter() - started}
     gains = {"schema_version": GAINS_SCHEMA_VERSION, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
              "clock_period": spec.clock_period, "substeps": spec.substeps, "params": tuned["values"],
