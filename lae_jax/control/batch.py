@@ -5,13 +5,12 @@ from functools import partial
 
 import jax
 
-from lae_jax.control.loop import EstimatorGains, LoopConfig, closed_loop
+from lae_jax.control.loop import EstimatorGains, LoopConfig, check_edge_slots, closed_loop
 from lae_jax.devices import over_devices
 from lae_jax.params import EncoderSpec
 from lae_jax.plant.draws import PlantDraws
 
 
-@partial(jax.jit, static_argnames=("spec", "config"))
 def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, a_ref, spec: EncoderSpec,
                config: LoopConfig = LoopConfig()):
     """Closed loop over every plant draw for one controller and one estimator (time-major ``[K, D]``).
@@ -35,7 +34,19 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
     -------
     lae_jax.control.loop.LoopResult
         Fields of shape [K, D], one column per draw.
+
+    Raises
+    ------
+    ValueError
+        Outside a trace, when a period held more edges than the estimator's edge slots.
     """
+    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config)
+    check_edge_slots(res, config)
+    return res
+
+
+@partial(jax.jit, static_argnames=("spec", "config"))
+def _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config):
     run = lambda plant, offset: closed_loop(v_ref, a_ref, plant, controller, estimator, spec,  # noqa: E731
                                             config=config, offset=offset)
     # the draws are split over every device (one code path for one or many)

@@ -397,6 +397,10 @@ class LoopResult(NamedTuple):
         Whether the command saturated.
     integral : array [K]
         Integrator state before its update (zero for the PD position law).
+    edge_overflow : bool array [K]
+        The period held more edges than the estimator's edge slots (always False for an
+        estimator without them); :func:`closed_loop` and
+        :func:`lae_jax.control.batch.loop_batch` raise on it when called outside a trace.
     """
 
     x: object
@@ -418,6 +422,33 @@ class LoopResult(NamedTuple):
     u_applied: object
     saturated: object
     integral: object
+    edge_overflow: object
+
+
+def check_edge_slots(res: LoopResult, config) -> None:
+    """Raise when a period of a concrete loop result held more edges than the estimator's slots.
+
+    The scan cannot raise, so the kernel drops the excess edges and flags the period; the
+    Python layers call this on their result so that nothing is lost silently.
+
+    Parameters
+    ----------
+    res : LoopResult
+        Any batch shape.
+    config : LoopConfig
+        The loop's choices (names the estimator and its slots in the message).
+
+    Raises
+    ------
+    ValueError
+        When any period is flagged.
+    """
+    flags = res.edge_overflow
+    if is_concrete(flags) and bool(jnp.any(flags)):
+        n = int(jnp.sum(flags))
+        raise ValueError(f"{n} controller period(s) held more encoder edges than the {config.estimator!r} "
+                         f"estimator's edge slots: its edge stream would lose edges; give it more slots or "
+                         "lower the reference speed")
 
 
 def measured_position(count, spec: EncoderSpec, config, offset):
@@ -508,15 +539,17 @@ def _loop_step(state: LoopState, inputs, plant: RigModel, ctrl, est: LoopEstimat
     reading = period_readings((path_x + offset) / R, path_v * scale, spec, config.quantizer)
     mt_next = mt_update(state.mt, seen, reading, spec)
     slots = state.last_slots
+    overflow = jnp.zeros((), bool)
     if est.chosen.needs_edge_slots:  # every edge of the period, not only the first
-        stream, _ = edge_rows(path_x, path_v, offset, spec, est.chosen.needs_edge_slots)
+        stream, most = edge_rows(path_x, path_v, offset, spec, est.chosen.needs_edge_slots)
         slots = jax.tree_util.tree_map(lambda f: f[0], stream)
+        overflow = most[0] > est.chosen.needs_edge_slots
     out = LoopResult(
         x=state.plant.x, v=state.plant.v, counts=count, v_mt=seen.v, dv=seen.dv, published=seen.published,
         window_ticks=seen.window_ticks, pulses=seen.pulses,
         has_edge=reading.has_edge, edge_tick=reading.edge_tick, edge_count=reading.edge_count,
         a_nd=a_nd, a_lae=a_lae, a_e=a_e, use_lae=on_lae, u=u, u_applied=u_applied, saturated=saturated,
-        integral=state.integral,
+        integral=state.integral, edge_overflow=overflow,
     )
     last_edge = EncoderReadings(count, reading.has_edge, reading.edge_tick, reading.edge_count)
     return LoopState(plant_next, mt_next, monitor_state, integral, u, chosen_state, last_edge, slots, x_m,
@@ -730,4 +763,6 @@ def closed_loop(
         x_ref = jnp.asarray(x_ref, v_ref.dtype)
     else:
         x_ref = None  # computed in the kernel for the PD law; the PI law reads none
-    return _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref)
+    res = _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref)
+    check_edge_slots(res, config)
+    return res

@@ -428,3 +428,27 @@ def test_bad_controller_in_the_loop_raises(spec):
         closed_loop(z, z, paper_rig(), PDPosition(40.0, 60.0), _est(), spec, x_ref=jnp.full(20, jnp.nan))
     with pytest.raises(ValueError, match="x_ref is required"):
         rollout(loop_init(0.0, spec, gains=_est()), z, z, z, paper_rig(), PDPosition(40.0, 60.0), _est(), spec)
+
+
+@pytest.mark.slow  # a time-stamping loop compiles for 10-30 s: in the slow run
+def test_a_loop_whose_periods_hold_more_edges_than_the_time_stamping_slots_is_refused():
+    """The scan drops edges past its slots and flags the period; closed_loop and loop_batch raise."""
+    from lae_jax.control.batch import loop_batch
+    from lae_jax.control.loop import TIMESTAMP_SLOTS
+    from lae_jax.params import encoder_spec
+    from lae_jax.plant.draws import PlantDraws
+
+    fine = encoder_spec(resolution=0.05e-6)  # 0.04 m/s crosses 320 counts per 400 us period
+    assert 0.04 * fine.Ts / fine.resolution > TIMESTAMP_SLOTS
+    t = jnp.arange(300) * fine.Ts
+    v_ref = 0.04 * jnp.minimum(t / 0.05, 1.0)
+    a_ref = jnp.where(t < 0.05, 0.04 / 0.05, 0.0)
+    est = EstimatorGains(_est().lae, SwitchParams())
+    config = LoopConfig(estimator="timestamp")
+    with pytest.raises(ValueError, match="more encoder edges than the 'timestamp' estimator's edge slots"):
+        closed_loop(v_ref, a_ref, paper_rig(), paper_controller(), est, fine, config=config)
+    draws = PlantDraws(jax.tree_util.tree_map(lambda f: jnp.stack([f, f]), paper_rig()), jnp.zeros(2))
+    with pytest.raises(ValueError, match="edge slots"):
+        loop_batch(paper_controller(), est, draws, v_ref, a_ref, fine, config)
+    slow = closed_loop(v_ref / 4, a_ref / 4, paper_rig(), paper_controller(), est, fine, config=config)
+    assert not np.asarray(slow.edge_overflow).any()  # 80 counts a period fit
