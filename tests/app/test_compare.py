@@ -40,6 +40,7 @@ def test_every_registered_estimator_runs_at_its_start_and_bounds(name, tiny):
     np.testing.assert_allclose(np.asarray(back), [entry.start[p] for p in entry.params], rtol=1e-9)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_edge_slots_are_attached_once_and_required(tiny):
     entry = registry.get("timestamp")
     with pytest.raises(ValueError, match="edge slots per period"):

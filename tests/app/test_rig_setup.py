@@ -191,6 +191,7 @@ phase = 0.0
 """
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_model_files_loop_effects_reach_the_tuning_loop():
     """Input delay, cyclic error and disturbance of a model file are simulated by every tuning loop."""
     setup, plain = rig_setup(_model(EFFECTS_TOML)), rig_setup(_model())

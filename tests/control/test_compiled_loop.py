@@ -12,6 +12,7 @@ from lae_jax.plant.effects import Periodic
 from lae_jax.plant.rig import paper_controller, paper_rig
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_compiled_closed_loop_equals_jax_loop():
     from tuning.perf import compiled
 

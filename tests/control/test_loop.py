@@ -112,6 +112,7 @@ def _short_loss(params, spec, checkpoint=False, K=120):
     return jnp.mean((v_ref - r.v) ** 2) * 1e6
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_loop_gradients_match_finite_differences_of_the_surrogate(spec):
     """Gradients wrt Kp, Ki, Ka, wb, zeta through the encoder surrogate and the M/T/LAE path."""
     p = jnp.array([60.0, 2000.0, 10.0, 50.0, 0.707])

@@ -85,7 +85,7 @@ def test_a_delay_beyond_the_buffer_is_refused():
         check_effects(_rig(delay=2.5 * TS), LoopConfig(input_delay_periods=2), TS)
 
 
-@pytest.mark.parametrize("name", ["kv", "delay"])
+@pytest.mark.parametrize("name", [pytest.param("kv", marks=pytest.mark.slow), "delay"])  # kv: 8 s
 def test_gradient_through_the_delayed_loop_matches_finite_differences(name):
     """On the smooth quantiser, in a gain and in the (continuous) input delay itself."""
     x_ref = _reference(300)

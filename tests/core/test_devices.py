@@ -100,6 +100,7 @@ def test_the_device_report_names_what_runs():
     assert report["platform"] == jax.devices()[0].platform and report["process_count"] == 1
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_float32_run_keeps_the_float64_errors():
     """What a GPU run in float32 changes: a count at a tie, and the RMS errors by far less than 1 %."""
     from lae_jax import profiles

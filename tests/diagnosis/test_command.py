@@ -62,6 +62,7 @@ def square_case():
     return log, tables, truth, *analyse(log, tables)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_square_wave_on_the_command_is_a_square_disturbance(square_case):
     _, _, _, analysis, _ = square_case
     assert analysis.verdict == "disturbance" and cmd.disturbance_allowed(analysis)
@@ -76,6 +77,7 @@ def test_a_square_wave_on_the_command_is_a_square_disturbance(square_case):
     assert json.loads(json.dumps(report))["disturbance"]["waveform"] == "square"
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_the_disturbance_candidate_fits_the_square_wave(square_case):
     _, tables, truth, _, prep = square_case
     nominal = rig_model(check_model(copy.deepcopy(tables)))
@@ -106,6 +108,7 @@ def test_textbook_gains_are_a_gains_mismatch_and_never_a_disturbance():
     assert (law.velocity, gains.u_max) == ("central", syn.U_MAX)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_backward_velocity_log_against_a_central_model_is_a_velocity_mismatch():
     log, tables, _ = simulate(seed=5, law=ControllerLaw("backward", "measured"))
     analysis, _ = analyse(log, tables)

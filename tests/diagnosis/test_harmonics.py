@@ -179,6 +179,7 @@ def _assert_recovered(p, scale):
         assert abs(p[key] - true) < TOLERANCE["input_disturbance"]["amplitude"] * scale, (key, p)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_harmonic_wave_on_the_command_is_a_harmonics_disturbance():
     _, _, _, _, analysis = _closed_loop()
     assert analysis.verdict == "disturbance" and cmd.disturbance_allowed(analysis)

@@ -98,6 +98,7 @@ def test_projected_objective_gradient_matches_finite_differences(term, value):
     assert float(g) == pytest.approx(fd, rel=1e-4, abs=1e-12 * abs(fd) + 1e-14)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_second_log_of_the_same_length_does_not_recompile():
     rig = ef.RigModel(mass=1.0, force_constant=1.0, viscous=0.5)
     idf.fit(_prepared(seed=0), rig, "cogging")

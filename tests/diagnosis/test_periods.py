@@ -63,6 +63,7 @@ def test_a_cogging_period_longer_than_the_travel_is_found():
     assert fit.rmse_held < 0.05 * base.rmse_held
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_period_shorter_than_the_residual_band_at_speed_is_found_on_the_slow_samples():
     """0.6 mm passes the 40 Hz low-pass only below 24 mm/s: a third of the old grid's shortest period."""
     period = 6e-4

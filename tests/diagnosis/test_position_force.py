@@ -42,6 +42,7 @@ def test_a_slow_position_force_is_named_and_its_size_recovered(seed):
     assert candidates["cogging"]["rmse_held"] > 2 * candidates["position_force"]["rmse_held"]
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_a_periodic_force_within_the_travel_is_cogging_not_a_position_force():
     _, _, found = _searched(0, "cogging")
     assert found["effects"][0]["name"] == "cogging" and found["effects"][0]["significant"]

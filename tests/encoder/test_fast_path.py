@@ -29,7 +29,7 @@ def _turning_periods(rng, n, S):
     return p, m
 
 
-@pytest.mark.parametrize("name", sorted(SPECS))
+@pytest.mark.parametrize("name", ["paper", pytest.param("other", marks=pytest.mark.slow)])  # 5-10 s each
 def test_hard_fast_path_equals_bisection_path(name):
     """Counts, edges and latched ticks of the fast path equal ``floor`` of the 44-step bisection."""
     spec = SPECS[name]
@@ -46,6 +46,7 @@ def test_hard_fast_path_equals_bisection_path(name):
         np.testing.assert_array_equal(np.asarray(getattr(hard, field)), np.asarray(getattr(ste, field)), err_msg=field)
 
 
+@pytest.mark.slow  # 12 s each (the NumPy reader, sample by sample): in the slow run
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_fast_path_matches_reference_readings(name):
     spec = SPECS[name]
@@ -61,6 +62,7 @@ def test_fast_path_matches_reference_readings(name):
         np.testing.assert_array_equal(np.asarray(got.edge_count), want.edge_count)
 
 
+@pytest.mark.slow  # numba compiles the bench's yardstick for 10-15 s: in the slow run
 @pytest.mark.parametrize("name", sorted(SPECS))
 def test_compiled_loop_equals_jax_pipeline(name):
     """The yardstick of ``lae-tune bench`` computes what the kernels compute."""
