@@ -50,15 +50,20 @@ class Margins(NamedTuple):
 
 
 def _lae_x_to_a(z, KD1, KD2, Ts):
-    """LAE transfer from position to estimated acceleration, ``a_e(z)/x(z)``."""
-    A0 = np.array([[1.0, Ts], [0.0, 1.0]])
-    b = np.array([Ts * Ts / 2.0, Ts])
-    k = np.array([KD1, KD2])
-    A = A0 - np.outer(b, k)
-    out = np.empty_like(z)
-    for i, zi in enumerate(z):
-        out[i] = KD1 - k @ np.linalg.solve(zi * np.eye(2) - A, b * KD1)
-    return out
+    """LAE transfer from position to estimated acceleration, ``a_e(z)/x(z)``.
+
+    ``KD1 - k (zI - A)^-1 b KD1`` with ``A = [[1, Ts], [0, 1]] - b k``, ``b = [Ts^2/2, Ts]``,
+    ``k = [KD1, KD2]``; the 2 x 2 inverse is written out so that every frequency is one array
+    operation (a solve per point cost 0.2 s per margin, most of the Ka grid's time).
+    """
+    z = np.asarray(z, dtype=complex)
+    b1, b2 = Ts * Ts / 2.0, Ts
+    a11, a12 = 1.0 - b1 * KD1, Ts - b1 * KD2
+    a21, a22 = -b2 * KD1, 1.0 - b2 * KD2
+    det = (z - a11) * (z - a22) - a12 * a21
+    y1 = ((z - a22) * b1 + a12 * b2) * KD1 / det
+    y2 = (a21 * b1 + (z - a11) * b2) * KD1 / det
+    return KD1 - (KD1 * y1 + KD2 * y2)
 
 
 def loop_transfer(z, plant, ctrl, KD1, KD2, Ts, estimator: str = "lae", computation_delay: bool = False,

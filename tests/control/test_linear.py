@@ -40,3 +40,20 @@ def test_unstable_margin_predicts_a_saturating_simulation(spec):
         r = closed_loop(jnp.full(2500, 0.01), jnp.zeros(2500), plant, paper_controller(Ka), EstimatorGains(g), spec)
         saturating = float(jnp.mean(r.saturated[-1000:])) > 0.05
         assert saturating == (not expect_stable)
+
+
+@pytest.mark.parametrize("wb_hz, zeta, Ts", [(50.0, 0.707, 400e-6), (150.0, 0.3, 400e-6), (20.0, 1.5, 1e-3)])
+def test_lae_transfer_is_the_state_space_solve_at_every_frequency(wb_hz, zeta, Ts):
+    """The written-out 2 x 2 inverse equals a linear solve of the LAE's state space point by point."""
+    from lae_jax.control.linear import _lae_x_to_a
+
+    g = lae_gains(wb_hz, zeta, Ts)
+    KD1, KD2 = float(g.KD1), float(g.KD2)
+    b, k = np.array([Ts * Ts / 2.0, Ts]), np.array([KD1, KD2])
+    A = np.array([[1.0, Ts], [0.0, 1.0]]) - np.outer(b, k)
+    z = np.exp(2j * np.pi * np.geomspace(0.01, 0.5 / Ts * 0.999, 300) * Ts)
+    want = np.array([KD1 - k @ np.linalg.solve(zi * np.eye(2) - A, b * KD1) for zi in z])
+    # both forms compute KD1 minus a number close to KD1 at low frequency: rounding of KD1 apart
+    np.testing.assert_allclose(_lae_x_to_a(z, KD1, KD2, Ts), want, rtol=1e-10, atol=1e-13 * KD1)
+    # at z = 1 (constant position) the estimated acceleration is zero
+    assert abs(_lae_x_to_a(np.array([1.0 + 0j]), KD1, KD2, Ts)[0]) < 1e-9 * KD1
