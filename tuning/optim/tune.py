@@ -31,6 +31,7 @@ import numpy as np
 
 from lae_jax import metrics
 from lae_jax.control.linear import lae_margins
+from lae_jax.control.loop import check_edge_slots
 from lae_jax.control.scores import loop_scores, ripple
 from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.devices import device_report
@@ -109,6 +110,29 @@ def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15, 
     return out
 
 
+#: Grid points simulated in one batch (each over every plant draw; 0.16 s a point alone, 0.09 s in
+#: sixteens, on 2 cores): eight draws alone leave the loop bound by its sequence of small steps.
+GRID_CHUNK = 16
+
+
+def _grid_runs(points, draws, ref, spec, config, ctrl):
+    """Closed loops of ``(row, gains, margins)`` points, ``GRID_CHUNK`` at a time.
+
+    Yields ``(row, LoopResult [K, D], margins)`` in the order given; the last chunk is padded with
+    its first point (one compiled shape) and the padding dropped.
+    """
+    run = jax.jit(jax.vmap(lambda g: obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING, controller=ctrl)))
+    for start in range(0, len(points), GRID_CHUNK):
+        part = points[start:start + GRID_CHUNK]
+        gains = [g for _, g, _ in part]
+        gains += gains[:1] * (GRID_CHUNK - len(gains))
+        stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack([jnp.asarray(x, ref.v.dtype) for x in leaves]), *gains)
+        res = run(stacked)
+        check_edge_slots(res, config)
+        for j, (row, _, margin) in enumerate(part):
+            yield row, jax.tree_util.tree_map(lambda f, j=j: f[j], res), margin
+
+
 def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=None):
     """Pick (estimator gains from the shortlist, Ka on a grid) by the hard closed-loop objective."""
     setup = setup or paper_setup(spec)
@@ -123,7 +147,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
     scores_of = lambda g, cfg=config: loop_scores(  # noqa: E731
         obj.loop_batch(g, draws, ref.v, ref.a, spec, cfg, MAPPING, controller=ctrl), ref.v, spec, ripple_window=window)
     reference = obj.reference_scores(scores_of(obj.baseline_gains(setup)), spec.Ts)
-    rows = []
+    rows, points = [], []  # points: (row, gains, margins) of the pairs worth simulating
     for rank, (theta, ol_value) in enumerate(shortlist):
         base = from_unconstrained(jnp.asarray(theta), bounds)
         for ka in grid:
@@ -132,17 +156,20 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
             row = {"candidate": rank, "wb_hz": float(base.wb_hz), "zeta": float(base.zeta), "Ka": float(ka),
                    "open_loop_objective": ol_value, "gain_margin_db": margin.gain_margin_db,
                    "phase_margin_deg": margin.phase_margin_deg}
+            rows.append(row)
             if margin.gain_margin_db < limits["gain_margin_db"] or margin.phase_margin_deg < limits["phase_margin_deg"]:
-                rows.append({**row, "objective": None, "feasible": False, "simulated": False})
-                bar.update()
-                continue  # the linearised loop already fails its margins: no need to simulate
-            scores = scores_of(g)
-            value, violations = obj.closed_loop_score(scores, margin, limits, reference)
-            rows.append({**row, "objective": value, "feasible": not any(violations.values()), "simulated": True,
-                         "stop_region_p95_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)),
-                         "ripple_p95_v": float(np.percentile(scores["ripple_rms_v"], 95)),
-                         "saturation_p95": float(np.percentile(scores["saturation_fraction"], 95))})
-            bar.update()
+                row.update(objective=None, feasible=False, simulated=False)
+                bar.update()  # the linearised loop already fails its margins: no need to simulate
+            else:
+                points.append((row, g, margin))
+    for row, res, margin in _grid_runs(points, draws, ref, spec, config, ctrl):
+        scores = loop_scores(res, ref.v, spec, ripple_window=window)
+        value, violations = obj.closed_loop_score(scores, margin, limits, reference)
+        row.update(objective=value, feasible=not any(violations.values()), simulated=True,
+                   stop_region_p95_ms=float(np.nanpercentile(scores["stop_region_ms"], 95)),
+                   ripple_p95_v=float(np.percentile(scores["ripple_rms_v"], 95)),
+                   saturation_p95=float(np.percentile(scores["saturation_fraction"], 95)))
+        bar.update()
     simulated = [r for r in rows if r["simulated"]]
     if not simulated:
         raise ValueError("no (estimator gains, Ka) pair meets the margin limits; widen the search")
@@ -175,13 +202,15 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
     active = mask(("Ka",))
     gr = gradient_tune(surrogate, hard_value, start, active, grad_steps, learning_rate=0.1,
                        record_every=max(1, grad_steps // 4), progress=bar)
-    chosen = gr.theta if gr.value < best_row["objective"] else start
+    # the grid's runs are batched and the gradient's are not: a gain within rounding is no gain
+    improved = gr.value < best_row["objective"] - 1e-9 * abs(best_row["objective"])
+    chosen = gr.theta if improved else start
     stage = {
         "grid": rows,
         "grid_best": best_row,
         "gradient": {"best_objective": gr.value, "evaluations": gr.evaluations, "history": [list(h) for h in gr.history],
                      "Ka": describe(gr.theta, bounds)["Ka"]},
-        "chosen": "gradient" if gr.value < best_row["objective"] else "grid",
+        "chosen": "gradient" if improved else "grid",
         "objective": ("p95 stop region / reference's + mean RMS velocity error / reference's + 100 * relative "
                       "limit violations (reference: the rig's controller with the paper's estimator gains, same draws)"),
         "reference": reference,
