@@ -54,7 +54,7 @@ def _lae_x_to_a(z, KD1, KD2, Ts):
 
     ``KD1 - k (zI - A)^-1 b KD1`` with ``A = [[1, Ts], [0, 1]] - b k``, ``b = [Ts^2/2, Ts]``,
     ``k = [KD1, KD2]``; the 2 x 2 inverse is written out so that every frequency is one array
-    operation (a solve per point cost 0.2 s per margin, most of the Ka grid's time).
+    operation (a solve per point cost up to 0.2 s a margin, and a tuning computes hundreds).
     """
     z = np.asarray(z, dtype=complex)
     b1, b2 = Ts * Ts / 2.0, Ts
