@@ -441,14 +441,9 @@ def _fit_square(t, r, w, Ts):
     for f0 in starts:  # coarse: drift over the block below a quarter of a bin at the best grid point
         step = 1 / (2 * COARSE_BINS * span)
         grid = np.arange(max(f0 - 1 / span, MIN_CYCLES / span), f0 + 1 / span, step)
-        if grid.size == 0:
-            continue
         found = _fold_search(grid, tw[::stride], rw[::stride], COARSE_BINS)
         if best is None or found[0] > best[0]:  # a signal without two levels scores -inf everywhere
             best = found
-    if best is None:
-        raise ValueError(f"a square-wave fit needs at least {MIN_CYCLES:g} cycles of its lowest start frequency "
-                         "in the record")
     f_c = float(best[1].frequency)
     step = 1 / (2 * COARSE_BINS * span)
     fine = np.linspace(f_c - 2 * step, f_c + 2 * step, 8 * FINE_BINS // COARSE_BINS + 1)

@@ -23,6 +23,7 @@ uses, tuned for the estimate or for the loop.
 from __future__ import annotations
 
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -115,19 +116,24 @@ def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15, 
 GRID_CHUNK = 16
 
 
+@partial(jax.jit, static_argnames=("spec", "config"))
+def _grid_batch(gains, draws, v_ref, a_ref, ctrl, spec, config):
+    """:func:`tuning.optim.objectives.loop_batch` for a batch of gains (leading axis), compiled once."""
+    return jax.vmap(lambda g: obj.loop_batch(g, draws, v_ref, a_ref, spec, config, MAPPING, controller=ctrl))(gains)
+
+
 def _grid_runs(points, draws, ref, spec, config, ctrl):
     """Closed loops of ``(row, gains, margins)`` points, ``GRID_CHUNK`` at a time.
 
     Yields ``(row, LoopResult [K, D], margins)`` in the order given; the last chunk is padded with
     its first point (one compiled shape) and the padding dropped.
     """
-    run = jax.jit(jax.vmap(lambda g: obj.loop_batch(g, draws, ref.v, ref.a, spec, config, MAPPING, controller=ctrl)))
     for start in range(0, len(points), GRID_CHUNK):
         part = points[start:start + GRID_CHUNK]
         gains = [g for _, g, _ in part]
         gains += gains[:1] * (GRID_CHUNK - len(gains))
         stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack([jnp.asarray(x, ref.v.dtype) for x in leaves]), *gains)
-        res = run(stacked)
+        res = _grid_batch(stacked, draws, ref.v, ref.a, ctrl, spec, config)
         check_edge_slots(res, config)
         for j, (row, _, margin) in enumerate(part):
             yield row, jax.tree_util.tree_map(lambda f, j=j: f[j], res), margin
