@@ -386,7 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     rig(p)
     p.add_argument("--estimator", default="combined",
                    help="estimator to tune: combined (default), lae, or a peer (nd, kalman, kalman_edges, pll, "
-                        "levant, foaw, timestamp, lae_edge); peers export their params only")
+                        "levant, foaw, timestamp, lae_edge, lae_edge_blend); peers export their params only")
     p.add_argument("--target", action=_Given, choices=("estimation", "loop", "both"), default="both",
                    help="what the exported gains serve: both (default): two LAEs on the same counts, one tuned "
                         "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "

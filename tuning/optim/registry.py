@@ -248,7 +248,7 @@ def _peer(name, params, bounds, start, make, smooth, description):
 
 def _register_peers():
     from lae_jax.estimators.gains import lae_gains
-    from lae_jax.peers import foaw, kalman, lae_edge, levant, pll
+    from lae_jax.peers import foaw, kalman, lae_edge, lae_edge_blend, levant, pll
 
     _peer("kalman", ("q",), {"q": (1e-2, 1e9, True)}, {"q": 1e4},
           lambda v, s: (kalman.Kalman(s), kalman.KalmanParams(v[0], 0.0)), True,
@@ -272,6 +272,12 @@ def _register_peers():
           {"wb_hz": PAPER.wb_hz, "zeta": PAPER.zeta},
           lambda v, s: (lae_edge.LAEEdge(s), lae_gains(v[0], v[1], s.Ts)), True,
           "LAE on the edge-interpolated position (new: time stamps + LAE)")
+    # only the fast LAE is tuned: the slow one and the blend's constants were chosen on validation
+    # motion (lae_jax.peers.lae_edge_blend.RULE), which the training family has none of
+    _peer("lae_edge_blend", ("wb_hz", "zeta"), {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False)},
+          {"wb_hz": PAPER.wb_hz, "zeta": PAPER.zeta},
+          lambda v, s: (lae_edge_blend.LAEEdgeBlend(s), lae_edge_blend.blend_params(lae_gains(v[0], v[1], s.Ts), s.Ts)),
+          True, "a fast lae_edge blended with a slow one by their disagreement for the speed (new)")
 
 
 def _register_timestamp():
