@@ -12,8 +12,9 @@ what the noise at this speed explains:
     a_k = a_slow + w_k * (a_fast - a_slow)      (v_k the same)
 
 so ``w = 0`` (the slow LAE) while the disagreement is within one noise level and ``w = 1`` (the
-fast one) from two noise levels on.  The rule's constants were chosen on validation motion
-(:data:`RULE`, docs/generalisation.md); the fast LAE is what ``lae-tune tune`` tunes.
+fast one) from two noise levels on.  ``lae-tune tune --estimator lae_edge_blend`` tunes the fast
+LAE on the training family and then chooses the slow LAE and the constants on validation motion
+(:mod:`tuning.optim.blend_rule`); :data:`RULE` is that choice on the paper's encoder.
 """
 from __future__ import annotations
 
@@ -30,11 +31,11 @@ from lae_jax.estimators.interface import EstimatorOutput, readings_of, run
 from lae_jax.params import EncoderSpec, LAEGains
 from lae_jax.peers import PeerResult
 from lae_jax.peers.lae_edge import LAEEdge
-from lae_jax.validation import check_positive
+from lae_jax.validation import check_positive, is_concrete
 
 
 class BlendRule(NamedTuple):
-    """The blend's fixed constants (chosen on validation motion, docs/generalisation.md).
+    """The slow LAE and the blend's constants (set on validation motion, docs/generalisation.md).
 
     Attributes
     ----------
@@ -55,7 +56,7 @@ class BlendRule(NamedTuple):
     smoothing: float = 0.1
 
 
-#: The constants :func:`blend_params` uses by default.
+#: The choice on the paper's encoder (default run, rounded; docs/generalisation.md), used by default.
 RULE = BlendRule()
 
 
@@ -80,6 +81,8 @@ class BlendParams(NamedTuple):
 def blend_params(fast: LAEGains, Ts: float, rule: BlendRule = RULE) -> BlendParams:
     """Parameters with the given fast LAE and the slow LAE and constants of ``rule``.
 
+    Values are checked where concrete (a search passes traced ones).
+
     Parameters
     ----------
     fast : LAEGains
@@ -101,7 +104,7 @@ def blend_params(fast: LAEGains, Ts: float, rule: BlendRule = RULE) -> BlendPara
     """
     check_positive("speed_scale", rule.speed_scale, "1/s")
     check_positive("floor", rule.floor, "m/s^2")
-    if not 0.0 < float(rule.smoothing) <= 1.0:
+    if is_concrete(rule.smoothing) and not 0.0 < float(rule.smoothing) <= 1.0:
         raise ValueError(f"smoothing must lie in (0, 1], got {rule.smoothing!r}")
     slow = lae_gains(rule.slow_wb_hz, rule.slow_zeta, Ts)
     return BlendParams(fast, slow, rule.speed_scale, rule.floor, rule.smoothing)

@@ -128,8 +128,11 @@ def tune_entry_steps(entry, budget: int, grad_steps: int) -> int:
     return budget + iterations * population + (grad_steps if entry.smooth and grad_steps > 0 else 0)
 
 
-def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progress=None) -> dict:
+def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progress=None, vmax: float = 0.1) -> dict:
     """Tune one registered estimator on ``data`` (hard objective; gradient where smooth).
+
+    An entry's ``held`` tunables stay at their start through the search; its ``choose`` then sets
+    them on validation motion of peak speed ``vmax``.
 
     Parameters
     ----------
@@ -147,11 +150,14 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         Gradient steps (smooth entries only).
     progress : tqdm, optional
         Progress bar, advanced by :func:`tune_entry_steps` in all.
+    vmax : float
+        Peak speed of the validation motions in m/s (entries with ``choose`` only).
 
     Returns
     -------
     dict
-        ``values`` (tunables by name), ``objective``, ``start_objective`` and the evaluations.
+        ``values`` (tunables by name), ``objective`` (on ``data``, before ``choose``),
+        ``start_objective``, the evaluations and, for entries with ``choose``, ``validation_choice``.
     """
     if entry.choices:  # discrete settings: try each, within the budget
         scored = []
@@ -170,7 +176,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
     hard_one = _objective(entry, data, spec)
     hard, hard_batch = jax.jit(hard_one), batched(hard_one)
     theta0 = registry.from_values(entry, entry.start)
-    active = np.ones(len(entry.params), bool)
+    active = np.array([p not in entry.held for p in entry.params])
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
     rs = random_search(hard_batch, k1, theta0, active, budget, progress=progress)
     ce = cross_entropy(hard_batch, k2, theta0, active, *cross_entropy_plan(budget), progress=progress)
@@ -182,9 +188,11 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         evals += gr.evaluations
         if gr.value < value:
             theta, value = gr.theta, gr.value
-    values = registry.to_values(entry, jnp.asarray(theta))
-    return {"values": {n: float(v) for n, v in zip(entry.params, values)}, "objective": float(value),
-            "start_objective": float(hard(theta0)), "evaluations": evals}
+    values = {n: float(v) for n, v in zip(entry.params, registry.to_values(entry, jnp.asarray(theta)))}
+    out = {"values": values, "objective": float(value), "start_objective": float(hard(theta0)), "evaluations": evals}
+    if entry.choose is not None:
+        out["values"], out["validation_choice"] = entry.choose(values, spec, seed, vmax)
+    return out
 
 
 def _sine_set(spec, n_periods, speed):
@@ -346,7 +354,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
         if paper:
             label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
         else:
-            label, tuned = entry.name, tune_entry(entry, train_e, spec, seed, budget, grad_steps)
+            label, tuned = entry.name, tune_entry(entry, train_e, spec, seed, budget, grad_steps, vmax=setup.vmax)
         vals = registry.estimate_values(entry, tuned["values"])
         a = entry.estimate(vals, held_e, spec, None)
         rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held_e))

@@ -182,13 +182,35 @@ def bounds_report(gains: TunableGains, estimator: str, bounds=None, tol: float =
         Per tuned parameter ``{value, lo, hi, fraction, on_bound}`` (``on_bound`` is
         ``"lower"``, ``"upper"`` or None), and ``on_bound``: the names that sit on one.
     """
+    names = ESTIMATOR_PARAMS[estimator]
+    return box_report({n: float(getattr(gains, n)) for n in names}, bounds or BOUNDS, names, tol)
+
+
+def box_report(values: dict, bounds: dict, names, tol: float = BOUND_TOLERANCE) -> dict:
+    """:func:`bounds_report` of any tuned values in their boxes (a peer's, for instance).
+
+    Parameters
+    ----------
+    values : dict
+        Tuned values by name.
+    bounds : dict
+        ``name -> (lo, hi, log)``.
+    names : sequence of str
+        The parameters the search tuned.
+    tol : float
+        Tolerance in the normalised coordinate, in (0, 0.5).
+
+    Returns
+    -------
+    dict
+        As :func:`bounds_report`.
+    """
     if not 0 < tol < 0.5:
         raise ValueError(f"tol must lie in (0, 0.5), got {tol!r}")
-    bounds = bounds or BOUNDS
     out = {}
-    for name in ESTIMATOR_PARAMS[estimator]:
+    for name in names:
         lo, hi, log = bounds[name]
-        value = float(getattr(gains, name))
+        value = float(values[name])
         frac = (np.log(value / lo) / np.log(hi / lo)) if log else (value - lo) / (hi - lo)
         side = "lower" if frac <= tol else "upper" if frac >= 1 - tol else None
         out[name] = {"value": value, "lo": lo, "hi": hi, "fraction": float(frac), "on_bound": side}

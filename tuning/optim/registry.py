@@ -46,6 +46,11 @@ class Entry(NamedTuple):
         ``params`` is empty and ``estimate`` takes one of these dictionaries as ``values``.
     edge_slots : int
         Edge slots per period the estimator reads (0: none); :func:`prepare` attaches them.
+    held : tuple of str
+        Tunables the training search holds at ``start``: ``choose`` sets them on validation motion.
+    choose : callable, optional
+        ``(values, spec, seed, vmax) -> (values, report)``: after the search, sets the ``held``
+        tunables on validation motion (:mod:`tuning.optim.blend_rule`).
     """
 
     name: str
@@ -57,6 +62,8 @@ class Entry(NamedTuple):
     description: str
     choices: tuple = ()
     edge_slots: int = 0
+    held: tuple = ()
+    choose: Callable | None = None
 
 
 def _lae_like(estimator):
@@ -238,12 +245,12 @@ def batch_estimate(estimator, params, data, spec):
     return _columns(estimator, params, data, spec)
 
 
-def _peer(name, params, bounds, start, make, smooth, description):
+def _peer(name, params, bounds, start, make, smooth, description, **extra):
     def estimate(values, data, spec, temperature=None):
         del temperature  # peers have no switching rule
         return batch_estimate(*make(values, spec), data, spec)
 
-    return register(Entry(name, params, bounds, start, estimate, smooth, description))
+    return register(Entry(name, params, bounds, start, estimate, smooth, description, **extra))
 
 
 def _register_peers():
@@ -272,12 +279,14 @@ def _register_peers():
           {"wb_hz": PAPER.wb_hz, "zeta": PAPER.zeta},
           lambda v, s: (lae_edge.LAEEdge(s), lae_gains(v[0], v[1], s.Ts)), True,
           "LAE on the edge-interpolated position (new: time stamps + LAE)")
-    # only the fast LAE is tuned: the slow one and the blend's constants were chosen on validation
-    # motion (lae_jax.peers.lae_edge_blend.RULE), which the training family has none of
-    _peer("lae_edge_blend", ("wb_hz", "zeta"), {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False)},
-          {"wb_hz": PAPER.wb_hz, "zeta": PAPER.zeta},
-          lambda v, s: (lae_edge_blend.LAEEdgeBlend(s), lae_edge_blend.blend_params(lae_gains(v[0], v[1], s.Ts), s.Ts)),
-          True, "a fast lae_edge blended with a slow one by their disagreement for the speed (new)")
+    # the training family has no constant-speed runs, which the slow LAE is for: the blend's
+    # constants are held by the search and chosen on validation motion afterwards
+    from tuning.optim import blend_rule
+
+    _peer("lae_edge_blend", blend_rule.PARAMS, blend_rule.BOUNDS, blend_rule.START,
+          lambda v, s: (lae_edge_blend.LAEEdgeBlend(s), blend_rule.params_of(v, s)), True,
+          "a fast lae_edge blended with a slow one by their disagreement for the speed (new)",
+          held=blend_rule.HELD, choose=blend_rule.choose)
 
 
 def _register_timestamp():

@@ -416,7 +416,7 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         (train, held), family = motion[0][:2], motion[1]
     data = registry.prepare(entry, train, spec)
     bar = stage_bar(f"tune {name}", 1, 1, "search", tune_entry_steps(entry, budget, grad_steps), not progress)
-    tuned = tune_entry(entry, data, spec, seed, budget, grad_steps, progress=bar)
+    tuned = tune_entry(entry, data, spec, seed, budget, grad_steps, progress=bar, vmax=vmax)
     bar.close()
     held = registry.prepare(entry, held, spec)
     out = {}
@@ -426,16 +426,20 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
         out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
                                                          map(float, pooled_errors(a, held)))),
                       **{k: summarise(getattr(err, k)) for k in err._fields}}
+    generalisation = gen.peer_generalisation(entry, registry.estimate_values(entry, tuned["values"]), train, spec,
+                                             seed, vmax)
+    generalisation["bounds"] = gen.box_report(tuned["values"], entry.bounds, [p for p in entry.params if p not in entry.held])
     report = {"estimator": name, "tuning": tuned, "held_out": out, "rig": setup.describe(), "profiles": family,
               "motion": None if motion is None else motion[0].info,
-              "generalisation": gen.peer_generalisation(entry, registry.estimate_values(entry, tuned["values"]), train,
-                                                        spec, seed, vmax),
+              "generalisation": generalisation,
               "devices": device_report(), "seconds": time.perf_counter() - started}
     gains = {"schema_version": GAINS_SCHEMA_VERSION, "estimator": name, "Ts": spec.Ts, "resolution": spec.resolution,
              "clock_period": spec.clock_period, "substeps": spec.substeps, "params": tuned["values"],
              "provenance": {"seed": seed, "profile_family": family,
                             "objective": "rms_all + rms_low_velocity + rms_low_acceleration (pooled), hard",
                             "metrics": out["tuned"]["pooled"]}}
+    if "validation_choice" in tuned:  # the held tunables, set on validation motion
+        gains["provenance"]["validation_choice"] = {k: tuned["validation_choice"][k] for k in ("set", "criterion")}
     out_dir = Path(out_dir)
     write_gains(out_dir / "gains.json", gains)
     write_json_atomic(out_dir / "report.json", report)

@@ -1,0 +1,163 @@
+"""The blended edge LAE in the registry: its tunables, and its rule chosen on validation motion.
+
+The slow LAE and the blend's constants (:class:`lae_jax.peers.lae_edge_blend.BlendRule`) cannot
+be tuned on the training family: it has no constant-speed runs, which are what the slow LAE is
+for.  The training search tunes the fast LAE, in the box of ``lae_edge``, with them held at
+:data:`START`; :func:`choose` then scores every rule of a grid, with that fast LAE, on the
+validation motions of :func:`lae_jax.motion_kinds.motion_set` (never on the test suite) and keeps
+the one whose worst kind is best, the pooled ratio breaking ties.
+
+The grid follows the rig and the fast LAE rather than fixed numbers: the fast LAE's acceleration
+noise grows as ``w^2 sqrt(w Ts)`` times its position noise (``w = 2 pi wb``), which is a latch
+error of ``|v| * clock_period`` at speed and a fraction of a count at rest, so the noise levels
+are multiples of ``clock_period * w^2 sqrt(w Ts)`` (per unit speed) and ``resolution * w^2
+sqrt(w Ts)`` (at rest), and the slow LAE a fraction of the fast one's bandwidth.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+from lae_jax.estimators.gains import lae_gains
+from lae_jax.motion_kinds import motion_set, validation_key
+from lae_jax.peers.lae_edge_blend import RULE, BlendRule, LAEEdgeBlend, blend_params
+
+PARAMS = ("wb_hz", "zeta", "slow_wb_hz", "speed_scale", "floor", "smoothing")
+#: What the validation choice sets; the search holds them at :data:`START`.
+HELD = PARAMS[2:]
+BOUNDS = {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False), "slow_wb_hz": (5.0, 400.0, True),
+          "speed_scale": (1e-3, 1e3, True), "floor": (1e-5, 10.0, True), "smoothing": (0.01, 1.0, False)}
+#: The paper's LAE as the fast one and :data:`lae_jax.peers.lae_edge_blend.RULE`.
+START = {"wb_hz": 50.0, "zeta": 0.707, "slow_wb_hz": RULE.slow_wb_hz, "speed_scale": RULE.speed_scale,
+         "floor": RULE.floor, "smoothing": RULE.smoothing}
+#: Multipliers of the grid: the slow LAE's bandwidth over the fast one's, the noise levels over
+#: their scales (module docstring), and the low-pass weight.
+GRID = {"slow_ratio": (0.33, 0.44, 0.55), "speed_level": (0.45, 0.7, 1.15), "floor_level": (0.023, 0.046, 0.093),
+        "smoothing": (0.1, 0.2)}
+
+
+def params_of(values, spec):
+    """:class:`~lae_jax.peers.lae_edge_blend.BlendParams` of a vector in :data:`PARAMS` order.
+
+    Parameters
+    ----------
+    values : array [6]
+        Fast wb (Hz) and damping, slow wb (Hz), noise per unit speed (1/s), at rest (m/s^2), the
+        low-pass weight; may be traced.
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    BlendParams
+    """
+    rule = BlendRule(values[2], RULE.slow_zeta, values[3], values[4], values[5])
+    return blend_params(lae_gains(values[0], values[1], spec.Ts), spec.Ts, rule)
+
+
+def noise_scales(wb_hz: float, spec) -> tuple:
+    """Acceleration noise of an LAE per unit of position noise: per m/s of speed, and at rest.
+
+    Parameters
+    ----------
+    wb_hz : float
+        The LAE's bandwidth.
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    tuple of float
+        ``(clock_period * g, resolution * g)`` with ``g = w^2 sqrt(w Ts)``, in 1/s and m/s^2.
+    """
+    w = 2.0 * math.pi * float(wb_hz)
+    g = w * w * math.sqrt(w * spec.Ts)
+    return spec.clock_period * g, spec.resolution * g
+
+
+def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1, grid=None,
+              n_periods: int = 2500, per_kind: int = 16) -> dict:
+    """Score each rule of ``grid`` on the validation motions and choose the best worst kind.
+
+    Parameters
+    ----------
+    wb_hz, zeta : float
+        The fast LAE.
+    spec : EncoderSpec
+        Encoder and sampling.
+    seed : int
+        Run seed (the validation key is :func:`lae_jax.motion_kinds.validation_key`).
+    vmax : float
+        Peak speed of the validation motions in m/s.
+    grid : dict, optional
+        Multipliers (the keys of :data:`GRID`, which is the default) to combine.
+    n_periods, per_kind : int
+        Length and motions of each kind of the validation set.
+
+    Returns
+    -------
+    dict
+        ``rows`` (each rule with its pooled and per-kind ratios to the paper's gains in the paper's
+        combined estimator, and its worst kind), ``chosen`` (a :class:`BlendRule`) and ``scales``.
+
+    Raises
+    ------
+    ValueError
+        For a grid without exactly the keys of :data:`GRID`, or a rule the LAE gains or
+        :func:`~lae_jax.peers.lae_edge_blend.blend_params` refuse.
+    """
+    from tuning.optim.generalise import scores_against_paper
+    from tuning.optim.registry import batch_estimate
+
+    grid = dict(GRID if grid is None else grid)
+    if set(grid) != set(GRID):
+        raise ValueError(f"grid must have the keys {sorted(GRID)}, got {sorted(grid)}")
+    per_speed, at_rest = noise_scales(wb_hz, spec)
+    fast = lae_gains(wb_hz, zeta, spec.Ts)
+    rules = [BlendRule(ratio * wb_hz, RULE.slow_zeta, speed * per_speed, floor * at_rest, smoothing)
+             for ratio, speed, floor, smoothing in itertools.product(*(grid[k] for k in GRID))]
+    params = [blend_params(fast, spec.Ts, rule) for rule in rules]  # refuses a bad rule before any work
+    val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
+    rows = []
+    for rule, p in zip(rules, params):
+        a = batch_estimate(LAEEdgeBlend(spec), p, val.data, spec)
+        s = scores_against_paper(a, val.data, spec, val.kind, val.kinds)
+        kinds = {k: v["ratio"] for k, v in s["per_kind"].items()}
+        rows.append({"rule": rule._asdict(), "pooled": s["pooled"]["ratio"], "per_kind": kinds,
+                     "worst_kind": max(kinds.values())})
+    best = min(rows, key=lambda r: (r["worst_kind"], r["pooled"]))
+    return {"set": f"lae_jax.motion_kinds.motion_set(validation_key({seed})), {per_kind} of each kind",
+            "fast": {"wb_hz": float(wb_hz), "zeta": float(zeta)},
+            "scales": {"per_speed_1_s": per_speed, "at_rest_m_s2": at_rest}, "rows": rows,
+            "chosen": BlendRule(**best["rule"])}
+
+
+def choose(values: dict, spec, seed: int, vmax: float) -> tuple:
+    """The registry's validation step: the tuned fast LAE with the rule :func:`rule_grid` picks.
+
+    Parameters
+    ----------
+    values : dict
+        Tuned values by name (the held ones at their start).
+    spec : EncoderSpec
+        Encoder and sampling.
+    seed : int
+        Run seed.
+    vmax : float
+        Peak speed of the validation motions in m/s.
+
+    Returns
+    -------
+    tuple
+        ``(values, report)``: the values with the chosen rule, and what was chosen on which set.
+    """
+    grid = rule_grid(values["wb_hz"], values["zeta"], spec, seed, vmax)
+    rule = grid["chosen"]
+    chosen = dict(values, slow_wb_hz=float(rule.slow_wb_hz), speed_scale=float(rule.speed_scale),
+                  floor=float(rule.floor), smoothing=float(rule.smoothing))
+    best = next(r for r in grid["rows"] if r["rule"] == rule._asdict())
+    report = {"set": grid["set"], "criterion": "worst kind's ratio to the paper's gains, then pooled",
+              "rules": len(grid["rows"]), "scales": grid["scales"], "chosen": rule._asdict(),
+              "validation": {k: best[k] for k in ("pooled", "per_kind", "worst_kind")}}
+    return chosen, report
+
