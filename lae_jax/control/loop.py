@@ -31,6 +31,7 @@ from lae_jax.encoder.readings import EncoderReadings
 from lae_jax.peers.foaw import FOAW
 from lae_jax.peers.kalman import Kalman, KalmanEdges
 from lae_jax.peers.lae_edge import LAEEdge
+from lae_jax.peers.lae_edge_blend import LAEEdgeBlend
 from lae_jax.peers.levant import Levant
 from lae_jax.peers.pll import PLL
 from lae_jax.peers.timestamp import EdgeStream, Timestamp, TimestampParams, edge_rows
@@ -88,6 +89,7 @@ _BY_NAME = {
     "lae": (lambda c, s: LAE(s), lambda g: g.lae),
     "combined": (lambda c, s: Combined(s, hysteresis=c.hysteresis), lambda g: CombinedGains(g.lae, g.switch)),
     "lae_edge": (lambda c, s: LAEEdge(s), lambda g: g.lae),
+    "lae_edge_blend": (lambda c, s: LAEEdgeBlend(s), lambda g: _peer_params(g, "lae_edge_blend")),
     "pll": (lambda c, s: PLL(s), lambda g: _peer_params(g, "pll")),
     "timestamp": (lambda c, s: Timestamp(s, TimestampParams(*c.timestamp), TIMESTAMP_SLOTS), lambda g: None),
     "kalman": (lambda c, s: Kalman(s), lambda g: _peer_params(g, "kalman")),
@@ -167,8 +169,8 @@ class LoopConfig(NamedTuple):
     estimator : str or estimator configuration
         Which acceleration feeds the Ka term: a name of :data:`ESTIMATORS` (``"lae_edge"``: the
         LAE on the edge-interpolated position, :mod:`lae_jax.peers.lae_edge`; ``"pll"``, the
-        Kalman filters, ``"levant"`` and ``"foaw"`` take ``EstimatorGains.peer`` as their
-        parameters), or any configuration of :mod:`lae_jax.estimators.interface`, which then
+        Kalman filters, ``"levant"``, ``"foaw"`` and ``"lae_edge_blend"`` take
+        ``EstimatorGains.peer`` as their parameters), or any configuration of :mod:`lae_jax.estimators.interface`, which then
         takes ``EstimatorGains.peer``.
     stale_bound : bool
         M/T stale bound (on in the loop, so a stopped mover reads towards zero).

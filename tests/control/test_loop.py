@@ -261,7 +261,8 @@ def _loop_path(r, spec):
 
 
 @pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
-@pytest.mark.parametrize("name", ["lae_edge", "pll", "timestamp", "kalman", "kalman_edges", "levant", "foaw"])
+@pytest.mark.parametrize("name", ["lae_edge", "lae_edge_blend", "pll", "timestamp", "kalman", "kalman_edges", "levant",
+                                  "foaw"])
 def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
     """The loop's a_e equals the peer kernel run afterwards on the loop's own readings."""
     from lae_jax.peers.lae_edge import lae_edge
@@ -272,8 +273,11 @@ def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
     w = 2 * np.pi * 0.2
     from lae_jax.peers import foaw, kalman, levant
 
+    from lae_jax.peers.lae_edge_blend import blend_params, lae_edge_blend
+
     peers = {"pll": PLLParams(60.0), "kalman": kalman.KalmanParams(1e3, 0.0), "kalman_edges": kalman.KalmanParams(1e3, 0.0),
-             "levant": levant.LevantParams(3e3), "foaw": foaw.FOAWParams(5e-7)}
+             "levant": levant.LevantParams(3e3), "foaw": foaw.FOAWParams(5e-7),
+             "lae_edge_blend": blend_params(lae_gains(120.0, 0.4, spec.Ts), spec.Ts)}
     est = EstimatorGains(lae_gains(80.0, 0.9, spec.Ts), SwitchParams(), peers.get(name, PLLParams(60.0)))
     r = closed_loop(0.04 * jnp.cos(w * t), -0.04 * w * jnp.sin(w * t), paper_rig(), paper_controller(10.0), est, spec,
                     config=LoopConfig(estimator=name))
@@ -283,6 +287,8 @@ def test_peer_in_the_loop_matches_its_open_loop_kernel(name, spec):
         want = pll(readings, PLLParams(60.0), spec).a
     elif name == "lae_edge":
         want = lae_edge(readings, est.lae, spec).a
+    elif name == "lae_edge_blend":
+        want = lae_edge_blend(readings, est.peer, spec).a
     elif name in ("kalman", "kalman_edges", "levant", "foaw"):
         kernel = {"kalman": kalman.kalman, "kalman_edges": kalman.kalman_edges, "levant": levant.levant,
                   "foaw": foaw.foaw}[name]

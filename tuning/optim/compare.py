@@ -28,14 +28,14 @@ from lae_jax.sweeps import bode, sine_projection
 
 from tuning.figures import shared_legend
 from tuning.optim import objectives as obj
-from tuning.optim import registry
+from tuning.optim import blend_rule, registry
 from tuning.optim.evaluate import held_out_key
 from tuning.optim.gradient import gradient_tune
 from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, random_search
 from tuning.optim.space import PAPER
 
 LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
-def _loop_setup(name, values, setup=None):
+def _loop_setup(name, values, setup):
     """Estimator gains, peer parameters and loop configuration for one estimator in the loop."""
     from lae_jax.peers import foaw, kalman, levant, pll
 
@@ -45,8 +45,9 @@ def _loop_setup(name, values, setup=None):
         "kalman_edges": lambda v: kalman.KalmanParams(v["q"], 0.0),
         "levant": lambda v: levant.LevantParams(v["L"]),
         "foaw": lambda v: foaw.FOAWParams(v["d"]),
+        "lae_edge_blend": lambda v: blend_rule.params_of([v[n] for n in blend_rule.PARAMS], setup.spec),
     }
-    rig = {} if setup is None else obj.rig_choices(setup)
+    rig = obj.rig_choices(setup)
     if name in peers:
         return {}, peers[name](values), obj.LoopConfig(estimator=name, **rig)
     if name == "timestamp":
