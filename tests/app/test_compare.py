@@ -86,6 +86,15 @@ def test_peer_gains_files_are_checked():
     for bad in ({"n_edges": 5, "order": 2, "skip": 4}, {"n_edges": 16, "order": 2}, {"bw_hz": 60.0}):
         with pytest.raises(ValueError, match="params of timestamp must be one of its settings"):
             validate({**stamp, "params": bad})
+    # the blend's file carries its rule beside the fast LAE, each in its box
+    from tuning.optim import blend_rule
+
+    blend = {**good, "estimator": "lae_edge_blend", "params": dict(blend_rule.START)}
+    validate(blend)
+    with pytest.raises(ValueError, match="params of lae_edge_blend is missing 'smoothing'"):
+        validate({**blend, "params": {k: v for k, v in blend_rule.START.items() if k != "smoothing"}})
+    with pytest.raises(ValueError, match=r"smoothing must lie in \[0.01, 1\]"):
+        validate({**blend, "params": {**blend_rule.START, "smoothing": 1.5}})
 
 
 def test_a_gains_file_that_is_a_folder_or_binary_is_named_as_such(tmp_path):
