@@ -21,6 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from lae_jax.buckets import pad_batch
+
 #: Name of the mesh axis the batch is split over.
 AXIS = "batch"
 
@@ -57,13 +59,6 @@ def _batch_spec(ndim: int, axis: int) -> PartitionSpec:
     return PartitionSpec(*[AXIS if i == axis else None for i in range(ndim)])
 
 
-def _pad(x, pad: int, axis: int):
-    if pad == 0:
-        return x
-    last = jax.lax.slice_in_dim(x, x.shape[axis] - 1, x.shape[axis], axis=axis)
-    return jnp.concatenate([x, jnp.repeat(last, pad, axis=axis)], axis=axis)
-
-
 def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
     """``fn(*args)`` with the batch axis of every argument split over all devices.
 
@@ -94,7 +89,7 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
     pad = (-n) % mesh.size
 
     def split(x, axis):
-        x = _pad(jnp.asarray(x), pad, axis)
+        x = pad_batch(jnp.asarray(x), pad, axis)
         return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, _batch_spec(x.ndim, axis)))
 
     placed = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: split(x, ax), a)

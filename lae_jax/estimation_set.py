@@ -14,6 +14,7 @@ import numpy as np
 
 from lae_jax import metrics
 from lae_jax import profiles
+from lae_jax.buckets import call_bucketed
 from lae_jax.devices import over_devices
 from lae_jax.encoder.edges import read_encoder, substep_times
 from lae_jax.encoder.mt import mt_velocity
@@ -88,16 +89,29 @@ def estimation_set(key, n_profiles: int, n_periods: int, spec: EncoderSpec, vmax
         raise ValueError(f"n_profiles must be an integer >= 1, got {n_profiles!r}")
     if not isinstance(n_periods, (int, np.integer)) or n_periods < 200:
         raise ValueError(f"n_periods must be an integer >= 200 (80 ms at the paper's Ts), got {n_periods!r}")
-    return _estimation_set(key, int(n_profiles), int(n_periods), spec, float(vmax), bool(stale_bound))
+    k_prof, offsets = _phases(key, int(n_profiles), spec.resolution)
+    fam = profiles.random_family(k_prof, int(n_profiles), substep_times(int(n_periods), spec), float(vmax))
+    return estimation_set_from_motion(fam, offsets, spec, bool(stale_bound))
 
 
-@partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
-def _estimation_set(key, n_profiles, n_periods, spec, vmax, stale_bound):
+@partial(jax.jit, static_argnums=(1, 2))
+def _phases(key, n_profiles, resolution):
+    """The profiles' key and the encoder phases, drawn as one compiled program (to the last bit)."""
     k_prof, k_phase = jax.random.split(key)
-    t = substep_times(n_periods, spec)
-    fam = profiles.random_family(k_prof, n_profiles, t, vmax)
-    offsets = jax.random.uniform(k_phase, (n_profiles,), maxval=spec.resolution)
-    return estimation_set_from_motion(fam, offsets, spec, stale_bound)
+    return k_prof, jax.random.uniform(k_phase, (n_profiles,), maxval=resolution)
+
+
+def _read(x, v, offsets, spec, stale_bound):
+    def one(x, v, offset):
+        r = read_encoder(x, v, spec, offset=offset)
+        mt = mt_velocity(r, spec, stale_bound=stale_bound)
+        return r, mt.v, mt.dv, nd(mt, spec)
+
+    # the profiles are split over every device (one code path for one or many)
+    return over_devices(jax.vmap(one, in_axes=(1, 1, 0), out_axes=1), (x, v, offsets), (1, 1, 0), out_axis=1)
+
+
+_read_jit = jax.jit(_read, static_argnums=(3, 4))
 
 
 def estimation_set_from_motion(motion, offsets, spec: EncoderSpec, stale_bound: bool = True) -> EstimationSet:
@@ -118,15 +132,9 @@ def estimation_set_from_motion(motion, offsets, spec: EncoderSpec, stale_bound: 
     -------
     EstimationSet
     """
-
-    def one(x, v, offset):
-        r = read_encoder(x, v, spec, offset=offset)
-        mt = mt_velocity(r, spec, stale_bound=stale_bound)
-        return r, mt.v, mt.dv, nd(mt, spec)
-
-    # the profiles are split over every device (one code path for one or many)
-    readings, v, dv, a_nd = over_devices(jax.vmap(one, in_axes=(1, 1, 0), out_axes=1), (motion.x, motion.v, offsets),
-                                         (1, 1, 0), out_axis=1)
+    # one compiled reader for the batches of every size a run reads (lae_jax.buckets)
+    readings, v, dv, a_nd = call_bucketed(partial(_read_jit, spec=spec, stale_bound=stale_bound),
+                                          (motion.x, motion.v, offsets), (1, 1, 0), out_axis=1)
     S = spec.substeps
     n_periods = (motion.x.shape[0] - 1) // S
     a_true = motion.a[: n_periods * S : S]

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from lae_jax.buckets import call_bucketed
 from lae_jax.validation import check_finite_array, check_positive, is_concrete
 
 __all__ = ["Trajectory", "sine", "eq12", "random_profile", "random_family", "from_velocity"]
@@ -370,14 +371,16 @@ def random_family(key, n_profiles: int, t, vmax=0.1) -> Trajectory:
     if n < 1:
         raise ValueError(f"n_profiles must be an integer >= 1, got {n}")
     check_positive("vmax", vmax, "m/s")
-    return _random_family_jit(key, n, _time_grid(t), vmax)
+    # one profile per key: the profiles are compiled for the batch rounded up (lae_jax.buckets)
+    t = _time_grid(t)
+    traj = call_bucketed(_profiles_jit, (jax.random.split(key, n), t, vmax), (0, None, None), out_axis=1)
+    return traj._replace(t=t)
 
 
-def _random_family(key, n, t, vmax) -> Trajectory:
-    """Unchecked body of :func:`random_family` (jitted below)."""
-    keys = jax.random.split(key, n)
-    out_axes = Trajectory(t=None, x=1, v=1, a=1)
-    return jax.vmap(_random_profile, in_axes=(0, None, None), out_axes=out_axes)(keys, t, vmax)
+def _profiles(keys, t, vmax):
+    """Unchecked body of :func:`random_family` after the split: ``x``, ``v``, ``a`` [T, B]."""
+    traj = jax.vmap(_random_profile, in_axes=(0, None, None), out_axes=Trajectory(t=None, x=1, v=1, a=1))(keys, t, vmax)
+    return Trajectory(None, traj.x, traj.v, traj.a)
 
 
 # The profiles are built from many small operations: compiling each as a whole is much faster
@@ -385,4 +388,4 @@ def _random_family(key, n, t, vmax) -> Trajectory:
 # by the public functions before these are called.
 _eq12_jit = jax.jit(lambda t, x0: from_velocity(_eq12_velocity, t, x0))
 _random_profile_jit = jax.jit(_random_profile)
-_random_family_jit = jax.jit(_random_family, static_argnums=1)
+_profiles_jit = jax.jit(_profiles)

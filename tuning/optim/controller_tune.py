@@ -140,5 +140,5 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
     _plots(out_dir, report, held, setup.spec, estimator, tuned, seed, setup.vmax,
-           held_data=None if held_out is None else held_out[0])
+           held_data=None if held_out is None else held_out[0], held_shape=(eval_profiles, n_periods))
     return report

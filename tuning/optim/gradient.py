@@ -74,8 +74,37 @@ def make_optimizer(learning_rate: float = 0.05, clip: float = 1.0) -> optax.Grad
     return optax.apply_if_finite(optax.chain(optax.clip_by_global_norm(clip), optax.adam(learning_rate)), 10)
 
 
+def make_step(surrogate: Callable, learning_rate: float = 0.05) -> Callable:
+    """The compiled optimiser step of :func:`gradient_tune`, to share between runs on one surrogate.
+
+    Parameters
+    ----------
+    surrogate : callable
+        ``(theta, temperature) -> scalar``, differentiable.
+    learning_rate : float
+        Adam step size.
+
+    Returns
+    -------
+    callable
+        ``(theta, state, temperature, active) -> (theta, state, value)``, jitted; ``state`` is
+        ``make_optimizer(learning_rate).init(theta)``.
+    """
+    opt = make_optimizer(learning_rate)
+
+    @jax.jit
+    def step(theta, state, temperature, active):
+        value, grad = jax.value_and_grad(surrogate)(theta, temperature)
+        grad = jnp.where(active, grad, 0.0)
+        updates, state = opt.update(grad, state, theta)
+        return optax.apply_updates(theta, updates), state, value
+
+    return step
+
+
 def gradient_tune(surrogate: Callable, hard: Callable, theta0, active, steps: int = 60, learning_rate: float = 0.05,
-                  t_start: float = 1.0, t_end: float = 0.02, record_every: int = 5, progress=None) -> GradientResult:
+                  t_start: float = 1.0, t_end: float = 0.02, record_every: int = 5, progress=None,
+                  step: Callable | None = None) -> GradientResult:
     """Minimise ``surrogate(theta, temperature)`` from ``theta0`` over the active gains.
 
     Parameters
@@ -98,6 +127,9 @@ def gradient_tune(surrogate: Callable, hard: Callable, theta0, active, steps: in
         Steps between evaluations of the hard objective.
     progress : tqdm, optional
         Progress bar updated per step.
+    step : callable, optional
+        :func:`make_step` of this ``surrogate`` and ``learning_rate`` (runs from several starts
+        then compile it once); made here when None.
 
     Returns
     -------
@@ -106,22 +138,16 @@ def gradient_tune(surrogate: Callable, hard: Callable, theta0, active, steps: in
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps!r}")
     active = jnp.asarray(active)
-    opt = make_optimizer(learning_rate)
+    step = step or make_step(surrogate, learning_rate)
     schedule = annealing(steps, t_start, t_end)
-
-    @jax.jit
-    def step(theta, state, temperature):
-        value, grad = jax.value_and_grad(surrogate)(theta, temperature)
-        grad = jnp.where(active, grad, 0.0)
-        updates, state = opt.update(grad, state, theta)
-        return optax.apply_updates(theta, updates), state, value
-
     theta = jnp.asarray(theta0)
-    state = opt.init(theta)
+    state = make_optimizer(learning_rate).init(theta)
     best_theta, best_value = np.asarray(theta), float(hard(theta))
-    history = [(0, float(surrogate(theta, schedule(0))), best_value)]
+    history = []
     for i in range(steps):
-        theta, state, value = step(theta, state, schedule(i))
+        theta, state, value = step(theta, state, schedule(i), active)
+        if i == 0:  # the first step's value is the surrogate at the start (no forward-only program)
+            history.append((0, float(value), best_value))
         if progress is not None:
             progress.update(1)
         if (i + 1) % record_every == 0 or i + 1 == steps:

@@ -103,7 +103,6 @@ def open_loop_objective(gains: TunableGains, data: EstimationSet, spec: EncoderS
 # -- closed loop ---------------------------------------------------------------------------
 
 
-@partial(jax.jit, static_argnames=("spec", "config", "mapping"))
 def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched",
                peer=None, controller=None):
     """Closed loop over every plant draw for the given gains (:func:`lae_jax.control.batch.loop_batch`).
@@ -133,6 +132,14 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
     LoopResult
         Fields of shape [K, D].
     """
+    # Python floats and arrays of gains compile one loop, not two (weak and strong types)
+    dtype = jnp.asarray(v_ref).dtype
+    gains = TunableGains(*(jnp.asarray(x, dtype) for x in gains))
+    return _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller)
+
+
+@partial(jax.jit, static_argnames=("spec", "config", "mapping"))
+def _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller):
     est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C), peer)
     ctrl = (paper_controller() if controller is None else controller)._replace(Ka=gains.Ka)
     return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config)

@@ -46,7 +46,7 @@ from tuning.optim import generalise as gen
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import SCHEMA_VERSION as GAINS_SCHEMA_VERSION, make_gains, write_gains
-from tuning.optim.gradient import gradient_tune
+from tuning.optim.gradient import gradient_tune, make_step
 from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, describe, random_search
 from tuning.optim.space import (ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, bounds_for, from_unconstrained, mask,
                                 to_unconstrained)
@@ -69,8 +69,9 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bound
     rs = random_search(hard_batch, keys[0], theta0, active, budget, progress=bar)
     ce = cross_entropy(hard_batch, keys[1], theta0, active, *cross_entropy_plan(budget), progress=bar)
     seed_theta = rs.theta if rs.value < ce.value else ce.theta
-    gr = gradient_tune(soft_one, hard, seed_theta, active, grad_steps, progress=bar)
-    gr_cold = gradient_tune(soft_one, hard, theta0, active, grad_steps, progress=bar)
+    step = make_step(soft_one)  # both runs share one compiled step
+    gr = gradient_tune(soft_one, hard, seed_theta, active, grad_steps, progress=bar, step=step)
+    gr_cold = gradient_tune(soft_one, hard, theta0, active, grad_steps, progress=bar, step=step)
     candidates = {"random_search": rs, "cross_entropy": ce, "gradient_from_search": gr, "gradient_from_paper": gr_cold}
     best_name = min(candidates, key=lambda k: candidates[k].value)
     best = np.asarray(candidates[best_name].theta)
@@ -221,12 +222,15 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
                       "limit violations (reference: the rig's controller with the paper's estimator gains, same draws)"),
         "reference": reference,
         "limits": limits,
-        "surrogate_gap": {"surrogate": float(surrogate(jnp.asarray(chosen), 0.0)), "hard": float(hard_value(chosen))},
+        # at the grid's pair the gradient's first step has the surrogate's value already
+        "surrogate_gap": {"surrogate": float(surrogate(jnp.asarray(chosen), 0.0)) if improved else gr.history[0][1],
+                          "hard": float(hard_value(chosen))},
     }
     return np.asarray(chosen), stage
 
 
-def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vmax=0.1, held_data=None):
+def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vmax=0.1, held_data=None,
+           held_shape=(64, 2500)):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -270,8 +274,9 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vm
     # estimates on one held-out profile
     from tuning.optim.evaluate import held_out_key
 
-    data = held_data if held_data is not None else estimation_set(jax.random.split(held_out_key(seed))[0], 1, 2500,
-                                                                  spec, vmax=vmax)
+    data = held_data
+    if data is None:  # the held-out set evaluate drew (compiled already): its first profile is plotted
+        data = estimation_set(jax.random.split(held_out_key(seed))[0], *held_shape, spec, vmax=vmax)
     t = np.arange(data.a_true.shape[0]) * spec.Ts
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, g in (("paper gains", PAPER), ("tuned gains", tuned)):
@@ -633,7 +638,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
     _plots(out_dir, report, held, spec, exported, tuned, seed, setup.vmax,
-           held_data=None if user_motion is None else user_motion[0].held_out)
+           held_data=None if user_motion is None else user_motion[0].held_out, held_shape=(eval_profiles, n_periods))
     return report
 
 
