@@ -9,7 +9,7 @@ from lae_jax.params import encoder_spec
 from lae_jax.estimation_set import estimation_set
 from tuning.optim import objectives as obj
 from tuning.optim.gainsfile import make_gains, read_gains, validate, write_gains
-from tuning.optim.gradient import gradient_tune
+from tuning.optim.gradient import gradient_tune, make_step
 from tuning.optim.search import batched, cross_entropy, random_search
 from tuning.optim.space import BOUNDS, NAMES, PAPER, from_unconstrained, mask, to_unconstrained
 
@@ -65,7 +65,13 @@ def test_gradient_tune_converges_skips_nan_updates_and_compiles_once():
 
     res = gradient_tune(surrogate, jax.jit(_toy), jnp.zeros(5), mask(("wb_hz", "zeta", "vmin")), 200, learning_rate=0.05)
     assert res.value < 1e-3
-    assert len(traces) == 2  # one trace for the jitted step, one eager call at the start
+    assert len(traces) == 1  # one trace for the jitted step (its first value starts the history)
+    assert res.history[0][1] == pytest.approx(float(_toy(jnp.zeros(5))), rel=1e-12)
+    # runs from two starts on one surrogate share one compiled step
+    step = make_step(surrogate, 0.05)
+    for start in (jnp.zeros(5), jnp.full(5, 0.3)):
+        gradient_tune(surrogate, jax.jit(_toy), start, mask(("wb_hz",)), 3, learning_rate=0.05, step=step)
+    assert len(traces) == 2
 
     nan_loss = lambda theta, temperature: jnp.sqrt(-jnp.sum(theta**2) - 1.0)  # noqa: E731
     res = gradient_tune(nan_loss, jax.jit(_toy), jnp.ones(5), mask(("wb_hz",)), 5)

@@ -141,6 +141,7 @@ def gradient_tune(surrogate: Callable, hard: Callable, theta0, active, steps: in
     step = step or make_step(surrogate, learning_rate)
     schedule = annealing(steps, t_start, t_end)
     theta = jnp.asarray(theta0)
+    theta = jnp.asarray(theta, theta.dtype)  # a strong type, as the updates return it: one compiled step
     state = make_optimizer(learning_rate).init(theta)
     best_theta, best_value = np.asarray(theta), float(hard(theta))
     history = []
