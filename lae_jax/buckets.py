@@ -40,6 +40,34 @@ def pad_batch(x, pad: int, axis: int):
     return jnp.concatenate([x, jnp.repeat(last, pad, axis=axis)], axis=axis)
 
 
+def batch_size(args: tuple, in_axes: tuple, caller: str) -> int:
+    """The one batch size of the batched arguments' leaves.
+
+    Parameters
+    ----------
+    args : tuple
+        Arguments (pytrees).
+    in_axes : tuple of int or None
+        The batch axis of each argument's leaves; None: not batched.
+    caller : str
+        Named in the error.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        When the batched leaves disagree.
+    """
+    sizes = {jnp.shape(leaf)[ax] for a, ax in zip(args, in_axes) if ax is not None
+             for leaf in jax.tree_util.tree_leaves(a)}
+    if len(sizes) != 1:
+        raise ValueError(f"{caller}: the batched arguments must share one batch size, got sizes {sorted(sizes)}")
+    return sizes.pop()
+
+
 def call_bucketed(fn, args: tuple, in_axes: tuple, out_axis: int = 0, bucket: int = BUCKET):
     """``fn(*args)`` with the batch padded to a multiple of ``bucket`` and the padding dropped.
 
@@ -61,13 +89,10 @@ def call_bucketed(fn, args: tuple, in_axes: tuple, out_axis: int = 0, bucket: in
     The output of ``fn`` for the unpadded batch.  Inside a trace ``fn`` is called as it is (the
     caller's program is compiled for its own shapes anyway).
     """
-    batched = [(leaf, ax) for a, ax in zip(args, in_axes) if ax is not None for leaf in jax.tree_util.tree_leaves(a)]
-    if not all(is_concrete(leaf) for leaf, _ in batched):
+    if not all(is_concrete(leaf) for a, ax in zip(args, in_axes) if ax is not None
+               for leaf in jax.tree_util.tree_leaves(a)):
         return fn(*args)
-    sizes = {jnp.shape(leaf)[ax] for leaf, ax in batched}
-    if len(sizes) != 1:
-        raise ValueError(f"call_bucketed: the batched arguments must share one batch size, got sizes {sorted(sizes)}")
-    (n,) = sizes
+    n = batch_size(args, in_axes, "call_bucketed")
     pad = (-n) % bucket
     if pad == 0:
         return fn(*args)

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from lae_jax.buckets import pad_batch
+from lae_jax.buckets import batch_size, pad_batch
 
 #: Name of the mesh axis the batch is split over.
 AXIS = "batch"
@@ -79,13 +79,10 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
     -------
     The output of ``fn``, of the unpadded batch size.
     """
-    sizes = {leaf.shape[ax] for a, ax in zip(args, in_axes) if ax is not None for leaf in jax.tree_util.tree_leaves(a)}
-    if len(sizes) != 1:
-        raise ValueError(f"over_devices: the batched arguments must share one batch size, got sizes {sorted(sizes)}")
+    n = batch_size(args, in_axes, "over_devices")
     mesh = batch_mesh()
     if mesh.size == 1:  # nothing to split: no constraint to compile
         return fn(*args)
-    (n,) = sizes
     pad = (-n) % mesh.size
 
     def split(x, axis):

@@ -106,7 +106,7 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
         For a grid without exactly the keys of :data:`GRID`, or a rule the LAE gains or
         :func:`~lae_jax.peers.lae_edge_blend.blend_params` refuse.
     """
-    from tuning.optim.generalise import scores_against_paper
+    from tuning.optim.generalise import paper_estimate, scores_against_paper
     from tuning.optim.registry import batch_estimate
 
     grid = dict(GRID if grid is None else grid)
@@ -118,10 +118,11 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
              for ratio, speed, floor, smoothing in itertools.product(*(grid[k] for k in GRID))]
     params = [blend_params(fast, spec.Ts, rule) for rule in rules]  # refuses a bad rule before any work
     val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
+    a_paper = paper_estimate(val.data, spec)  # the same baseline for every rule
     rows = []
     for rule, p in zip(rules, params):
         a = batch_estimate(LAEEdgeBlend(spec), p, val.data, spec)
-        s = scores_against_paper(a, val.data, spec, val.kind, val.kinds)
+        s = scores_against_paper(a, val.data, spec, val.kind, val.kinds, a_paper=a_paper)
         kinds = {k: v["ratio"] for k, v in s["per_kind"].items()}
         rows.append({"rule": rule._asdict(), "pooled": s["pooled"]["ratio"], "per_kind": kinds,
                      "worst_kind": max(kinds.values())})

@@ -248,7 +248,27 @@ def set_scores(gains: TunableGains, estimator: str, data, spec, kind=None, kinds
     return scores_against_paper(a_t, data, spec, kind, kinds, mapping)
 
 
-def scores_against_paper(a_t, data, spec, kind=None, kinds=(), mapping: str = "pole_matched") -> dict:
+def paper_estimate(data, spec, mapping: str = "pole_matched"):
+    """The baseline of every ratio: the paper's gains in the paper's combined estimator, hard rule.
+
+    Parameters
+    ----------
+    data : EstimationSet
+        The set.
+    spec : EncoderSpec
+        Encoder and sampling.
+    mapping : str
+        LAE gain mapping.
+
+    Returns
+    -------
+    jax.Array
+        ``a`` [K, B].
+    """
+    return obj.estimate(PAPER, data, spec, "combined", "hard", mapping=mapping)[0]
+
+
+def scores_against_paper(a_t, data, spec, kind=None, kinds=(), mapping: str = "pole_matched", a_paper=None) -> dict:
     """:func:`set_scores` of given estimates ``a_t`` (any estimator's, e.g. a peer's).
 
     Parameters
@@ -257,12 +277,14 @@ def scores_against_paper(a_t, data, spec, kind=None, kinds=(), mapping: str = "p
         The tuned estimator's accelerations on ``data``.
     data, spec, kind, kinds, mapping
         As in :func:`set_scores`.
+    a_paper : array [K, B], optional
+        :func:`paper_estimate` of ``data``, for callers scoring many estimates on one set.
 
     Returns
     -------
     dict
     """
-    a_p, _ = obj.estimate(PAPER, data, spec, "combined", "hard", mapping=mapping)
+    a_p = paper_estimate(data, spec, mapping) if a_paper is None else a_paper
 
     def score(cols):
         sub = data._replace(a_true=data.a_true[:, cols], keep=data.keep[:, cols], low_vel=data.low_vel[:, cols],
