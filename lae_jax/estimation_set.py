@@ -16,11 +16,11 @@ from lae_jax import metrics
 from lae_jax import profiles
 from lae_jax.buckets import call_bucketed
 from lae_jax.devices import over_devices
-from lae_jax.encoder.edges import read_encoder, substep_times
+from lae_jax.encoder.edges import edges_per_substep, read_encoder, substep_times
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.estimators.paper import nd
 from lae_jax.params import EncoderSpec
-from lae_jax.peers.timestamp import edge_rows
+from lae_jax.peers.timestamp import edge_rows, substep_slots
 
 
 class EstimationSet(NamedTuple):
@@ -191,14 +191,23 @@ def with_edge_slots(data: EstimationSet, spec: EncoderSpec, slots: int) -> Estim
         return data
     if data.path_x is None:
         raise ValueError("the estimation set has no true motion (path_x, path_v), so its edges cannot be listed")
-    stream, most = _edge_slots(data.path_x, data.path_v, data.offsets, spec, int(slots))
+    # search only as many slots per sub-step as the busiest sub-step needs (a power of two, so
+    # few programs): the same stream as the default, at a fraction of the cost at low speed
+    need = int(jnp.max(_edges_per_substep(data.path_x, data.path_v, data.offsets, spec)))
+    substep = min(substep_slots(int(slots), spec.substeps), 1 << max(need - 1, 0).bit_length())
+    stream, most = _edge_slots(data.path_x, data.path_v, data.offsets, spec, int(slots), substep)
     if int(jnp.max(most)) > slots:
         raise ValueError(f"a period holds {int(jnp.max(most))} edges, more than the {slots} edge slots; "
                          "lower the profiles' peak speed or give more slots")
     return data._replace(edges=stream)
 
 
-@partial(jax.jit, static_argnums=(3, 4))
-def _edge_slots(path_x, path_v, offsets, spec, slots):
-    one = lambda x, v, off: edge_rows(x, v, off, spec, slots)  # noqa: E731
+@partial(jax.jit, static_argnums=(3, 4, 5))
+def _edge_slots(path_x, path_v, offsets, spec, slots, substep):
+    one = lambda x, v, off: edge_rows(x, v, off, spec, slots, substep)  # noqa: E731
     return jax.vmap(one, in_axes=(1, 1, 0), out_axes=(-1, 0))(path_x, path_v, offsets)
+
+
+@partial(jax.jit, static_argnums=(3,))
+def _edges_per_substep(path_x, path_v, offsets, spec):
+    return jax.vmap(lambda x, v, off: edges_per_substep(x, v, spec, off), in_axes=(1, 1, 0))(path_x, path_v, offsets)

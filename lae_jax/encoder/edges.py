@@ -445,14 +445,65 @@ def find_edges(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> E
     EdgeList
         Edge times (s) and counts after each edge, per sub-step.
     """
+    n0, c, slots = _edge_slots(x, v, spec, offset, max_edges)
+    u, count_local = _edge_in_piece(*slots.bracket)
+    start = jnp.arange(n0.shape[0], dtype=n0.dtype)
+    time = jnp.where(slots.valid, (start + u) * spec.substep_period, 0.0)
+    return EdgeList(time=time.T, count_after=(n0 + count_local).T, valid=slots.valid.T, n_edges=slots.n_edges)
+
+
+def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> EdgeList:
+    """Every edge of a motion with its latched tick only (:func:`find_edges` without edge times).
+
+    Each crossing is located to the clock tick it falls in by :func:`_first_tick` (``ceil(log2(
+    ticks per sub-step)) + 1`` steps instead of :data:`BISECTION_STEPS`), which is all a latched
+    time needs.  A crossing within rounding of a tick boundary may latch one tick from where
+    ``floor(find_edges(...).time / clock_period) + 1`` puts it, as in :func:`read_encoder`.  No
+    gradient flows through the ticks (they are whole numbers).
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1]
+        Position (m) and velocity (m/s) on the sub-step grid.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    offset : float
+        Encoder phase in metres.
+    max_edges : int
+        Slots per sub-step; a sub-step with more edges raises ValueError (concrete inputs).
+
+    Returns
+    -------
+    EdgeList
+        ``time`` holds the latched tick ``L = floor(t_e / clock_period) + 1`` of each edge
+        (whole numbers in the float dtype; 0 in unused slots), ``count_after`` the count after it.
+    """
+    x, v = jax.lax.stop_gradient(x), jax.lax.stop_gradient(v)
+    n0, c, slots = _edge_slots(x, v, spec, offset, max_edges)
+    c_slot, brk, floors, piece, within = slots.bracket
+    lo, hi, level, rising = _piece_bracket(brk, floors, piece, within)
+    ts = spec.ticks_per_substep
+    tick_in_sub = _first_tick(c_slot, lo, hi, level, rising, ts)
+    start = jnp.arange(n0.shape[0], dtype=n0.dtype) * ts
+    tick = jnp.where(slots.valid, start + tick_in_sub + 1.0, 0.0)
+    count_after = n0 + jnp.where(rising, level, level - 1.0)
+    return EdgeList(time=tick.T, count_after=count_after.T, valid=slots.valid.T, n_edges=slots.n_edges)
+
+
+class _Slots(NamedTuple):
+    """The crossing each edge slot of each sub-step stands for (what both edge finders share)."""
+
+    bracket: tuple  # (coefficients, breakpoints, floors, piece, crossing within the piece), [E, M] each
+    valid: object  # [E, M]
+    n_edges: object  # [M]
+
+
+def _edge_slots(x, v, spec: EncoderSpec, offset, max_edges):
+    """Checked path, local cubics and the crossing of every slot (the body of the edge finders)."""
     x, v = _check_path(x, v, spec)
     if not isinstance(max_edges, int) or max_edges < 1:
         raise ValueError(f"max_edges must be an integer >= 1, got {max_edges!r}")
-    p = (x + offset) / spec.resolution
-    m = v * (spec.substep_period / spec.resolution)
-    n0, c = _local_cubic(p[:-1], p[1:], m[:-1], m[1:])
-    brk, floors = _pieces(c)
-    per_piece = jnp.abs(jnp.diff(floors, axis=0))  # [3, M]
+    n0, c, brk, floors, per_piece = _substep_pieces(x, v, spec, offset)
     n_edges = per_piece.sum(axis=0).astype(jnp.int32)
     if is_concrete(n_edges) and int(jnp.max(n_edges)) > max_edges:
         raise ValueError(
@@ -460,19 +511,43 @@ def find_edges(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> E
             f"raise max_edges"
         )
     cum = jnp.cumsum(per_piece, axis=0)  # edges up to the end of each piece
-    slot = jnp.arange(max_edges, dtype=p.dtype)[:, None]  # [E, 1]
+    slot = jnp.arange(max_edges, dtype=n0.dtype)[:, None]  # [E, 1]
     piece = jnp.minimum((slot >= cum[None, 0]).astype(jnp.int32) + (slot >= cum[None, 1]), 2)
     before = jnp.where(piece == 0, 0.0, jnp.where(piece == 1, cum[0], cum[1]))
     shape = (max_edges,) + n0.shape
     bc = lambda a: jnp.broadcast_to(a, (max_edges,) + a.shape)  # noqa: E731
-    u, count_local = _edge_in_piece(
-        tuple(bc(ci) for ci in c),
-        jnp.broadcast_to(brk[:, None], (4,) + shape),
-        jnp.broadcast_to(floors[:, None], (4,) + shape),
-        piece,
-        slot - before,
-    )
-    valid = slot < n_edges[None].astype(p.dtype)
-    start = jnp.arange(n0.shape[0], dtype=p.dtype)
-    time = jnp.where(valid, (start + u) * spec.substep_period, 0.0)
-    return EdgeList(time=time.T, count_after=(n0 + count_local).T, valid=valid.T, n_edges=n_edges)
+    bracket = (tuple(bc(ci) for ci in c), jnp.broadcast_to(brk[:, None], (4,) + shape),
+               jnp.broadcast_to(floors[:, None], (4,) + shape), piece, slot - before)
+    valid = slot < n_edges[None].astype(n0.dtype)
+    return n0, c, _Slots(bracket, valid, n_edges)
+
+
+def _substep_pieces(x, v, spec: EncoderSpec, offset):
+    """Local cubics of the sub-steps, their monotone pieces and the edges on each piece [3, M]."""
+    p = (x + offset) / spec.resolution
+    m = v * (spec.substep_period / spec.resolution)
+    n0, c = _local_cubic(p[:-1], p[1:], m[:-1], m[1:])
+    brk, floors = _pieces(c)
+    return n0, c, brk, floors, jnp.abs(jnp.diff(floors, axis=0))
+
+
+def edges_per_substep(x, v, spec: EncoderSpec, offset=0.0):
+    """Edges in each sub-step of a motion, without locating them (jittable, no checks).
+
+    What :func:`find_edges` and :func:`find_edge_ticks` report as ``n_edges``: the slots a motion
+    needs per sub-step are its maximum.
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1]
+        Position (m) and velocity (m/s) on the sub-step grid.
+    spec : EncoderSpec
+        Encoder and sampling configuration.
+    offset : float
+        Encoder phase in metres.
+
+    Returns
+    -------
+    int array [K*substeps]
+    """
+    return _substep_pieces(x, v, spec, offset)[-1].sum(axis=0).astype(jnp.int32)

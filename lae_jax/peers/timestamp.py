@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from lae_jax.encoder.edges import find_edges
+from lae_jax.encoder.edges import find_edge_ticks
 from lae_jax.params import EncoderSpec
 from lae_jax.validation import check_finite_array, is_concrete
 from lae_jax.estimators.interface import EstimatorOutput, Reading, previous_slots, run
@@ -152,7 +152,7 @@ def timestamp_params(n_edges: int = 8, order: int = 2, skip: int = 1) -> Timesta
 def edge_stream(x, v, spec: EncoderSpec, *, offset=0.0, max_per_period: int = 64) -> EdgeStream:
     """Every latched edge of a motion, grouped by the sampling period it latches in.
 
-    Built from :func:`lae_jax.encoder.edges.find_edges`: an edge at ``t_e`` latches at tick
+    Built from :func:`lae_jax.encoder.edges.find_edge_ticks`: an edge at ``t_e`` latches at tick
     ``L = floor(t_e/clock_period) + 1`` and belongs to period ``k = (L - 1) // N``, so the edges of
     row ``k`` happened in ``[t_k, t_{k+1})``.  Edges latching after ``t_K`` are dropped.
 
@@ -196,8 +196,8 @@ def edge_stream(x, v, spec: EncoderSpec, *, offset=0.0, max_per_period: int = 64
     return stream
 
 
-@partial(jax.jit, static_argnums=(3, 4))
-def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
+@partial(jax.jit, static_argnums=(3, 4, 5))
+def edge_rows(x, v, offset, spec: EncoderSpec, P: int, Q: int | None = None):
     """:func:`edge_stream` without its checks, with the edge counts for a size check (jittable).
 
     Parameters
@@ -210,6 +210,11 @@ def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
         Encoder and sampling (static).
     P : int
         Slots per period (static).
+    Q : int, optional
+        Slots searched per sub-step (static; default :func:`substep_slots`).  Fewer slots cost
+        less and give the same stream while no sub-step holds more edges than ``Q``
+        (:func:`lae_jax.encoder.edges.edges_per_substep`); a sub-step that does is reported by
+        ``most`` as for the default.
 
     Returns
     -------
@@ -218,20 +223,16 @@ def edge_rows(x, v, offset, spec: EncoderSpec, P: int):
         edges it should hold (compare with ``P``; above ``P`` also when a sub-step held more
         than its :func:`substep_slots`).
     """
-    S, N, ts = spec.substeps, spec.ticks_per_period, spec.ticks_per_substep
+    S, N = spec.substeps, spec.ticks_per_period
     K = (jnp.shape(x)[0] - 1) // S
     x, v = jnp.asarray(x), jnp.asarray(v)
     dtype = x.dtype
-    Q = substep_slots(P, S)
-    edges = find_edges(x, v, spec, offset=offset, max_edges=Q)  # [K*S, Q]
+    Q = substep_slots(P, S) if Q is None else int(Q)
+    edges = find_edge_ticks(x, v, spec, offset=offset, max_edges=Q)  # [K*S, Q]: latched ticks, not times
     M = K * S
-    time = edges.time.reshape(-1)
     after = edges.count_after.reshape(-1)
     valid = edges.valid.reshape(-1)
-    j = jnp.repeat(jnp.arange(M, dtype=jnp.int32), Q)  # sub-step of each slot
-    # Latched tick floor(t_e/dt) + 1, kept inside the sub-step's own ticks (guards rounding).
-    local = jnp.clip(jnp.floor(time / spec.clock_period) - (j * ts).astype(dtype), 0, ts)
-    L = j * ts + local.astype(jnp.int32) + 1
+    L = edges.time.reshape(-1).astype(jnp.int32)
     period = (L - 1) // N
     valid = valid & (period < K)
     # Boundary crossed: the larger of the counts before and after the edge.

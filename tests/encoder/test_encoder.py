@@ -5,7 +5,7 @@ import pytest
 
 from helpers import ramp, random_motion, sine_motion
 from lae_jax import reference
-from lae_jax.encoder.edges import find_edges, read_encoder, substep_times
+from lae_jax.encoder.edges import edges_per_substep, find_edge_ticks, find_edges, read_encoder, substep_times
 from lae_jax.encoder.quantizer import quantizer
 
 
@@ -24,6 +24,23 @@ def test_edge_times_match_fine_grid_reference(seed, spec):
     order = np.argsort(times, kind="stable")
     np.testing.assert_allclose(times[order], ref_t, atol=1e-11)
     np.testing.assert_array_equal(counts[order], ref_n)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_edge_ticks_are_the_fine_grid_edges_latched(seed, spec):
+    # the tick-level search latches every edge at floor(t_e/dt) + 1 of the oracle's edge times
+    m = random_motion(seed, 150, spec)
+    offset = 0.37e-6 * (seed + 1) % spec.resolution
+    edges = find_edge_ticks(m.x, m.v, spec, offset=offset, max_edges=64)
+    ticks, counts = _all_edges(edges)
+    ref_t, ref_n = reference.find_edges(np.asarray(m.x), np.asarray(m.v), spec, offset=offset)
+    assert ticks.size == ref_t.size > 100
+    order = np.argsort(ticks, kind="stable")
+    np.testing.assert_array_equal(ticks[order], np.floor(ref_t / spec.clock_period) + 1)
+    np.testing.assert_array_equal(counts[order], ref_n)
+    n_edges = np.asarray(find_edges(m.x, m.v, spec, offset=offset, max_edges=64).n_edges)
+    np.testing.assert_array_equal(np.asarray(edges.n_edges), n_edges)
+    np.testing.assert_array_equal(np.asarray(edges_per_substep(m.x, m.v, spec, offset)), n_edges)
 
 
 @pytest.mark.parametrize("seed", [3, 4, 5, 6])
@@ -60,6 +77,9 @@ def test_reversal_inside_one_substep_gives_two_edges(spec):
     assert np.floor(float(x[2]) / R) == np.floor(float(x[3]) / R) == 99
     edges = find_edges(x, v, spec)
     assert int(edges.n_edges[2]) == 2
+    ticks = find_edge_ticks(x, v, spec)  # both crossings, each in its own clock tick
+    assert int(ticks.n_edges[2]) == 2
+    np.testing.assert_array_equal(np.asarray(ticks.time)[2, :2], np.floor(np.asarray(edges.time)[2, :2] / spec.clock_period) + 1)
     times = np.asarray(edges.time)[2, :2]
     dt = np.sqrt(2 * 0.1 * R / acc)
     # Hermite interpolation of a parabola is exact, so the times are the analytic ones.

@@ -238,3 +238,26 @@ def test_a_substep_past_its_slots_is_reported_though_the_period_fits():
         edge_stream(jnp.asarray(x), jnp.asarray(v), spec, offset=0.1 * R, max_per_period=64)
     ok = edge_stream(jnp.asarray(x), jnp.asarray(v), spec, offset=0.1 * R, max_per_period=128)  # 28 per sub-step
     assert int(ok.n_edges[0]) == 20
+
+
+def test_fewer_substep_slots_give_the_same_stream_while_they_hold_every_edge(motion_400):
+    """``edge_rows(..., Q)`` searches Q slots per sub-step: the same stream for Q >= the busiest
+    sub-step's edges (what ``with_edge_slots`` picks), a reported overflow below it."""
+    from lae_jax.encoder.edges import edges_per_substep
+    from lae_jax.estimation_set import estimation_set, with_edge_slots
+
+    m, full = motion_400
+    need = int(jnp.max(edges_per_substep(m.x, m.v, SPEC, OFFSET)))
+    assert need >= 2
+    stream, most = ts_mod.edge_rows(m.x, m.v, OFFSET, SPEC, 64, need)
+    for name in full._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(stream, name)), np.asarray(getattr(full, name)), err_msg=name)
+    assert int(jnp.max(most)) <= 64
+    _, most = ts_mod.edge_rows(m.x, m.v, OFFSET, SPEC, 64, need - 1)
+    assert int(jnp.max(most)) > 64  # a sub-step lost an edge: reported as too many for the period
+    data = estimation_set(jax.random.PRNGKey(3), 2, 300, SPEC, vmax=0.05)
+    got = with_edge_slots(data, SPEC, 64).edges
+    for b in range(2):
+        want = edge_stream(data.path_x[:, b], data.path_v[:, b], SPEC, offset=data.offsets[b], max_per_period=64)
+        for name in ("tick", "boundary", "valid"):
+            np.testing.assert_array_equal(np.asarray(getattr(got, name))[..., b], np.asarray(getattr(want, name)))
