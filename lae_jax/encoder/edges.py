@@ -192,7 +192,12 @@ def _counts_path(x, spec: EncoderSpec, offset, noise_std, key):
 
 def _check_path(x, v, spec: EncoderSpec):
     """The path as arrays, refused unless 1-D, of equal length, on the sub-step grid, float and finite."""
+    # lists through NumPy first: JAX would read each string in a list as a dtype name
+    x, v = (np.asarray(a) if isinstance(a, (list, tuple, str)) else a for a in (x, v))
+    kinds = [getattr(a, "dtype", np.dtype(float)).kind for a in (x, v)]
     try:
+        if any(k not in "biuf" for k in kinds):
+            raise TypeError(f"dtypes {x.dtype} and {v.dtype}")
         x, v = jnp.asarray(x), jnp.asarray(v)  # lists and NumPy arrays alike
     except (TypeError, ValueError) as exc:
         raise ValueError(f"x and v must be arrays of numbers, got {type(x).__name__} and {type(v).__name__} "
