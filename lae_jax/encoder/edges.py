@@ -450,7 +450,7 @@ def find_edges(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> E
     EdgeList
         Edge times (s) and counts after each edge, per sub-step.
     """
-    n0, c, slots = _edge_slots(x, v, spec, offset, max_edges)
+    n0, slots = _edge_slots(x, v, spec, offset, max_edges)
     u, count_local = _edge_in_piece(*slots.bracket)
     start = jnp.arange(n0.shape[0], dtype=n0.dtype)
     time = jnp.where(slots.valid, (start + u) * spec.substep_period, 0.0)
@@ -468,14 +468,8 @@ def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32)
 
     Parameters
     ----------
-    x, v : array [K*substeps + 1]
-        Position (m) and velocity (m/s) on the sub-step grid.
-    spec : EncoderSpec
-        Encoder and sampling configuration.
-    offset : float
-        Encoder phase in metres.
-    max_edges : int
-        Slots per sub-step; a sub-step with more edges raises ValueError (concrete inputs).
+    x, v, spec, offset, max_edges
+        As for :func:`find_edges`.
 
     Returns
     -------
@@ -484,7 +478,7 @@ def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32)
         (whole numbers in the float dtype; 0 in unused slots), ``count_after`` the count after it.
     """
     x, v = jax.lax.stop_gradient(x), jax.lax.stop_gradient(v)
-    n0, c, slots = _edge_slots(x, v, spec, offset, max_edges)
+    n0, slots = _edge_slots(x, v, spec, offset, max_edges)
     c_slot, brk, floors, piece, within = slots.bracket
     lo, hi, level, rising = _piece_bracket(brk, floors, piece, within)
     ts = spec.ticks_per_substep
@@ -504,7 +498,7 @@ class _Slots(NamedTuple):
 
 
 def _edge_slots(x, v, spec: EncoderSpec, offset, max_edges):
-    """Checked path, local cubics and the crossing of every slot (the body of the edge finders)."""
+    """Checked path, start counts and the crossing of every slot (the body of the edge finders)."""
     x, v = _check_path(x, v, spec)
     if not isinstance(max_edges, int) or max_edges < 1:
         raise ValueError(f"max_edges must be an integer >= 1, got {max_edges!r}")
@@ -524,7 +518,7 @@ def _edge_slots(x, v, spec: EncoderSpec, offset, max_edges):
     bracket = (tuple(bc(ci) for ci in c), jnp.broadcast_to(brk[:, None], (4,) + shape),
                jnp.broadcast_to(floors[:, None], (4,) + shape), piece, slot - before)
     valid = slot < n_edges[None].astype(n0.dtype)
-    return n0, c, _Slots(bracket, valid, n_edges)
+    return n0, _Slots(bracket, valid, n_edges)
 
 
 def _substep_pieces(x, v, spec: EncoderSpec, offset):
@@ -544,12 +538,8 @@ def edges_per_substep(x, v, spec: EncoderSpec, offset=0.0):
 
     Parameters
     ----------
-    x, v : array [K*substeps + 1]
-        Position (m) and velocity (m/s) on the sub-step grid.
-    spec : EncoderSpec
-        Encoder and sampling configuration.
-    offset : float
-        Encoder phase in metres.
+    x, v, spec, offset
+        As for :func:`find_edges`.
 
     Returns
     -------
