@@ -53,6 +53,24 @@ class EdgeList(NamedTuple):
     n_edges: object
 
 
+class EdgeTicks(NamedTuple):
+    """Every edge of a motion with its latched clock tick (:func:`find_edge_ticks`), per sub-step.
+
+    Attributes
+    ----------
+    tick : array [M, E]
+        Latched tick ``L = floor(t_e / clock_period) + 1`` counted from the motion's start (whole
+        numbers in the float dtype; 0 in unused slots).
+    count_after, valid, n_edges
+        As in :class:`EdgeList`.
+    """
+
+    tick: object
+    count_after: object
+    valid: object
+    n_edges: object
+
+
 def substep_times(n_periods: int, spec: EncoderSpec, dtype=None):
     """Time grid on which the motion is sampled: ``n_periods*substeps + 1`` points.
 
@@ -457,7 +475,7 @@ def find_edges(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> E
     return EdgeList(time=time.T, count_after=(n0 + count_local).T, valid=slots.valid.T, n_edges=slots.n_edges)
 
 
-def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> EdgeList:
+def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32) -> EdgeTicks:
     """Every edge of a motion with its latched tick only (:func:`find_edges` without edge times).
 
     Each crossing is located to the clock tick it falls in by :func:`_first_tick` (``ceil(log2(
@@ -473,9 +491,7 @@ def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32)
 
     Returns
     -------
-    EdgeList
-        ``time`` holds the latched tick ``L = floor(t_e / clock_period) + 1`` of each edge
-        (whole numbers in the float dtype; 0 in unused slots), ``count_after`` the count after it.
+    EdgeTicks
     """
     x, v = jax.lax.stop_gradient(x), jax.lax.stop_gradient(v)
     n0, slots = _edge_slots(x, v, spec, offset, max_edges)
@@ -486,7 +502,7 @@ def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32)
     start = jnp.arange(n0.shape[0], dtype=n0.dtype) * ts
     tick = jnp.where(slots.valid, start + tick_in_sub + 1.0, 0.0)
     count_after = n0 + jnp.where(rising, level, level - 1.0)
-    return EdgeList(time=tick.T, count_after=count_after.T, valid=slots.valid.T, n_edges=slots.n_edges)
+    return EdgeTicks(tick=tick.T, count_after=count_after.T, valid=slots.valid.T, n_edges=slots.n_edges)
 
 
 class _Slots(NamedTuple):

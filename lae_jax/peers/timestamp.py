@@ -228,11 +228,11 @@ def edge_rows(x, v, offset, spec: EncoderSpec, P: int, Q: int | None = None):
     x, v = jnp.asarray(x), jnp.asarray(v)
     dtype = x.dtype
     Q = substep_slots(P, S) if Q is None else int(Q)
-    edges = find_edge_ticks(x, v, spec, offset=offset, max_edges=Q)  # [K*S, Q]: latched ticks, not times
+    edges = find_edge_ticks(x, v, spec, offset=offset, max_edges=Q)  # [K*S, Q]
     M = K * S
     after = edges.count_after.reshape(-1)
     valid = edges.valid.reshape(-1)
-    L = edges.time.reshape(-1).astype(jnp.int32)
+    L = edges.tick.reshape(-1).astype(jnp.int32)
     period = (L - 1) // N
     valid = valid & (period < K)
     # Boundary crossed: the larger of the counts before and after the edge.

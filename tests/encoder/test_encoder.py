@@ -32,7 +32,8 @@ def test_edge_ticks_are_the_fine_grid_edges_latched(seed, spec):
     m = random_motion(seed, 150, spec)
     offset = 0.37e-6 * (seed + 1) % spec.resolution
     edges = find_edge_ticks(m.x, m.v, spec, offset=offset, max_edges=64)
-    ticks, counts = _all_edges(edges)
+    valid = np.asarray(edges.valid)
+    ticks, counts = np.asarray(edges.tick)[valid], np.asarray(edges.count_after)[valid]
     ref_t, ref_n = reference.find_edges(np.asarray(m.x), np.asarray(m.v), spec, offset=offset)
     assert ticks.size == ref_t.size > 100
     order = np.argsort(ticks, kind="stable")
@@ -79,7 +80,7 @@ def test_reversal_inside_one_substep_gives_two_edges(spec):
     assert int(edges.n_edges[2]) == 2
     ticks = find_edge_ticks(x, v, spec)  # both crossings, each in its own clock tick
     assert int(ticks.n_edges[2]) == 2
-    np.testing.assert_array_equal(np.asarray(ticks.time)[2, :2], np.floor(np.asarray(edges.time)[2, :2] / spec.clock_period) + 1)
+    np.testing.assert_array_equal(np.asarray(ticks.tick)[2, :2], np.floor(np.asarray(edges.time)[2, :2] / spec.clock_period) + 1)
     times = np.asarray(edges.time)[2, :2]
     dt = np.sqrt(2 * 0.1 * R / acc)
     # Hermite interpolation of a parabola is exact, so the times are the analytic ones.
