@@ -248,13 +248,9 @@ def _delay(a, data, spec, max_shift=40):
     return float(np.median(delays))
 
 
-def _ns_per_sample(entry, values, data, spec, repeats=3):
-    if entry.choices:  # static settings: the estimate is already compiled per setting
-        fn = lambda: entry.estimate(values, data, spec, None)  # noqa: E731
-    else:
-        vals = jnp.asarray([values[n] for n in entry.params])
-        jitted = jax.jit(lambda v: entry.estimate(v, data, spec, None))
-        fn = lambda: jitted(vals)  # noqa: E731
+def _ns_per_sample(entry, vals, data, spec, repeats=3):
+    """Time per sample of ``entry.estimate`` on ``data``, the call the held-out scores just compiled."""
+    fn = lambda: entry.estimate(vals, data, spec, None)  # noqa: E731
     jax.block_until_ready(fn())
     start = time.perf_counter()
     for _ in range(repeats):
@@ -367,7 +363,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
             "rms_low_acceleration": rms_la,
             "max_error": float(jnp.max(err.max_error)),
             "delay_s": _delay(a, held_e, spec),
-            "ns_per_sample": _ns_per_sample(entry, tuned["values"], held_e, spec),
+            "ns_per_sample": _ns_per_sample(entry, vals, held_e, spec),
             **_loop(entry.name, tuned["values"], spec, draws, ka_grid, setup),
             "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
             "probe_motions": probes,
