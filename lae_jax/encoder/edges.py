@@ -212,10 +212,10 @@ def _check_path(x, v, spec: EncoderSpec):
     """The path as arrays, refused unless 1-D, of equal length, on the sub-step grid, float and finite."""
     # lists through NumPy first: JAX would read each string in a list as a dtype name
     x, v = (np.asarray(a) if isinstance(a, (list, tuple, str)) else a for a in (x, v))
-    kinds = [getattr(a, "dtype", np.dtype(float)).kind for a in (x, v)]
+    not_numbers = [str(a.dtype) for a in (x, v) if getattr(a, "dtype", np.dtype(float)).kind not in "biuf"]
+    if not_numbers:
+        raise ValueError(f"x and v must be arrays of numbers, got dtype {', '.join(not_numbers)}")
     try:
-        if any(k not in "biuf" for k in kinds):
-            raise TypeError(f"dtypes {x.dtype} and {v.dtype}")
         x, v = jnp.asarray(x), jnp.asarray(v)  # lists and NumPy arrays alike
     except (TypeError, ValueError) as exc:
         raise ValueError(f"x and v must be arrays of numbers, got {type(x).__name__} and {type(v).__name__} "
@@ -493,7 +493,6 @@ def find_edge_ticks(x, v, spec: EncoderSpec, *, offset=0.0, max_edges: int = 32)
     -------
     EdgeTicks
     """
-    x, v = jax.lax.stop_gradient(x), jax.lax.stop_gradient(v)
     n0, slots = _edge_slots(x, v, spec, offset, max_edges)
     c_slot, brk, floors, piece, within = slots.bracket
     lo, hi, level, rising = _piece_bracket(brk, floors, piece, within)

@@ -190,6 +190,18 @@ def test_noise_needs_key_and_nonnegative_std(spec):
         read_encoder(x, v, spec, noise_std=-1.0, key=jax.random.PRNGKey(0))
 
 
+@pytest.mark.parametrize("finder", [find_edges, find_edge_ticks])
+def test_strings_for_positions_are_refused_by_name(finder, spec):
+    import warnings
+
+    zeros = [0.0] * (spec.substeps + 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no dtype-name deprecation from JAX on the way
+        for bad in ("abc", ["a"] * (spec.substeps + 1)):
+            with pytest.raises(ValueError, match="x and v must be arrays of numbers, got dtype <U"):
+                finder(bad, zeros, spec)
+
+
 def test_too_many_edges_for_slots_raises(spec):
     x, v = ramp(0.24, 2, spec)
     with pytest.raises(ValueError, match="max_edges"):
