@@ -390,6 +390,7 @@ def _pd_loss(params, spec, K=120):
     return jnp.mean((v_ref - r.v) ** 2) * 1e6
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_pd_loop_gradients_match_finite_differences_of_the_surrogate(spec):
     """Gradients wrt kp, kv, Ka of the PD law on the central difference of the smooth count."""
     p = jnp.array([40.0, 60.0, 10.0])

@@ -44,6 +44,7 @@ def test_batched_arguments_must_share_a_size():
         call_bucketed(lambda a, b: a, (jnp.ones(3), jnp.ones(4)), (0, 0))
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_one_compiled_reader_and_profile_program_serve_every_size(spec):
     """Sets of 3 and 5 profiles (one bucket) compile the reader and the profiles once, and each
     profile is the one its key gives in any batch."""

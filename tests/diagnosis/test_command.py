@@ -94,6 +94,7 @@ def test_the_disturbance_candidate_fits_the_square_wave(square_case):
     assert fitted.rmse_held <= 1.5 * math.hypot(truth_fit.rmse_held, per_edge)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_textbook_gains_are_a_gains_mismatch_and_never_a_disturbance():
     log, tables, _ = simulate(seed=4)
     textbook = copy.deepcopy(tables)

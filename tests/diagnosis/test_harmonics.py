@@ -194,6 +194,7 @@ def test_a_harmonic_wave_on_the_command_is_a_harmonics_disturbance():
     assert analysis.chosen.rms < 0.01 * harmonic_rms(SAW)  # the harmonics are gone from the remainder
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_the_force_search_fits_the_harmonics_and_the_residual_falls_to_the_floor_where_a_sine_leaves_it_above():
     case, model, nominal, prep, _ = _closed_loop()
     resolution = model["encoder"]["resolution"]

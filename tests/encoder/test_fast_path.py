@@ -92,6 +92,7 @@ def test_compiled_loop_refuses_bad_shapes():
         compiled.open_loop(np.zeros((2, 12)), np.zeros((2, 12)), encoder_spec(), 1.0, 1.0, 1e-3, 0.05)
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_batch_reader_equals_vmapped_reader_and_refuses_bad_shapes():
     from lae_jax.encoder.edges import read_encoder_batch
 

@@ -240,6 +240,7 @@ def test_a_substep_past_its_slots_is_reported_though_the_period_fits():
     assert int(ok.n_edges[0]) == 20
 
 
+@pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_fewer_substep_slots_give_the_same_stream_while_they_hold_every_edge(motion_400):
     """``edge_rows(..., Q)`` searches Q slots per sub-step: the same stream for Q >= the busiest
     sub-step's edges (what ``with_edge_slots`` picks), a reported overflow below it."""
