@@ -291,7 +291,7 @@ def _cmd_compare(args) -> int:
     rows = compare(args.out, seed=args.seed, n_profiles=args.profiles, duration_s=args.duration, budget=args.budget,
                    grad_steps=args.grad_steps, eval_profiles=args.eval_profiles, n_plants=args.plants,
                    names=args.estimators.split(",") if args.estimators else None, ka_grid=_floats("--ka-grid", args.ka_grid) if args.ka_grid else None,
-                   progress=not args.quiet, setup=setup, motion=motion)
+                   progress=not args.quiet, setup=setup, motion=motion, workers=args.workers)
     print(markdown_table(rows))
     print(f"wrote compare.json, compare.md and plots to {args.out_name}")
     return 0
@@ -435,6 +435,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plants", type=flags.count(1), default=8, help="plant draws for the stop region (default: 8)")
     p.add_argument("--ka-grid", default="", help="Ka values tried in the loop (default: 0,5,...,40 on the paper "
                                                  "rig, scaled by the rig's mass over force constant)")
+    p.add_argument("--workers", type=flags.count(1), default=None,
+                   help="estimators tuned at once, a thread each (default: the number of CPU cores; the "
+                        "results do not depend on it)")
     p.set_defaults(func=_cmd_compare, check=lambda args, p=p: _check_motion(p, args, ("--profiles", "--eval-profiles")))
 
     from tuning.chain_cli import add_parser as add_chain  # light: tuning.chain is imported when it runs

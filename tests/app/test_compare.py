@@ -108,16 +108,29 @@ def test_a_gains_file_that_is_a_folder_or_binary_is_named_as_such(tmp_path):
         read_gains(tmp_path / "binary.json")
 
 
+def _compare_small(out, workers):
+    from lae_jax.rig_setup import paper_setup
+    from tuning.optim.compare import compare
+
+    return compare(out, n_profiles=2, duration_s=0.2, budget=8, grad_steps=2, eval_profiles=2, n_plants=1,
+                   names=["nd", "lae", "lae_edge", "pll"], ka_grid=[0.0, 10.0], progress=False,
+                   setup=paper_setup(), workers=workers)
+
+
 @pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
 def test_compare_end_to_end_small(tmp_path):
     from tuning.cli import main
 
     args = ["compare", "--out", str(tmp_path), "--quiet", "--estimators", "nd,lae,lae_edge,pll", "--profiles", "2",
             "--duration", "0.2", "--budget", "8", "--grad-steps", "2", "--eval-profiles", "2", "--plants", "1",
-            "--ka-grid", "0,10"]
+            "--ka-grid", "0,10", "--workers", "2"]
     assert main(args) == 0
     rows = json.loads((tmp_path / "compare.json").read_text())
     assert [r["estimator"] for r in rows] == ["nd", "lae", "lae_edge", "pll", "lae_paper"]
+    # the jobs ran two at a time; one at a time gives the same rows (their timing aside)
+    alone = json.loads(json.dumps(_compare_small(tmp_path / "one", workers=1)))
+    for r, s in zip(rows, alone):
+        assert {k: v for k, v in r.items() if k != "ns_per_sample"} == {k: v for k, v in s.items() if k != "ns_per_sample"}
     for r in rows:
         assert ROW_KEYS <= set(r)
         assert r["rms_all"] > 0 and r["ns_per_sample"] > 0

@@ -10,7 +10,9 @@ of the paper-like rig, over a grid of Ka within the ripple and saturation limits
 """
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -284,9 +286,45 @@ def _loop(name, values, spec, draws, ka_grid=None, setup=None) -> dict:
     return best
 
 
+#: Rough relative cost of tuning each estimator in :func:`compare` (seconds on the paper rig, 1
+#: thread): only the order the jobs start in, longest first.
+_EXPECTED_COST = {"timestamp": 80, "kalman_edges": 47, "foaw": 43, "lae_edge_blend": 25, "levant": 17}
+
+
+def _compare_one(entry, paper, sets, spec, seed, budget, grad_steps, draws, ka_grid, setup, probes, profiles):
+    """Tune one estimator (or take the paper's gains) and score it: its row of ``compare.json``
+    (without ``ns_per_sample``), its frequency response and what :func:`_ns_per_sample` times."""
+    train_e, held_e, sweep_e, ramps_e = (registry.prepare(entry, d, spec) for d in sets)
+    if paper:
+        label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
+    else:
+        label, tuned = entry.name, tune_entry(entry, train_e, spec, seed, budget, grad_steps, vmax=setup.vmax)
+    vals = registry.estimate_values(entry, tuned["values"])
+    a = entry.estimate(vals, held_e, spec, None)
+    rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held_e))
+    err = metrics.region_errors(a, held_e.a_true, held_e.v_true, spec.Ts)
+    row = {
+        "estimator": label,
+        "rms_all": rms_all,
+        "rms_low_velocity": rms_lv,
+        "rms_low_acceleration": rms_la,
+        "max_error": float(jnp.max(err.max_error)),
+        "delay_s": _delay(a, held_e, spec),
+        **_loop(entry.name, tuned["values"], spec, draws, ka_grid, setup),
+        "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
+        "probe_motions": probes,
+        "profiles": profiles,
+        "params": tuned["values"],
+        "training_objective": tuned["objective"],
+        "evaluations": tuned["evaluations"],
+    }
+    response = frequency_response(entry.estimate(vals, sweep_e, spec, None), sweep_e, spec)
+    return row, response, (entry, vals)
+
+
 def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0, budget: int = 512,
             grad_steps: int = 60, eval_profiles: int = 64, n_plants: int = 8, names=None, ka_grid=None,
-            progress: bool = True, setup=None, motion=None) -> list:
+            progress: bool = True, setup=None, motion=None, workers: int | None = None) -> list:
     """Tune every estimator the same way and compare them on the same held-out work.
 
     Parameters
@@ -315,6 +353,9 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     motion : tuple, optional
         ``(MotionSets, label)`` of the user's logs (:func:`tuning.optim.tune.read_motion`): their
         training and held-out windows replace the training and held-out profiles.
+    workers : int, optional
+        Estimators tuned at once, each in its own thread (default: the number of CPU cores).  The
+        results do not depend on it.
 
     Returns
     -------
@@ -325,7 +366,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     from tqdm import tqdm
 
     for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles),
-                       ("n_plants", n_plants)):
+                       ("n_plants", n_plants), ("workers", 1 if workers is None else workers)):
         if not isinstance(val, int) or val < 1:
             raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
     names = list(names or registry.REGISTRY)
@@ -343,38 +384,29 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     probes = probe_motions(setup.vmax)  # the sweeps and constant-speed runs follow the rig's speed
     sweep, ramps = _sine_set(spec, 5000, probes["sweep_speed"]), _ramp_set(spec, 2500, probes["noise_speeds"])
     draws = obj.draw_plants(k_plant, n_plants, spec, nominal=setup.rig, spread=setup.spread)
-    rows, extras = [], {}
     jobs = [(e, False) for e in entries] + [(registry.get("lae"), True)]
+    sets = (train, held, sweep, ramps)
     bar = tqdm(total=len(jobs), desc="compare", disable=not progress)
-    for entry, paper in jobs:
-        train_e, held_e, sweep_e, ramps_e = (registry.prepare(entry, d, spec) for d in (train, held, sweep, ramps))
-        if paper:
-            label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
-        else:
-            label, tuned = entry.name, tune_entry(entry, train_e, spec, seed, budget, grad_steps, vmax=setup.vmax)
-        vals = registry.estimate_values(entry, tuned["values"])
-        a = entry.estimate(vals, held_e, spec, None)
-        rms_all, rms_lv, rms_la = (float(x) for x in pooled_errors(a, held_e))
-        err = metrics.region_errors(a, held_e.a_true, held_e.v_true, spec.Ts)
-        rows.append({
-            "estimator": label,
-            "rms_all": rms_all,
-            "rms_low_velocity": rms_lv,
-            "rms_low_acceleration": rms_la,
-            "max_error": float(jnp.max(err.max_error)),
-            "delay_s": _delay(a, held_e, spec),
-            "ns_per_sample": _ns_per_sample(entry, vals, held_e, spec),
-            **_loop(entry.name, tuned["values"], spec, draws, ka_grid, setup),
-            "noise_rms_constant_speed": float(jnp.sqrt(jnp.mean(entry.estimate(vals, ramps_e, spec, None)[ramps_e.keep] ** 2))),
-            "probe_motions": probes,
-            "profiles": profiles,
-            "params": tuned["values"],
-            "training_objective": tuned["objective"],
-            "evaluations": tuned["evaluations"],
-        })
-        extras[label] = frequency_response(entry.estimate(vals, sweep_e, spec, None), sweep_e, spec)
+
+    def run(job):
+        out = _compare_one(*job, sets, spec, seed, budget, grad_steps, draws, ka_grid, setup, probes, profiles)
         bar.update()
+        return out
+
+    # The jobs are independent and XLA runs one thread per program on a CPU: a thread per core
+    # runs that many at once (longest first, so the last to finish is a short one).  Their time
+    # per sample is measured afterwards, one at a time, on an otherwise idle machine.
+    order = sorted(range(len(jobs)), key=lambda i: -_EXPECTED_COST.get(jobs[i][0].name, 1))
+    with ThreadPoolExecutor(max_workers=min(workers or os.cpu_count() or 1, len(jobs))) as pool:
+        done = dict(zip(order, pool.map(lambda i: run(jobs[i]), order)))
     bar.close()
+    rows, extras = [], {}
+    for i in range(len(jobs)):
+        row, response, timed = done[i]
+        entry, vals = timed  # the held-out set is prepared again: twelve sets of edge slots would not fit
+        row["ns_per_sample"] = _ns_per_sample(entry, vals, registry.prepare(entry, held, spec), spec)
+        rows.append(row)
+        extras[row["estimator"]] = response
     for row in rows:
         row["frequency_response"] = extras[row["estimator"]]
     out_dir = Path(out_dir)
