@@ -10,9 +10,7 @@ of the paper-like rig, over a grid of Ka within the ripple and saturation limits
 """
 from __future__ import annotations
 
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -35,6 +33,7 @@ from tuning.optim.evaluate import held_out_key
 from tuning.optim.gradient import gradient_tune
 from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, random_search
 from tuning.optim.space import PAPER
+from tuning.optim.threads import thread_count, thread_map
 
 LOOP_KA_GRID = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 40.0)
 def _loop_setup(name, values, setup):
@@ -366,9 +365,10 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     from tqdm import tqdm
 
     for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles),
-                       ("n_plants", n_plants), ("workers", 1 if workers is None else workers)):
+                       ("n_plants", n_plants)):
         if not isinstance(val, int) or val < 1:
             raise ValueError(f"{label} must be an integer >= 1, got {val!r}")
+    thread_count(workers)  # a clear error before any work
     names = list(names or registry.REGISTRY)
     entries = [registry.get(n) for n in names]
     setup = setup or paper_setup()
@@ -393,12 +393,10 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
         bar.update()
         return out
 
-    # The jobs are independent and XLA runs one thread per program on a CPU: a thread per core
-    # runs that many at once (longest first, so the last to finish is a short one).  Their time
-    # per sample is measured afterwards, one at a time, on an otherwise idle machine.
+    # independent jobs, a thread each (tuning.optim.threads), longest first so that the last to
+    # finish is a short one; their time per sample is measured afterwards, one at a time
     order = sorted(range(len(jobs)), key=lambda i: -_EXPECTED_COST.get(jobs[i][0].name, 1))
-    with ThreadPoolExecutor(max_workers=min(workers or os.cpu_count() or 1, len(jobs))) as pool:
-        done = dict(zip(order, pool.map(lambda i: run(jobs[i]), order)))
+    done = dict(zip(order, thread_map(lambda i: run(jobs[i]), order, workers)))
     bar.close()
     rows, extras = [], {}
     for i in range(len(jobs)):
