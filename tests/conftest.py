@@ -12,6 +12,25 @@ jax.config.update("jax_enable_x64", True)
 os.environ["LAE_JAX_CACHE_DIR"] = ""
 
 
+#: XLA's flag for the quick run: programs compiled without the backend's optimisation passes.
+QUICK_XLA_FLAG = "--xla_backend_optimization_level=0"
+
+
+def pytest_configure(config):
+    """The quick run (``-m 'not slow'``, the default) compiles without XLA's backend optimisation.
+
+    Its tests are mostly compilation (small kernels run once against an oracle): unoptimised they
+    compile in two thirds of the time and compute the same programs, checked against the same
+    references and tolerances.  The slow run (``-m slow``, which CI also runs) and every command a
+    user runs keep the default optimisation.  Set before JAX starts its backend (no test module
+    is imported yet); a flag already in ``XLA_FLAGS`` is kept.
+    """
+    if config.getoption("markexpr", "") == "not slow":
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "xla_backend_optimization_level" not in flags:
+            os.environ["XLA_FLAGS"] = f"{flags} {QUICK_XLA_FLAG}".strip()
+
+
 @pytest.fixture
 def strict_promotion():
     """Run a test under ``jax_numpy_dtype_promotion='strict'`` (no silent up-casts)."""
