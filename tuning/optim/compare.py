@@ -401,7 +401,7 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     rows, extras = [], {}
     for i in range(len(jobs)):
         row, response, timed = done[i]
-        entry, vals = timed  # the held-out set is prepared again: twelve sets of edge slots would not fit
+        entry, vals = timed  # prepared again, not kept per job: time-stamping's held-out edge slots alone are 0.35 GB
         row["ns_per_sample"] = _ns_per_sample(entry, vals, registry.prepare(entry, held, spec), spec)
         rows.append(row)
         extras[row["estimator"]] = response
