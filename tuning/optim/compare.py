@@ -292,7 +292,7 @@ _EXPECTED_COST = {"timestamp": 80, "kalman_edges": 47, "foaw": 43, "lae_edge_ble
 
 def _compare_one(entry, paper, sets, spec, seed, budget, grad_steps, draws, ka_grid, setup, probes, profiles):
     """Tune one estimator (or take the paper's gains) and score it: its row of ``compare.json``
-    (without ``ns_per_sample``), its frequency response and what :func:`_ns_per_sample` times."""
+    (without ``ns_per_sample``), its frequency response and the values :func:`_ns_per_sample` times."""
     train_e, held_e, sweep_e, ramps_e = (registry.prepare(entry, d, spec) for d in sets)
     if paper:
         label, tuned = "lae_paper", {"values": dict(entry.start), "objective": None, "evaluations": 0}
@@ -318,7 +318,7 @@ def _compare_one(entry, paper, sets, spec, seed, budget, grad_steps, draws, ka_g
         "evaluations": tuned["evaluations"],
     }
     response = frequency_response(entry.estimate(vals, sweep_e, spec, None), sweep_e, spec)
-    return row, response, (entry, vals)
+    return row, response, vals
 
 
 def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.0, budget: int = 512,
@@ -398,15 +398,13 @@ def compare(out_dir, seed: int = 0, n_profiles: int = 32, duration_s: float = 1.
     order = sorted(range(len(jobs)), key=lambda i: -_EXPECTED_COST.get(jobs[i][0].name, 1))
     done = dict(zip(order, thread_map(lambda i: run(jobs[i]), order, workers)))
     bar.close()
-    rows, extras = [], {}
-    for i in range(len(jobs)):
-        row, response, timed = done[i]
-        entry, vals = timed  # prepared again, not kept per job: time-stamping's held-out edge slots alone are 0.35 GB
+    rows = []
+    for i, (entry, _) in enumerate(jobs):
+        row, response, vals = done[i]
+        # the held-out set prepared again, not kept per job: time-stamping's edge slots alone are 0.35 GB
         row["ns_per_sample"] = _ns_per_sample(entry, vals, registry.prepare(entry, held, spec), spec)
+        row["frequency_response"] = response
         rows.append(row)
-        extras[row["estimator"]] = response
-    for row in rows:
-        row["frequency_response"] = extras[row["estimator"]]
     out_dir = Path(out_dir)
     write_json_atomic(out_dir / "compare.json", rows)
     write_text_atomic(out_dir / "compare.md", markdown_table(rows))
