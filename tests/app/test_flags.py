@@ -32,6 +32,7 @@ BAD = [
     (["compare", "--budget", "-1"], "--budget"),
     (["compare", "--grad-steps", "0"], "--grad-steps"),
     (["compare", "--duration=-inf"], "--duration"),
+    (["compare", "--workers", "0"], "--workers"),
     (["diagnose", "emps", "--cutoff-hz", "0"], "--cutoff-hz"),
     (["diagnose", "emps", "--cutoff-hz", "nan"], "--cutoff-hz"),
     (["diagnose", "emps", "--min-gain", "1.5"], "--min-gain"),
