@@ -59,7 +59,7 @@ def _batch_spec(ndim: int, axis: int) -> PartitionSpec:
     return PartitionSpec(*[AXIS if i == axis else None for i in range(ndim)])
 
 
-def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
+def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=None):
     """``fn(*args)`` with the batch axis of every argument split over all devices.
 
     Parameters
@@ -74,24 +74,26 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0):
         The batch axis of each argument's leaves; None: not batched (replicated).
     out_axis : int
         The batch axis of the output's leaves.
+    devices : sequence of jax.Device, optional
+        The devices to split over (default: ``jax.devices()``, every host's).
 
     Returns
     -------
     The output of ``fn``, of the unpadded batch size.
     """
     n = batch_size(args, in_axes, "over_devices")
-    mesh = batch_mesh()
-    if mesh.size == 1:  # nothing to split: no constraint to compile
+    mesh = batch_mesh() if devices is None else _mesh(tuple(devices))
+    if mesh.size == 1:  # nothing to split: nothing to compile but the computation
         return fn(*args)
     pad = (-n) % mesh.size
-
-    def split(x, axis):
-        x = pad_batch(jnp.asarray(x), pad, axis)
-        return jax.lax.with_sharding_constraint(x, NamedSharding(mesh, _batch_spec(x.ndim, axis)))
-
-    placed = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: split(x, ax), a)
+    placed = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: pad_batch(jnp.asarray(x), pad, ax), a)
                    for a, ax in zip(args, in_axes))
-    out = fn(*placed)
-    return jax.tree_util.tree_map(lambda y: jax.lax.slice_in_dim(
-        jax.lax.with_sharding_constraint(y, NamedSharding(mesh, _batch_spec(y.ndim, out_axis))), 0, n, axis=out_axis),
-        out)
+    # One program per device on its share (shard_map), not one partitioned program: a kernel's
+    # loops (the encoder's candidates, the searches' while loops) then end on each device's own
+    # lanes, with no collective every step; batch entries do not mix, so nothing is exchanged.
+    specs = tuple(PartitionSpec() if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: _batch_spec(x.ndim, ax), a)
+                  for a, ax in zip(placed, in_axes))
+    out_shapes = jax.eval_shape(fn, *placed)
+    out_specs = jax.tree_util.tree_map(lambda y: _batch_spec(len(y.shape), out_axis), out_shapes)
+    out = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=out_specs, check_vma=False)(*placed)
+    return jax.tree_util.tree_map(lambda y: jax.lax.slice_in_dim(y, 0, n, axis=out_axis), out)

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from tuning import flags, outdir
@@ -108,8 +109,9 @@ def cache_dir():
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lae_jax" / "xla"
 
 
-def _start_jax() -> None:
-    """float64 on, and the persistent compilation cache where one is wanted."""
+def _start_jax(cpu_devices: int | None = None) -> None:
+    """float64 on, the persistent compilation cache where one is wanted, and ``cpu_devices`` CPU
+    devices where a command asks for them (before JAX starts its backends)."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -117,6 +119,12 @@ def _start_jax() -> None:
     if folder is not None:
         jax.config.update("jax_compilation_cache_dir", str(folder))
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # what is worth a disk read
+    if cpu_devices is not None:
+        try:
+            jax.config.update("jax_num_cpu_devices", cpu_devices)
+        except RuntimeError:  # JAX already runs in this process (a notebook, a test): its devices stay
+            print(f"lae-tune: --cpu-devices {cpu_devices} not applied: JAX's backends were started before this "
+                  f"command; it runs on {jax.local_device_count()} device(s)", file=sys.stderr)
 
 
 def _cmd_paper(args) -> int:
@@ -496,6 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=flags.count(1), default=5,
                    help="interleaved runs of the pipeline and the compiled loop (numba, the bench extra) whose "
                         "medians are compared (default: 5)")
+    p.add_argument("--cpu-devices", type=flags.count(1), default=os.cpu_count() or 1,
+                   help="CPU devices JAX splits the kernels' batches over, as the compiled loop runs a thread "
+                        "per core (default: the machine's cores, %(default)s here; 1: one device)")
     p.set_defaults(func=_cmd_bench)
     return parser
 
@@ -529,7 +540,7 @@ def main(argv=None) -> int:
     why = outdir.problem(args.out, [p for p in inputs if p and p != "emps"])
     if why:
         parser.error(f"--out {args.out}: {why}")
-    _start_jax()
+    _start_jax(getattr(args, "cpu_devices", None))
     args.out_name = args.out  # what the messages name; the files go to a staging folder first
     try:
         with outdir.staged(args.out, args.command, sys.argv[1:] if argv is None else argv) as stage:

@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 
@@ -71,10 +72,14 @@ def test_bad_argument_reports_a_clear_error(capsys):
 
 
 @pytest.mark.slow  # 5-50 s of compilation or an end-to-end run: in the slow run
-def test_small_bench_reports_both_throughputs(tmp_path, capsys):
+def test_small_bench_reports_both_throughputs(tmp_path):
+    # a program of its own: --cpu-devices must reach JAX before it starts
     args = ["bench", "--batch", "4", "--samples", "60", "--reference-batch", "1", "--grad-batch", "2",
-            "--memory-periods", "100", "--repeats", "2", "--horizons", "0.01,0.02", "--out", str(tmp_path), "--quiet"]
-    assert main(args) == 0
+            "--memory-periods", "100", "--repeats", "2", "--horizons", "0.01,0.02", "--out", str(tmp_path), "--quiet",
+            "--cpu-devices", "2"]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "LAE_JAX_CACHE_DIR": ""}
+    run = subprocess.run([sys.executable, "-m", "tuning.cli", *args], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
     import json
 
     report = json.loads((tmp_path / "bench.json").read_text())["open_loop"]
@@ -93,7 +98,10 @@ def test_small_bench_reports_both_throughputs(tmp_path, capsys):
     assert grad["value_and_grad_over_loop_forward"] == pytest.approx(
         grad["value_and_grad_periods_per_s"] / closed["loop_all_threads_periods_per_s"])
     machine = json.loads((tmp_path / "bench.json").read_text())["machine"]
-    assert machine["device_use"]["count"] >= 1 and machine["device_use"]["platform"] == machine["backend"]
+    assert machine["device_use"]["count"] == 2 and machine["device_use"]["platform"] == machine["backend"]
+    for timed, unit in ((compiled, "samples"), (closed, "periods")):  # the kernels on both devices and on one
+        assert timed["jax_1_device_over_loop_1_thread"] == pytest.approx(
+            timed[f"jax_1_device_{unit}_per_s"] / timed[f"loop_1_thread_{unit}_per_s"])
     assert [round(r["horizon_s"], 4) for r in loop["gradient_vs_horizon"]["rows"]] == [0.01, 0.02]
 
 

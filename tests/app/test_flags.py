@@ -33,6 +33,7 @@ BAD = [
     (["compare", "--grad-steps", "0"], "--grad-steps"),
     (["compare", "--duration=-inf"], "--duration"),
     (["compare", "--workers", "0"], "--workers"),
+    (["bench", "--cpu-devices", "0"], "--cpu-devices"),
     (["diagnose", "emps", "--cutoff-hz", "0"], "--cutoff-hz"),
     (["diagnose", "emps", "--cutoff-hz", "nan"], "--cutoff-hz"),
     (["diagnose", "emps", "--min-gain", "1.5"], "--min-gain"),

@@ -17,7 +17,7 @@ import numpy as np
 
 from lae_jax import profiles
 from lae_jax import reference
-from lae_jax.devices import device_report
+from lae_jax.devices import device_report, over_devices
 from lae_jax.encoder.edges import substep_times
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.io.atomic import write_json_atomic
@@ -25,11 +25,24 @@ from lae_jax.params import SwitchParams, encoder_spec
 from lae_jax.pipeline import open_loop_batch
 
 
-@partial(jax.jit, static_argnums=(2,))
-def _pipeline(x, v, spec, gains, switch):
-    out = open_loop_batch(x, v, spec, gains, switch)
-    # Reduce on device so the timing covers the whole chain, not a host transfer.
-    return jnp.sum(out.a_nd) + jnp.sum(out.lae.a) + jnp.sum(out.combined.a) + jnp.sum(out.mt.v)
+def _pipeline_on(devices: tuple):
+    """The open-loop pipeline, its batch split over ``devices`` (:func:`lae_jax.devices.over_devices`)."""
+
+    @partial(jax.jit, static_argnums=(2,))
+    def pipeline(x, v, spec, gains, switch):
+        run = lambda x, v: open_loop_batch(x, v, spec, gains, switch)  # noqa: E731
+        out = over_devices(run, (x, v), (1, 1), out_axis=1, devices=devices)
+        # Reduce on device so the timing covers the whole chain, not a host transfer.
+        return jnp.sum(out.a_nd) + jnp.sum(out.lae.a) + jnp.sum(out.combined.a) + jnp.sum(out.mt.v)
+
+    return pipeline
+
+
+def _device_sets() -> dict:
+    """The kernels' device sets the bench times: every device (``jax``), and one device alone
+    (``jax_1_device``) when there are more."""
+    every = tuple(jax.devices())
+    return {"jax": every, **({"jax_1_device": every[:1]} if len(every) > 1 else {})}
 
 
 def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, out=None, progress=True,
@@ -82,15 +95,15 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     paths = [family(k, chunk, t) for k in jax.random.split(key, batch // chunk)]
 
     bar = tqdm(total=len(paths) + reference_batch + 1, desc="bench", disable=not progress)
-    jax.block_until_ready(_pipeline(paths[0].x, paths[0].v, spec, gains, switch))  # compile
+    runs = {}
+    for name, devices in _device_sets().items():
+        pipeline = _pipeline_on(devices)
+        jax.block_until_ready(pipeline(paths[0].x, paths[0].v, spec, gains, switch))  # compile
+        runs[name] = lambda pipeline=pipeline: [jax.block_until_ready(pipeline(p.x, p.v, spec, gains, switch))
+                                                for p in paths]
     bar.update()
-
-    def run_jax():
-        for p in paths:
-            jax.block_until_ready(_pipeline(p.x, p.v, spec, gains, switch))
-
     start = time.perf_counter()
-    run_jax()
+    runs["jax"]()  # every device
     bar.update(len(paths))
     jax_s = time.perf_counter() - start
 
@@ -126,7 +139,7 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
             "jax": jax.__version__,
         },
     }
-    report["open_loop"]["compiled_loop"] = compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats)
+    report["open_loop"]["compiled_loop"] = compiled_loop_bench(paths, spec, gains, switch, runs, repeats)
     if grad_batch > batch:
         raise ValueError(f"grad_batch ({grad_batch}) must not exceed batch ({batch})")
     if not horizons_s or min(horizons_s) <= 0:
@@ -138,7 +151,7 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     return report
 
 
-def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
+def compiled_loop_bench(paths, spec, gains, switch, runs, repeats=5) -> dict:
     """The JAX pipeline against a compiled loop of the same computation (:mod:`tuning.perf.compiled`).
 
     The loop's results are checked against the JAX pipeline on the first chunk before anything is
@@ -156,8 +169,9 @@ def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
         LAE gains.
     switch : SwitchParams
         Thresholds of the combined rule.
-    run_jax : callable
-        Runs the JAX pipeline over every chunk, compiled, blocking until done.
+    runs : dict
+        Name -> callable that runs the JAX pipeline over every chunk, compiled, blocking until done:
+        ``jax`` on every device, ``jax_1_device`` on one (:func:`_device_sets`).
     repeats : int
         Interleaved timed runs of each.
 
@@ -187,28 +201,28 @@ def compiled_loop_bench(paths, spec, gains, switch, run_jax, repeats=5) -> dict:
         "available": True,
         "loop": "numba njit(parallel=True), prange over trajectories, same algorithm (tuning/perf/compiled.py)",
         "numba": compiled.numba.__version__,
-        **_interleaved(run_jax, run_loop, threads, repeats, samples, "samples"),
+        **_interleaved(runs, run_loop, threads, repeats, samples, "samples"),
         "agreement": agreement,
     }
 
 
-def _interleaved(run_jax, run_loop, threads, repeats, count, unit) -> dict:
-    """Time the kernels and the loop on 1 and on all threads, interleaved; rates of the medians."""
-    times = {"jax": [], "loop_1_thread": [], "loop_all_threads": []}
+def _interleaved(runs, run_loop, threads, repeats, count, unit) -> dict:
+    """Time the kernels (``runs``: name -> callable, ``jax`` on every device) and the loop on 1 and on
+    all threads, interleaved; rates of the medians and the kernels' ratios to the loop."""
+    loops = {"loop_1_thread": lambda: run_loop(1), "loop_all_threads": lambda: run_loop(threads)}
+    times = {name: [] for name in (*runs, *loops)}
     for _ in range(repeats):
-        for name, fn in (("jax", run_jax), ("loop_1_thread", lambda: run_loop(1)),
-                         ("loop_all_threads", lambda: run_loop(threads))):
+        for name, fn in (*runs.items(), *loops.items()):
             start = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - start)
     rate = {name: count / float(np.median(t)) for name, t in times.items()}
-    return {
-        "threads": threads,
-        "repeats": repeats,
-        **{f"{name}_{unit}_per_s": value for name, value in rate.items()},
-        "jax_over_loop_all_threads": rate["jax"] / rate["loop_all_threads"],
-        "jax_over_loop_1_thread": rate["jax"] / rate["loop_1_thread"],
-    }
+    ratios = {"jax_over_loop_all_threads": rate["jax"] / rate["loop_all_threads"],
+              "jax_over_loop_1_thread": rate["jax"] / rate["loop_1_thread"]}
+    if "jax_1_device" in rate:  # one device against one thread: the kernels' own speed, cores aside
+        ratios["jax_1_device_over_loop_1_thread"] = rate["jax_1_device"] / rate["loop_1_thread"]
+    return {"threads": threads, "repeats": repeats, **{f"{name}_{unit}_per_s": value for name, value in rate.items()},
+            **ratios}
 
 
 def check_compiled(path, x, v, args, gains, switch) -> dict:
@@ -258,7 +272,7 @@ def _agreement(exact, close, rtol, message):
     return differing, relative
 
 
-def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
+def compiled_closed_loop_bench(fam, spec, runs, repeats=5) -> dict:
     """The bench's closed loop against its compiled loop (:func:`tuning.perf.compiled.closed_loop`).
 
     Checked first on the first 16 references (identical counts, edges and latched ticks; position,
@@ -271,8 +285,9 @@ def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
         References ``v``, ``a`` time-major ``[K, B]``.
     spec : EncoderSpec
         Encoder and sampling configuration.
-    run_jax : callable
-        Runs the compiled JAX loop over the whole batch, blocking until done.
+    runs : dict
+        Name -> callable that runs the compiled JAX loop over the whole batch, blocking until done
+        (``jax`` on every device, ``jax_1_device`` on one).
     repeats : int
         Interleaved timed runs of each.
 
@@ -304,7 +319,7 @@ def compiled_closed_loop_bench(fam, spec, run_jax, repeats=5) -> dict:
     return {
         "available": True,
         "loop": "numba njit(parallel=True), prange over references, same loop (tuning/perf/compiled.py)",
-        **_interleaved(run_jax, run_loop, threads, repeats, v_ref.size, "periods"),
+        **_interleaved(runs, run_loop, threads, repeats, v_ref.size, "periods"),
         "agreement": {"references": n, "periods": int(n * v_ref.shape[1]), "differing": differing,
                       "max_relative": relative},
     }
@@ -363,13 +378,16 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     bar = tqdm(total=6, desc="bench closed loop", disable=not progress)
     t = jnp.arange(n_periods) * spec.Ts
     fam = jax.jit(profiles.random_family, static_argnums=(1,))(jax.random.PRNGKey(seed + 1), batch, t, 0.05)
-    forward = jax.jit(_loop_batch_fn(spec, LoopConfig()))
-    jax.block_until_ready(forward(fam.v, fam.a, 25.0))
+    loop_runs = {}
+    for name, devices in _device_sets().items():
+        forward = jax.jit(partial(over_devices, _loop_batch_fn(spec, LoopConfig()), in_axes=(1, 1, None), out_axis=1,
+                                  devices=devices))
+        jax.block_until_ready(forward((fam.v, fam.a, 25.0)))  # compile
+        loop_runs[name] = lambda forward=forward: jax.block_until_ready(forward((fam.v, fam.a, 25.0)))
     start = time.perf_counter()
-    jax.block_until_ready(forward(fam.v, fam.a, 25.0))
+    loop_runs["jax"]()
     fwd_s = time.perf_counter() - start
-    compiled_loop = compiled_closed_loop_bench(fam, spec, lambda: jax.block_until_ready(forward(fam.v, fam.a, 25.0)),
-                                               repeats)
+    compiled_loop = compiled_closed_loop_bench(fam, spec, loop_runs, repeats)
     bar.update()
 
     # gradient cost relative to the forward run, on the same (smaller) batch and surrogate model
