@@ -59,6 +59,32 @@ def _batch_spec(ndim: int, axis: int) -> PartitionSpec:
     return PartitionSpec(*[AXIS if i == axis else None for i in range(ndim)])
 
 
+def place_batch(x, axis: int, devices=None):
+    """``x`` laid out as :func:`over_devices` splits it: its batch axis over ``devices``.
+
+    Placing a batch once, before it is used many times, spares each call the copy of every
+    device's share (a batch the devices do not divide is left as it is: the call pads it).
+
+    Parameters
+    ----------
+    x : array
+        A batch.
+    axis : int
+        Its batch axis.
+    devices : sequence of jax.Device, optional
+        As in :func:`over_devices`.
+
+    Returns
+    -------
+    jax.Array
+    """
+    mesh = batch_mesh() if devices is None else _mesh(tuple(devices))
+    x = jnp.asarray(x)
+    if mesh.size == 1 or x.shape[axis] % mesh.size:
+        return x
+    return jax.device_put(x, NamedSharding(mesh, _batch_spec(x.ndim, axis)))
+
+
 def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=None):
     """``fn(*args)`` with the batch axis of every argument split over all devices.
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from lae_jax import profiles
 from lae_jax import reference
-from lae_jax.devices import device_report, over_devices
+from lae_jax.devices import device_report, over_devices, place_batch
 from lae_jax.encoder.edges import substep_times
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.io.atomic import write_json_atomic
@@ -98,9 +98,11 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     runs = {}
     for name, devices in _device_sets().items():
         pipeline = _pipeline_on(devices)
-        jax.block_until_ready(pipeline(paths[0].x, paths[0].v, spec, gains, switch))  # compile
-        runs[name] = lambda pipeline=pipeline: [jax.block_until_ready(pipeline(p.x, p.v, spec, gains, switch))
-                                                for p in paths]
+        # each device's share laid out before the timing, as the loop's arrays are made contiguous
+        placed = [(place_batch(p.x, 1, devices), place_batch(p.v, 1, devices)) for p in paths]
+        jax.block_until_ready(pipeline(*placed[0], spec, gains, switch))  # compile
+        runs[name] = lambda pipeline=pipeline, placed=placed: [
+            jax.block_until_ready(pipeline(x, v, spec, gains, switch)) for x, v in placed]
     bar.update()
     start = time.perf_counter()
     runs["jax"]()  # every device
@@ -382,8 +384,9 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     for name, devices in _device_sets().items():
         forward = jax.jit(partial(over_devices, _loop_batch_fn(spec, LoopConfig()), in_axes=(1, 1, None), out_axis=1,
                                   devices=devices))
-        jax.block_until_ready(forward((fam.v, fam.a, 25.0)))  # compile
-        loop_runs[name] = lambda forward=forward: jax.block_until_ready(forward((fam.v, fam.a, 25.0)))
+        placed = (place_batch(fam.v, 1, devices), place_batch(fam.a, 1, devices), 25.0)
+        jax.block_until_ready(forward(placed))  # compile
+        loop_runs[name] = lambda forward=forward, placed=placed: jax.block_until_ready(forward(placed))
     start = time.perf_counter()
     loop_runs["jax"]()
     fwd_s = time.perf_counter() - start
