@@ -39,7 +39,10 @@ SCRIPT = textwrap.dedent("""
     draws = obj.draw_plants(jax.random.PRNGKey(3), 3, spec, nominal=paper_rig())
     ref = obj.calibration(spec)
     loop = obj.loop_batch(PAPER, draws, ref.v[:1500], ref.a[:1500], spec)
-    print(json.dumps({"devices": jax.device_count(), "a_nd": np.asarray(data.a_nd).tolist(),
+    from lae_jax.devices import place_batch
+    placed = place_batch(np.zeros((3, 4)), 1)  # 4 columns: split over 2 devices; 5 would not be
+    print(json.dumps({"devices": jax.device_count(), "placed_on": len(placed.sharding.device_set),
+                      "odd_placed_on": len(place_batch(np.zeros((3, 5)), 1).sharding.device_set), "a_nd": np.asarray(data.a_nd).tolist(),
                       "counts": np.asarray(data.counts).tolist(), "values": np.asarray(rs.values).tolist(),
                       "v": np.asarray(loop.v).tolist(), "u": np.asarray(loop.u).tolist()}))
 """)
@@ -57,6 +60,7 @@ def _run(n_devices: int) -> dict:
 def test_two_devices_give_the_numbers_of_one():
     one, two = _run(1), _run(2)
     assert (one["devices"], two["devices"]) == (1, 2)
+    assert (one["placed_on"], two["placed_on"], two["odd_placed_on"]) == (1, 2, 1)  # laid out as over_devices splits
     assert one["counts"] == two["counts"]  # the latched counts: identical
     for key in ("a_nd", "values", "v", "u"):
         a, b = np.asarray(one[key]), np.asarray(two[key])
