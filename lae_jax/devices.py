@@ -1,11 +1,11 @@
 """Batches over every device: the batch axis of a vmapped computation split across all devices.
 
 One code path for one or many devices: :func:`over_devices` pads the batch to a multiple of the
-device count (repeating its last entry), constrains it to a 1-D mesh over ``jax.devices()``
-(``jax.sharding``, axis ``"batch"``), runs the computation and drops the padding. XLA's SPMD
-partitioner then runs each device's share of the batch. With one device it calls the
-computation as it is: there is nothing to split, and no constraint is compiled. It works inside and outside ``jit``,
-under ``grad`` and ``vmap`` (``with_sharding_constraint`` has rules for all three).
+device count (repeating its last entry), runs one program per device on its share of a 1-D mesh
+over ``jax.devices()`` (``jax.shard_map``, axis ``"batch"``) and drops the padding. With one
+device it calls the computation as it is: there is nothing to split. It works inside and outside
+``jit``, under ``grad`` and ``vmap``. :func:`place_batch` lays a batch out as it is split, once,
+for a batch used many times.
 
 Search populations (:func:`tuning.optim.search.batched`), Monte-Carlo plant draws
 (:func:`lae_jax.control.batch.loop_batch`) and profile batches
