@@ -85,7 +85,7 @@ def place_batch(x, axis: int, devices=None):
     return jax.device_put(x, NamedSharding(mesh, _batch_spec(x.ndim, axis)))
 
 
-def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=None):
+def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=None, per_device: bool = False):
     """``fn(*args)`` with the batch axis of every argument split over all devices.
 
     Parameters
@@ -102,6 +102,14 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=Non
         The batch axis of the output's leaves.
     devices : sequence of jax.Device, optional
         The devices to split over (default: ``jax.devices()``, every host's).
+    per_device : bool
+        Run one program per device on its share (``jax.shard_map``) instead of one program the
+        SPMD partitioner splits (sharding constraints). For forward runs of kernels with loops
+        (the encoder's candidates): a partitioned program ends such a loop only when every
+        device's lanes are done, with an any-reduction across the devices every period, and its
+        batch ran no faster on two CPU devices than on one. Not for differentiated
+        computations: a gradient through the closed loop failed in that form (a mesh mismatch in
+        its backward pass).
 
     Returns
     -------
@@ -109,17 +117,22 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=Non
     """
     n = batch_size(args, in_axes, "over_devices")
     mesh = batch_mesh() if devices is None else _mesh(tuple(devices))
-    if mesh.size == 1:  # nothing to split: nothing to compile but the computation
+    # nothing to split on one device; inside a per-device split this device holds its share
+    if mesh.size == 1 or AXIS in jax.sharding.get_abstract_mesh().manual_axes:
         return fn(*args)
     pad = (-n) % mesh.size
-    placed = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: pad_batch(jnp.asarray(x), pad, ax), a)
+    padded = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: pad_batch(jnp.asarray(x), pad, ax), a)
                    for a, ax in zip(args, in_axes))
-    # One program per device on its share (shard_map), not one partitioned program: a kernel's
-    # loops (the encoder's candidates, the searches' while loops) then end on each device's own
-    # lanes, with no collective every step; batch entries do not mix, so nothing is exchanged.
-    specs = tuple(PartitionSpec() if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: _batch_spec(x.ndim, ax), a)
-                  for a, ax in zip(placed, in_axes))
-    out_shapes = jax.eval_shape(fn, *placed)
-    out_specs = jax.tree_util.tree_map(lambda y: _batch_spec(len(y.shape), out_axis), out_shapes)
-    out = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=out_specs, check_vma=False)(*placed)
+    sharding = lambda x, axis: NamedSharding(mesh, _batch_spec(jnp.ndim(x), axis))  # noqa: E731
+    if per_device:
+        specs = tuple(PartitionSpec() if ax is None else
+                      jax.tree_util.tree_map(lambda x, ax=ax: sharding(x, ax).spec, a) for a, ax in zip(padded, in_axes))
+        out_specs = jax.tree_util.tree_map(lambda y: sharding(y, out_axis).spec, jax.eval_shape(fn, *padded))
+        out = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=out_specs, check_vma=False)(*padded)
+    else:
+        placed = tuple(a if ax is None else
+                       jax.tree_util.tree_map(lambda x, ax=ax: jax.lax.with_sharding_constraint(x, sharding(x, ax)), a)
+                       for a, ax in zip(padded, in_axes))
+        out = jax.tree_util.tree_map(lambda y: jax.lax.with_sharding_constraint(y, sharding(y, out_axis)),
+                                     fn(*placed))
     return jax.tree_util.tree_map(lambda y: jax.lax.slice_in_dim(y, 0, n, axis=out_axis), out)

@@ -22,6 +22,7 @@ SCRIPT = textwrap.dedent("""
     import json
     import jax
     jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
     import numpy as np
     from lae_jax.estimation_set import estimation_set
     from lae_jax.params import encoder_spec
@@ -39,9 +40,16 @@ SCRIPT = textwrap.dedent("""
     draws = obj.draw_plants(jax.random.PRNGKey(3), 3, spec, nominal=paper_rig())
     ref = obj.calibration(spec)
     loop = obj.loop_batch(PAPER, draws, ref.v[:1500], ref.a[:1500], spec)
-    from lae_jax.devices import place_batch
+    from lae_jax import profiles
+    from lae_jax.devices import over_devices, place_batch
+    from lae_jax.encoder.edges import read_encoder_batch, substep_times
+    fam = profiles.random_family(jax.random.PRNGKey(4), 5, substep_times(300, spec))
+    ticks = over_devices(lambda x, v: read_encoder_batch(x, v, spec).edge_tick, (fam.x, fam.v), (1, 1), 1,
+                         per_device=True)  # one program per device, as the bench runs its batches
+    inner = lambda k: jnp.sum(over_devices(jax.vmap(lambda v: jnp.sin(k * v)), (fam.v[:, 0],), (0,)))
+    nested = over_devices(jax.vmap(inner), (jnp.arange(5.0),), (0,), per_device=True)  # a split inside a split
     placed = place_batch(np.zeros((3, 4)), 1)  # 4 columns: split over 2 devices; 5 would not be
-    print(json.dumps({"devices": jax.device_count(), "placed_on": len(placed.sharding.device_set),
+    print(json.dumps({"devices": jax.device_count(), "ticks": np.asarray(ticks).tolist(), "nested": np.asarray(nested).tolist(), "placed_on": len(placed.sharding.device_set),
                       "odd_placed_on": len(place_batch(np.zeros((3, 5)), 1).sharding.device_set), "a_nd": np.asarray(data.a_nd).tolist(),
                       "counts": np.asarray(data.counts).tolist(), "values": np.asarray(rs.values).tolist(),
                       "v": np.asarray(loop.v).tolist(), "u": np.asarray(loop.u).tolist()}))
@@ -62,7 +70,8 @@ def test_two_devices_give_the_numbers_of_one():
     assert (one["devices"], two["devices"]) == (1, 2)
     assert (one["placed_on"], two["placed_on"], two["odd_placed_on"]) == (1, 2, 1)  # laid out as over_devices splits
     assert one["counts"] == two["counts"]  # the latched counts: identical
-    for key in ("a_nd", "values", "v", "u"):
+    assert one["ticks"] == two["ticks"] and len(one["ticks"][0]) == 5  # per-device programs: the same ticks
+    for key in ("a_nd", "values", "v", "u", "nested"):
         a, b = np.asarray(one[key]), np.asarray(two[key])
         assert a.shape == b.shape and np.isfinite(a).all()
         assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(a))), key

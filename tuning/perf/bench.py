@@ -31,7 +31,7 @@ def _pipeline_on(devices: tuple):
     @partial(jax.jit, static_argnums=(2,))
     def pipeline(x, v, spec, gains, switch):
         run = lambda x, v: open_loop_batch(x, v, spec, gains, switch)  # noqa: E731
-        out = over_devices(run, (x, v), (1, 1), out_axis=1, devices=devices)
+        out = over_devices(run, (x, v), (1, 1), out_axis=1, devices=devices, per_device=True)
         # Reduce on device so the timing covers the whole chain, not a host transfer.
         return jnp.sum(out.a_nd) + jnp.sum(out.lae.a) + jnp.sum(out.combined.a) + jnp.sum(out.mt.v)
 
@@ -383,7 +383,7 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     loop_runs = {}
     for name, devices in _device_sets().items():
         forward = jax.jit(partial(over_devices, _loop_batch_fn(spec, LoopConfig()), in_axes=(1, 1, None), out_axis=1,
-                                  devices=devices))
+                                  devices=devices, per_device=True))
         placed = (place_batch(fam.v, 1, devices), place_batch(fam.a, 1, devices), 25.0)
         jax.block_until_ready(forward(placed))  # compile
         loop_runs[name] = lambda forward=forward, placed=placed: jax.block_until_ready(forward(placed))
