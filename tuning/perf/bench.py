@@ -393,11 +393,12 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     compiled_loop = compiled_closed_loop_bench(fam, spec, loop_runs, repeats)
     bar.update()
 
-    # gradient cost relative to the forward run, on the same (smaller) batch and surrogate model
+    # gradient cost relative to the forward run, on the same (smaller) batch and surrogate model,
+    # both on every device (sharding constraints: the split a gradient goes through)
     config = LoopConfig(quantizer=quantizer("smooth", 0.3), checkpoint=True)
     run = _loop_batch_fn(spec, config)
-    vr, ar = fam.v[:, :grad_batch], fam.a[:, :grad_batch]
-    loss = lambda Ka: jnp.mean((vr - run(vr, ar, Ka)) ** 2)  # noqa: E731
+    vr, ar = place_batch(fam.v[:, :grad_batch], 1), place_batch(fam.a[:, :grad_batch], 1)
+    loss = lambda Ka: jnp.mean((vr - over_devices(run, (vr, ar, Ka), (1, 1, None), out_axis=1)) ** 2)  # noqa: E731
     f_small = jax.jit(loss)
     g_small = jax.jit(jax.value_and_grad(loss))
     runs = {"forward": [], "value_and_grad": []}
@@ -458,7 +459,7 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
             "value_and_grad_over_loop_forward": (
                 grad_batch * n_periods / timings["value_and_grad"] / compiled_loop["loop_all_threads_periods_per_s"]
                 if compiled_loop["available"] else None),
-            "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body",
+            "model": "smooth quantiser (temperature 0.3), jax.checkpoint on the scan body, every device",
             "repeats": repeats,
         },
         "gradient_memory_mib": {"periods": memory_periods, **memory},
