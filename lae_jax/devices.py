@@ -1,11 +1,13 @@
 """Batches over every device: the batch axis of a vmapped computation split across all devices.
 
 One code path for one or many devices: :func:`over_devices` pads the batch to a multiple of the
-device count (repeating its last entry), runs one program per device on its share of a 1-D mesh
-over ``jax.devices()`` (``jax.shard_map``, axis ``"batch"``) and drops the padding. With one
-device it calls the computation as it is: there is nothing to split. It works inside and outside
-``jit``, under ``grad`` and ``vmap``. :func:`place_batch` lays a batch out as it is split, once,
-for a batch used many times.
+device count (repeating its last entry), constrains it to a 1-D mesh over ``jax.devices()``
+(``jax.sharding``, axis ``"batch"``), runs the computation and drops the padding; XLA's SPMD
+partitioner runs each device's share. ``per_device=True`` runs one program per device instead
+(``jax.shard_map``), for forward kernels whose loops should end on each device's own lanes. With
+one device it calls the computation as it is: there is nothing to split. It works inside and
+outside ``jit``, under ``grad`` and ``vmap``. :func:`place_batch` lays a batch out as it is split,
+once, for a batch used many times.
 
 Search populations (:func:`tuning.optim.search.batched`), Monte-Carlo plant draws
 (:func:`lae_jax.control.batch.loop_batch`) and profile batches

@@ -135,3 +135,11 @@ def test_a_command_fills_the_compilation_cache(tmp_path):
                          capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert len(list((tmp_path / "cache").iterdir())) > 0
+
+
+def test_the_bench_refuses_kernels_that_differ_between_device_sets():
+    from tuning.perf.bench import _same_on_every_device_set
+
+    _same_on_every_device_set({"jax": (1.0, 3.0e6), "jax_1_device": (1.0 + 1e-9, 0.0)}, "open loop")  # rounding
+    with pytest.raises(RuntimeError, match="open loop on jax_1_device differs"):
+        _same_on_every_device_set({"jax": (1.0, 10.0), "jax_1_device": (1.001, 0.0)}, "open loop")

@@ -49,8 +49,10 @@ SCRIPT = textwrap.dedent("""
     inner = lambda k: jnp.sum(over_devices(jax.vmap(lambda v: jnp.sin(k * v)), (fam.v[:, 0],), (0,)))
     nested = over_devices(jax.vmap(inner), (jnp.arange(5.0),), (0,), per_device=True)  # a split inside a split
     placed = place_batch(np.zeros((3, 4)), 1)  # 4 columns: split over 2 devices; 5 would not be
-    print(json.dumps({"devices": jax.device_count(), "ticks": np.asarray(ticks).tolist(), "nested": np.asarray(nested).tolist(), "placed_on": len(placed.sharding.device_set),
-                      "odd_placed_on": len(place_batch(np.zeros((3, 5)), 1).sharding.device_set), "a_nd": np.asarray(data.a_nd).tolist(),
+    odd = place_batch(np.zeros((3, 5)), 1)
+    print(json.dumps({"devices": jax.device_count(), "ticks": np.asarray(ticks).tolist(),
+                      "nested": np.asarray(nested).tolist(), "placed_on": len(placed.sharding.device_set),
+                      "odd_placed_on": len(odd.sharding.device_set), "a_nd": np.asarray(data.a_nd).tolist(),
                       "counts": np.asarray(data.counts).tolist(), "values": np.asarray(rs.values).tolist(),
                       "v": np.asarray(loop.v).tolist(), "u": np.asarray(loop.u).tolist()}))
 """)

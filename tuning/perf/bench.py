@@ -32,10 +32,21 @@ def _pipeline_on(devices: tuple):
     def pipeline(x, v, spec, gains, switch):
         run = lambda x, v: open_loop_batch(x, v, spec, gains, switch)  # noqa: E731
         out = over_devices(run, (x, v), (1, 1), out_axis=1, devices=devices, per_device=True)
-        # Reduce on device so the timing covers the whole chain, not a host transfer.
-        return jnp.sum(out.a_nd) + jnp.sum(out.lae.a) + jnp.sum(out.combined.a) + jnp.sum(out.mt.v)
+        # Reduce on device so the timing covers the whole chain, not a host transfer; the sum of
+        # magnitudes bounds the rounding of a sum taken in another order (the device sets' check)
+        parts = (out.a_nd, out.lae.a, out.combined.a, out.mt.v)
+        return sum(jnp.sum(a) for a in parts), sum(jnp.sum(jnp.abs(a)) for a in parts)
 
     return pipeline
+
+
+def _same_on_every_device_set(results: dict, what: str) -> None:
+    """Raise unless the kernels gave the same result on every device set: ``(value, scale)`` pairs,
+    equal within 1e-12 of the scale."""
+    ref, scale = results["jax"]
+    for name, (value, _) in results.items():
+        if np.max(np.abs(np.asarray(value) - np.asarray(ref))) > 1e-12 * max(1.0, float(scale)):
+            raise RuntimeError(f"the {what} on {name} differs from its run on every device")
 
 
 def _device_sets() -> dict:
@@ -95,14 +106,15 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     paths = [family(k, chunk, t) for k in jax.random.split(key, batch // chunk)]
 
     bar = tqdm(total=len(paths) + reference_batch + 1, desc="bench", disable=not progress)
-    runs = {}
+    runs, first = {}, {}
     for name, devices in _device_sets().items():
         pipeline = _pipeline_on(devices)
         # each device's share laid out before the timing, as the loop's arrays are made contiguous
         placed = [(place_batch(p.x, 1, devices), place_batch(p.v, 1, devices)) for p in paths]
-        jax.block_until_ready(pipeline(*placed[0], spec, gains, switch))  # compile
+        first[name] = [float(r) for r in pipeline(*placed[0], spec, gains, switch)]  # compiles
         runs[name] = lambda pipeline=pipeline, placed=placed: [
             jax.block_until_ready(pipeline(x, v, spec, gains, switch)) for x, v in placed]
+    _same_on_every_device_set(first, "open loop")
     bar.update()
     start = time.perf_counter()
     runs["jax"]()  # every device
@@ -380,13 +392,15 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     bar = tqdm(total=6, desc="bench closed loop", disable=not progress)
     t = jnp.arange(n_periods) * spec.Ts
     fam = jax.jit(profiles.random_family, static_argnums=(1,))(jax.random.PRNGKey(seed + 1), batch, t, 0.05)
-    loop_runs = {}
+    loop_runs, first = {}, {}
     for name, devices in _device_sets().items():
         forward = jax.jit(partial(over_devices, _loop_batch_fn(spec, LoopConfig()), in_axes=(1, 1, None), out_axis=1,
                                   devices=devices, per_device=True))
         placed = (place_batch(fam.v, 1, devices), place_batch(fam.a, 1, devices), 25.0)
-        jax.block_until_ready(forward(placed))  # compile
+        v = np.asarray(forward(placed))  # compiles
+        first[name] = (v, np.max(np.abs(v)))
         loop_runs[name] = lambda forward=forward, placed=placed: jax.block_until_ready(forward(placed))
+    _same_on_every_device_set(first, "closed loop")
     start = time.perf_counter()
     loop_runs["jax"]()
     fwd_s = time.perf_counter() - start
