@@ -57,6 +57,11 @@ def device_report() -> dict:
             "process_count": jax.process_count(), "kinds": sorted({d.device_kind for d in devices})}
 
 
+def _mesh_over(devices) -> Mesh:
+    """The batch mesh over ``devices`` (None: every device)."""
+    return batch_mesh() if devices is None else _mesh(tuple(devices))
+
+
 def _batch_spec(ndim: int, axis: int) -> PartitionSpec:
     return PartitionSpec(*[AXIS if i == axis else None for i in range(ndim)])
 
@@ -80,7 +85,7 @@ def place_batch(x, axis: int, devices=None):
     -------
     jax.Array
     """
-    mesh = batch_mesh() if devices is None else _mesh(tuple(devices))
+    mesh = _mesh_over(devices)
     x = jnp.asarray(x)
     if mesh.size == 1 or x.shape[axis] % mesh.size:
         return x
@@ -118,18 +123,19 @@ def over_devices(fn, args: tuple, in_axes: tuple, out_axis: int = 0, devices=Non
     The output of ``fn``, of the unpadded batch size.
     """
     n = batch_size(args, in_axes, "over_devices")
-    mesh = batch_mesh() if devices is None else _mesh(tuple(devices))
+    mesh = _mesh_over(devices)
     # nothing to split on one device; inside a per-device split this device holds its share
     if mesh.size == 1 or AXIS in jax.sharding.get_abstract_mesh().manual_axes:
         return fn(*args)
     pad = (-n) % mesh.size
     padded = tuple(a if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: pad_batch(jnp.asarray(x), pad, ax), a)
                    for a, ax in zip(args, in_axes))
-    sharding = lambda x, axis: NamedSharding(mesh, _batch_spec(jnp.ndim(x), axis))  # noqa: E731
+    spec = lambda x, axis: _batch_spec(len(jnp.shape(x)), axis)  # noqa: E731
+    sharding = lambda x, axis: NamedSharding(mesh, spec(x, axis))  # noqa: E731
     if per_device:
-        specs = tuple(PartitionSpec() if ax is None else
-                      jax.tree_util.tree_map(lambda x, ax=ax: sharding(x, ax).spec, a) for a, ax in zip(padded, in_axes))
-        out_specs = jax.tree_util.tree_map(lambda y: sharding(y, out_axis).spec, jax.eval_shape(fn, *padded))
+        specs = tuple(PartitionSpec() if ax is None else jax.tree_util.tree_map(lambda x, ax=ax: spec(x, ax), a)
+                      for a, ax in zip(padded, in_axes))
+        out_specs = jax.tree_util.tree_map(lambda y: spec(y, out_axis), jax.eval_shape(fn, *padded))
         out = jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=out_specs, check_vma=False)(*padded)
     else:
         placed = tuple(a if ax is None else

@@ -56,6 +56,19 @@ def _device_sets() -> dict:
     return {"jax": every, **({"jax_1_device": every[:1]} if len(every) > 1 else {})}
 
 
+def _runs_on_device_sets(prepare, what: str) -> dict:
+    """Name -> timed run of the kernels on each device set, checked equal before any timing.
+
+    ``prepare(devices)`` compiles and runs once, returning ``(run, (value, scale))``: the run to
+    time, blocking until done, and the result :func:`_same_on_every_device_set` compares.
+    """
+    runs, first = {}, {}
+    for name, devices in _device_sets().items():
+        runs[name], first[name] = prepare(devices)
+    _same_on_every_device_set(first, what)
+    return runs
+
+
 def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, out=None, progress=True,
               grad_batch=64, memory_periods=10_000, horizons_s=(0.05, 0.1, 0.2, 0.5, 1.0, 2.0),
               repeats=5) -> dict:
@@ -106,15 +119,14 @@ def run_bench(batch=1024, n_samples=2500, reference_batch=2, seed=0, chunk=128, 
     paths = [family(k, chunk, t) for k in jax.random.split(key, batch // chunk)]
 
     bar = tqdm(total=len(paths) + reference_batch + 1, desc="bench", disable=not progress)
-    runs, first = {}, {}
-    for name, devices in _device_sets().items():
+    def prepare(devices):
         pipeline = _pipeline_on(devices)
         # each device's share laid out before the timing, as the loop's arrays are made contiguous
         placed = [(place_batch(p.x, 1, devices), place_batch(p.v, 1, devices)) for p in paths]
-        first[name] = [float(r) for r in pipeline(*placed[0], spec, gains, switch)]  # compiles
-        runs[name] = lambda pipeline=pipeline, placed=placed: [
-            jax.block_until_ready(pipeline(x, v, spec, gains, switch)) for x, v in placed]
-    _same_on_every_device_set(first, "open loop")
+        first = [float(r) for r in pipeline(*placed[0], spec, gains, switch)]  # compiles
+        return lambda: [jax.block_until_ready(pipeline(x, v, spec, gains, switch)) for x, v in placed], first
+
+    runs = _runs_on_device_sets(prepare, "open loop")
     bar.update()
     start = time.perf_counter()
     runs["jax"]()  # every device
@@ -392,15 +404,14 @@ def closed_loop_bench(batch=1024, n_periods=2500, seed=0, grad_batch=64, memory_
     bar = tqdm(total=6, desc="bench closed loop", disable=not progress)
     t = jnp.arange(n_periods) * spec.Ts
     fam = jax.jit(profiles.random_family, static_argnums=(1,))(jax.random.PRNGKey(seed + 1), batch, t, 0.05)
-    loop_runs, first = {}, {}
-    for name, devices in _device_sets().items():
+    def prepare(devices):
         forward = jax.jit(partial(over_devices, _loop_batch_fn(spec, LoopConfig()), in_axes=(1, 1, None), out_axis=1,
                                   devices=devices, per_device=True))
         placed = (place_batch(fam.v, 1, devices), place_batch(fam.a, 1, devices), 25.0)
         v = np.asarray(forward(placed))  # compiles
-        first[name] = (v, np.max(np.abs(v)))
-        loop_runs[name] = lambda forward=forward, placed=placed: jax.block_until_ready(forward(placed))
-    _same_on_every_device_set(first, "closed loop")
+        return lambda: jax.block_until_ready(forward(placed)), (v, np.max(np.abs(v)))
+
+    loop_runs = _runs_on_device_sets(prepare, "closed loop")
     start = time.perf_counter()
     loop_runs["jax"]()
     fwd_s = time.perf_counter() - start
