@@ -5,14 +5,14 @@ from functools import partial
 
 import jax
 
-from lae_jax.control.loop import EstimatorGains, LoopConfig, check_edge_slots, closed_loop
+from lae_jax.control.loop import EstimatorGains, LoopConfig, LoopResult, check_edge_slots, closed_loop
 from lae_jax.devices import over_devices
 from lae_jax.params import EncoderSpec
 from lae_jax.plant.draws import PlantDraws
 
 
 def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, a_ref, spec: EncoderSpec,
-               config: LoopConfig = LoopConfig()):
+               config: LoopConfig = LoopConfig(), fields: tuple | None = None):
     """Closed loop over every plant draw for one controller and one estimator (time-major ``[K, D]``).
 
     Parameters
@@ -29,6 +29,12 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
         Encoder and sampling.
     config : LoopConfig
         Loop choices (estimator, surrogates).
+    fields : tuple of str, optional
+        The :class:`~lae_jax.control.loop.LoopResult` fields wanted (e.g.
+        :data:`lae_jax.control.scores.SCORED_FIELDS`); the others come back as None and what only
+        they need is not computed (the paper's monitor estimator, the M/T window's bookkeeping: a
+        quarter of a scored loop's time). ``edge_overflow`` is always kept (checked here). Default:
+        every field.
 
     Returns
     -------
@@ -38,16 +44,42 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
     Raises
     ------
     ValueError
-        Outside a trace, when a period held more edges than the estimator's edge slots.
+        When a name in ``fields`` is not a field of the result; outside a trace, when a period held more
+        edges than the estimator's edge slots.
     """
-    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config)
+    fields = result_fields(fields)
+    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields)
     check_edge_slots(res, config)
     return res
 
 
-@partial(jax.jit, static_argnames=("spec", "config"))
-def _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config):
-    run = lambda plant, offset: closed_loop(v_ref, a_ref, plant, controller, estimator, spec,  # noqa: E731
-                                            config=config, offset=offset)
+def result_fields(fields) -> tuple | None:
+    """``fields`` as a checked tuple of :class:`~lae_jax.control.loop.LoopResult` names (None: all).
+
+    Raises
+    ------
+    ValueError
+        When a name is not a field of the result.
+    """
+    if fields is None:
+        return None
+    fields = (fields,) if isinstance(fields, str) else tuple(fields)
+    unknown = [f for f in fields if f not in LoopResult._fields]
+    if unknown:
+        raise ValueError(f"fields {unknown} are not loop results; choose among {list(LoopResult._fields)}")
+    return fields
+
+
+def _only(res: LoopResult, fields) -> LoopResult:
+    """``res`` with the fields not in ``fields`` (and not ``edge_overflow``) replaced by None."""
+    if fields is None:
+        return res
+    return res._replace(**{f: None for f in res._fields if f not in fields and f != "edge_overflow"})
+
+
+@partial(jax.jit, static_argnames=("spec", "config", "fields"))
+def _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields=None):
+    run = lambda plant, offset: _only(closed_loop(v_ref, a_ref, plant, controller, estimator, spec,  # noqa: E731
+                                                  config=config, offset=offset), fields)
     # the draws are split over every device (one code path for one or many)
     return over_devices(jax.vmap(run, out_axes=1), (draws.plants, draws.offsets), (0, 0), out_axis=1)

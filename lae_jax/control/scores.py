@@ -10,6 +10,8 @@ from lae_jax.params import EncoderSpec
 
 SETTLE_S = 2.0  # the calibration profile's first reversal (1.25 s) is start-up: only the second counts
 RIPPLE_WINDOW = 6  # samples of the moving average (2.4 ms at the paper's Ts)
+#: The loop results :func:`loop_scores` reads (``fields=`` of :func:`lae_jax.control.batch.loop_batch`).
+SCORED_FIELDS = ("v", "u", "saturated")
 #: Limits of an acceptable loop: ripple and saturation of :func:`loop_scores`, margins of
 #: :func:`lae_jax.control.linear.lae_margins` (the tuning carries them as penalties).
 LIMITS = {

@@ -460,3 +460,24 @@ def test_a_loop_whose_periods_hold_more_edges_than_the_time_stamping_slots_is_re
         loop_batch(paper_controller(), est, draws, v_ref, a_ref, fine, config)
     slow = closed_loop(v_ref / 4, a_ref / 4, paper_rig(), paper_controller(), est, fine, config=config)
     assert not np.asarray(slow.edge_overflow).any()  # 80 counts a period fit
+
+
+def test_loop_batch_returns_only_the_fields_asked_for_with_the_same_values(spec):
+    """``fields=`` drops the other results (XLA then skips what only they need), not the values kept."""
+    from lae_jax.control.batch import loop_batch
+    from lae_jax.control.scores import SCORED_FIELDS
+    from lae_jax.plant.draws import PlantDraws
+
+    ref = calibration_reference(0.6, spec.Ts)
+    draws = PlantDraws(jax.tree_util.tree_map(lambda f: jnp.stack([f, 1.1 * f]), paper_rig()), jnp.array([0.0, 1e-7]))
+    est, ctrl = _est(), paper_controller(25.0)
+    full = loop_batch(ctrl, est, draws, ref.v, ref.a, spec)
+    slim = loop_batch(ctrl, est, draws, ref.v, ref.a, spec, fields=SCORED_FIELDS)
+    for name in full._fields:
+        kept = getattr(slim, name)
+        if name in SCORED_FIELDS or name == "edge_overflow":  # the overflow flag is always checked
+            np.testing.assert_array_equal(np.asarray(kept), np.asarray(getattr(full, name)))
+        else:
+            assert kept is None, name
+    with pytest.raises(ValueError, match=r"fields \['speed'\] are not loop results"):
+        loop_batch(ctrl, est, draws, ref.v, ref.a, spec, fields=("v", "speed"))

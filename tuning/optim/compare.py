@@ -21,7 +21,7 @@ from lae_jax import metrics
 from lae_jax import profiles
 from lae_jax.encoder.edges import substep_times
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
-from lae_jax.control.scores import loop_scores
+from lae_jax.control.scores import SCORED_FIELDS, loop_scores
 from lae_jax.estimation_set import estimation_set, estimation_set_from_motion, pooled_errors
 from lae_jax.rig_setup import paper_setup
 from lae_jax.sweeps import bode, sine_projection
@@ -31,7 +31,7 @@ from tuning.optim import objectives as obj
 from tuning.optim import blend_rule, registry
 from tuning.optim.evaluate import held_out_key
 from tuning.optim.gradient import gradient_tune
-from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, random_search
+from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, in_batches, random_search
 from tuning.optim.space import PAPER
 from tuning.optim.threads import thread_count, thread_map
 
@@ -176,7 +176,8 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         value = float(_objective(entry, data, spec)(jnp.zeros(0)))
         return {"values": {}, "objective": value, "start_objective": value, "evaluations": 1}
     hard_one = _objective(entry, data, spec)
-    hard, hard_batch = jax.jit(hard_one), batched(hard_one)
+    hard_batch = batched(hard_one)
+    hard = in_batches(hard_batch)  # every hard value in the search's compiled shape
     theta0 = registry.from_values(entry, entry.start)
     active = np.array([p not in entry.held for p in entry.params])
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
@@ -191,7 +192,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         if gr.value < value:
             theta, value = gr.theta, gr.value
     values = {n: float(v) for n, v in zip(entry.params, registry.to_values(entry, jnp.asarray(theta)))}
-    out = {"values": values, "objective": float(value), "start_objective": float(hard(theta0)), "evaluations": evals}
+    out = {"values": values, "objective": float(value), "start_objective": float(hard(theta0[None])[0]), "evaluations": evals}
     if entry.choose is not None:
         out["values"], out["validation_choice"] = entry.choose(values, spec, seed, vmax)
     return out
@@ -273,7 +274,8 @@ def _loop(name, values, spec, draws, ka_grid=None, setup=None) -> dict:
     best = None
     for ka in ka_grid or [k * setup.ka_scale for k in LOOP_KA_GRID]:
         g = PAPER._replace(Ka=ka, **lae_values)
-        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer, controller=setup.controller)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, config, peer=peer, controller=setup.controller,
+                             fields=SCORED_FIELDS)
         scores = loop_scores(res, ref.v, spec, ripple_window=setup.ripple_window)
         row = {"stop_region_ms": float(np.nanpercentile(scores["stop_region_ms"], 95)), "loop_Ka": float(ka),
                "loop_ripple_v": float(np.percentile(scores["ripple_rms_v"], 95)),

@@ -33,7 +33,7 @@ from lae_jax.control import batch
 from lae_jax.control.law import PAPER_LAW, PDPosition, PIVelocity
 from lae_jax.control.linear import margins
 from lae_jax.control.loop import EstimatorGains, LoopConfig, loop_effects
-from lae_jax.control.scores import LIMITS, RIPPLE_WINDOW, SETTLE_S, loop_scores, ripple
+from lae_jax.control.scores import LIMITS, RIPPLE_WINDOW, SCORED_FIELDS, SETTLE_S, loop_scores, ripple
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.params import SwitchParams
@@ -203,7 +203,8 @@ def run_candidates(thetas, nominal, draws, v_ref, a_ref, spec, config, mapping="
     """
     def one(theta):
         c = decode(theta, nominal, bounds)
-        res = batch.loop_batch(c.controller, _estimator(c, spec, mapping), draws, v_ref, a_ref, spec, config)
+        res = batch.loop_batch(c.controller, _estimator(c, spec, mapping), draws, v_ref, a_ref, spec, config,
+                               SCORED_FIELDS)
         return res.v, res.u, res.saturated
 
     return jax.vmap(one)(thetas)
@@ -378,7 +379,7 @@ def surrogate_objective(problem: ControllerProblem, rms_cap: float, temperature:
         del schedule_temperature
         c = decode(theta, problem.nominal, bounds)
         res = batch.loop_batch(c.controller, _estimator(c, spec, problem.mapping), problem.draws, ref.v, ref.a, spec,
-                               config)
+                               config, SCORED_FIELDS)
         stop_ms = 1e3 * metrics.soft_stop_time(res.v, spec.Ts, spec.resolution, temperature, window)
         mean_sq = jnp.sum(jnp.where(window, (ref.v[:, None] - res.v) ** 2, 0.0), axis=0) / jnp.sum(window)
         rms = jnp.mean(jnp.sqrt(mean_sq))
@@ -417,7 +418,7 @@ def refine(problem: ControllerProblem, start, start_value: float, rms_cap: float
         ``value``, ``kept`` and the run's ``history`` and ``best_objective``.
     """
     surrogate = surrogate or surrogate_objective(problem, rms_cap)
-    hard = lambda th: score_candidates(problem, np.asarray(th)[None], rms_cap)[0][0]  # noqa: E731
+    hard = lambda ths: [value for value, *_ in score_candidates(problem, ths, rms_cap)]  # noqa: E731
     gr = gradient_tune(surrogate, hard, jnp.asarray(start), np.ones(len(COORDINATES), bool), steps,
                        learning_rate=learning_rate, record_every=max(1, steps // 4), progress=progress)
     kept = gr.value < start_value
@@ -568,7 +569,8 @@ def held_out_comparison(tuned: Candidate, nominal: Candidate, draws, spec, plant
         config = config._replace(plant=options)
     out = {"n_plants": int(np.shape(draws.offsets)[0]), "quantiser": "hard"}
     for name, c in (("tuned", tuned), ("nominal", nominal)):
-        res = batch.loop_batch(c.controller, _estimator(c, spec, mapping), draws, ref.v, ref.a, spec, config)
+        res = batch.loop_batch(c.controller, _estimator(c, spec, mapping), draws, ref.v, ref.a, spec, config,
+                               SCORED_FIELDS)
         scores = loop_scores(res, ref.v, spec, ripple_window=ripple_window)
         m = candidate_margins(c, spec, plant, law, mapping)
         out[name] = {"gains": describe(c), **{k: summarise(v) for k, v in scores.items()},

@@ -18,7 +18,7 @@ import numpy as np
 
 from lae_jax import metrics
 from lae_jax.control.linear import lae_margins
-from lae_jax.control.scores import loop_scores
+from lae_jax.control.scores import SCORED_FIELDS, loop_scores
 from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.rig_setup import paper_setup
 
@@ -118,7 +118,8 @@ def closed_loop_report(gains: TunableGains, draws, spec, estimator: str, mapping
     del estimator
     setup = setup or paper_setup(spec)
     ref = obj.calibration(spec, vmax=setup.vmax)
-    res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, obj.loop_config(setup), mapping, controller=setup.controller)
+    res = obj.loop_batch(gains, draws, ref.v, ref.a, spec, obj.loop_config(setup), mapping, controller=setup.controller,
+                         fields=SCORED_FIELDS)
     scores = loop_scores(res, ref.v, spec, ripple_window=setup.ripple_window)
     margin = lae_margins(gains.wb_hz, gains.zeta, gains.Ka, spec, plant=setup.rig, mapping=mapping,
                          controller=setup.controller, law=setup.law)

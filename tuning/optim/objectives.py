@@ -104,7 +104,7 @@ def open_loop_objective(gains: TunableGains, data: EstimationSet, spec: EncoderS
 
 
 def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched",
-               peer=None, controller=None):
+               peer=None, controller=None, fields=None):
     """Closed loop over every plant draw for the given gains (:func:`lae_jax.control.batch.loop_batch`).
 
     Parameters
@@ -126,6 +126,9 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
     controller : PIVelocity or PDPosition, optional
         The rig's controller (:attr:`lae_jax.rig_setup.RigSetup.controller`), its Ka replaced by
         ``gains.Ka``; default the paper's PI.
+    fields : tuple of str, optional
+        The result fields wanted, the others None (``fields`` of
+        :func:`lae_jax.control.batch.loop_batch`); default all.
 
     Returns
     -------
@@ -135,14 +138,14 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
     # Python floats and arrays of gains compile one loop, not two (weak and strong types)
     dtype = jnp.asarray(v_ref).dtype
     gains = TunableGains(*(jnp.asarray(x, dtype) for x in gains))
-    return _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller)
+    return _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller, batch.result_fields(fields))
 
 
-@partial(jax.jit, static_argnames=("spec", "config", "mapping"))
-def _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller):
+@partial(jax.jit, static_argnames=("spec", "config", "mapping", "fields"))
+def _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller, fields=None):
     est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C), peer)
     ctrl = (paper_controller() if controller is None else controller)._replace(Ka=gains.Ka)
-    return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config)
+    return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config, fields)
 
 
 def closed_loop_score(scores: dict, margin, limits=LIMITS, reference=None) -> tuple:

@@ -33,7 +33,7 @@ import numpy as np
 from lae_jax import metrics
 from lae_jax.control.linear import lae_margins
 from lae_jax.control.loop import check_edge_slots
-from lae_jax.control.scores import loop_scores, ripple
+from lae_jax.control.scores import SCORED_FIELDS, loop_scores, ripple
 from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.devices import device_report
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
@@ -47,7 +47,7 @@ from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import SCHEMA_VERSION as GAINS_SCHEMA_VERSION, make_gains, write_gains
 from tuning.optim.gradient import gradient_tune, make_step
-from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, describe, random_search
+from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, describe, in_batches, random_search
 from tuning.optim.space import (ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, bounds_for, from_unconstrained, mask,
                                 to_unconstrained)
 
@@ -61,11 +61,12 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bound
     hard_one = lambda th: gen.bounded_objective(from_unconstrained(th, bounds), data, spec, estimator, mapping=MAPPING)  # noqa: E731
     soft_one = lambda th, temp: gen.bounded_objective(  # noqa: E731
         from_unconstrained(th, bounds), data, spec, estimator, "smooth", temp, mapping=MAPPING)
-    hard_batch, hard = batched(hard_one), jax.jit(hard_one)
+    hard_batch = batched(hard_one)
+    hard = in_batches(hard_batch)  # every hard value in the search's compiled shape
     theta0 = to_unconstrained(PAPER, bounds)
     active = mask(ESTIMATOR_PARAMS[estimator])
     keys = jax.random.split(jax.random.PRNGKey(seed), 3)
-    paper_value = float(hard(theta0))
+    paper_value = float(hard(theta0[None])[0])
     rs = random_search(hard_batch, keys[0], theta0, active, budget, progress=bar)
     ce = cross_entropy(hard_batch, keys[1], theta0, active, *cross_entropy_plan(budget), progress=bar)
     seed_theta = rs.theta if rs.value < ce.value else ce.theta
@@ -89,7 +90,7 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bound
         "surrogate_gap": {
             "temperature": temp_end,
             "surrogate": float(soft_one(jnp.asarray(best), temp_end)),
-            "hard": float(hard(jnp.asarray(best))),
+            "hard": float(hard(best[None])[0]),
         },
     }
     stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
@@ -120,7 +121,8 @@ GRID_CHUNK = 16
 @partial(jax.jit, static_argnames=("spec", "config"))
 def _grid_batch(gains, draws, v_ref, a_ref, ctrl, spec, config):
     """:func:`tuning.optim.objectives.loop_batch` for a batch of gains (leading axis), compiled once."""
-    return jax.vmap(lambda g: obj.loop_batch(g, draws, v_ref, a_ref, spec, config, MAPPING, controller=ctrl))(gains)
+    return jax.vmap(lambda g: obj.loop_batch(g, draws, v_ref, a_ref, spec, config, MAPPING, controller=ctrl,
+                                         fields=SCORED_FIELDS))(gains)
 
 
 def _grid_runs(points, draws, ref, spec, config, ctrl):
@@ -151,9 +153,10 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
     grid = np.linspace(lo, KA_GRID_MAX * setup.ka_scale, n_grid)
     margins = lambda g: lae_margins(g.wb_hz, g.zeta, g.Ka, spec, plant=setup.rig, mapping=MAPPING,  # noqa: E731
                                     controller=ctrl, law=setup.law)
-    scores_of = lambda g, cfg=config: loop_scores(  # noqa: E731
-        obj.loop_batch(g, draws, ref.v, ref.a, spec, cfg, MAPPING, controller=ctrl), ref.v, spec, ripple_window=window)
-    reference = obj.reference_scores(scores_of(obj.baseline_gains(setup)), spec.Ts)
+    scores_of = lambda res: loop_scores(res, ref.v, spec, ripple_window=window)  # noqa: E731
+    # every loop of the stage runs in the grid's compiled shape, the reference's too
+    (_, baseline, _), = _grid_runs([(None, obj.baseline_gains(setup), None)], draws, ref, spec, config, ctrl)
+    reference = obj.reference_scores(scores_of(baseline), spec.Ts)
     rows, points = [], []  # points: (row, gains, margins) of the pairs worth simulating
     for rank, (theta, ol_value) in enumerate(shortlist):
         base = from_unconstrained(jnp.asarray(theta), bounds)
@@ -170,7 +173,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
             else:
                 points.append((row, g, margin))
     for row, res, margin in _grid_runs(points, draws, ref, spec, config, ctrl):
-        scores = loop_scores(res, ref.v, spec, ripple_window=window)
+        scores = scores_of(res)
         value, violations = obj.closed_loop_score(scores, margin, limits, reference)
         row.update(objective=value, feasible=not any(violations.values()), simulated=True,
                    stop_region_p95_ms=float(np.nanpercentile(scores["stop_region_ms"], 95)),
@@ -190,7 +193,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
 
     def surrogate(th, temperature):
         g = from_unconstrained(th, bounds)
-        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, soft_config, MAPPING, controller=ctrl)
+        res = obj.loop_batch(g, draws, ref.v, ref.a, spec, soft_config, MAPPING, controller=ctrl, fields=SCORED_FIELDS)
         stop_ms = 1e3 * metrics.soft_stop_time(res.v, spec.Ts, spec.resolution, 0.25, keep)
         err = jnp.sqrt(jnp.mean(jnp.where(keep, (ref.v[:, None] - res.v) ** 2, 0.0)) / jnp.mean(keep))
         rip = jnp.sqrt(jnp.mean(jnp.where(keep, ripple(res.u, window) ** 2, 0.0), axis=0) / jnp.mean(keep))
@@ -199,17 +202,18 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
         return (jnp.mean(stop_ms) / reference["stop_region_p95_ms"] + err / reference["rms_velocity_error"]
                 + 100.0 * penalty)
 
-    def hard_value(th):
-        g = from_unconstrained(jnp.asarray(th), bounds)
-        return obj.closed_loop_score(scores_of(g), margins(g), limits, reference)[0]
+    def hard_values(thetas):
+        points = [(None, g, margins(g)) for g in (from_unconstrained(jnp.asarray(th), bounds) for th in thetas)]
+        return np.array([obj.closed_loop_score(scores_of(res), margin, limits, reference)[0]
+                         for _, res, margin in _grid_runs(points, draws, ref, spec, config, ctrl)])
 
     start = np.asarray(theta).copy()
     ka_frac = min(max((best_row["Ka"] - lo) / (hi - lo), 1e-4), 1 - 1e-4)
     start[KA_INDEX] = np.log(ka_frac / (1 - ka_frac))
     active = mask(("Ka",))
-    gr = gradient_tune(surrogate, hard_value, start, active, grad_steps, learning_rate=0.1,
+    gr = gradient_tune(surrogate, hard_values, start, active, grad_steps, learning_rate=0.1,
                        record_every=max(1, grad_steps // 4), progress=bar)
-    # the grid's runs are batched and the gradient's are not: a gain within rounding is no gain
+    # the start's Ka comes back through the logit to within rounding: a gain within rounding is no gain
     improved = gr.value < best_row["objective"] - 1e-9 * abs(best_row["objective"])
     chosen = gr.theta if improved else start
     stage = {
@@ -224,7 +228,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
         "limits": limits,
         # at the grid's pair the gradient's first step has the surrogate's value already
         "surrogate_gap": {"surrogate": float(surrogate(jnp.asarray(chosen), 0.0)) if improved else gr.history[0][1],
-                          "hard": float(hard_value(chosen))},
+                          "hard": float(hard_values([chosen])[0])},
     }
     return np.asarray(chosen), stage
 
