@@ -31,10 +31,9 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
         Loop choices (estimator, surrogates).
     fields : tuple of str, optional
         The :class:`~lae_jax.control.loop.LoopResult` fields wanted (e.g.
-        :data:`lae_jax.control.scores.SCORED_FIELDS`); the others come back as None and what only
-        they need is not computed (the paper's monitor estimator, the M/T window's bookkeeping: a
-        quarter of a scored loop's time). ``edge_overflow`` is always kept (checked here). Default:
-        every field.
+        :data:`lae_jax.control.scores.SCORED_FIELDS`); the others come back as None, and what only
+        they need is neither computed nor written (a quarter to a third of a scored loop's time).
+        ``edge_overflow`` is always kept (checked here). Default: every field.
 
     Returns
     -------
