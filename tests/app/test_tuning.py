@@ -63,18 +63,18 @@ def test_gradient_tune_converges_skips_nan_updates_and_compiles_once():
         traces.append(1)
         return _toy(theta) * (1 + 0 * temperature)
 
-    res = gradient_tune(surrogate, jax.vmap(_toy), jnp.zeros(5), mask(("wb_hz", "zeta", "vmin")), 200, learning_rate=0.05)
+    res = gradient_tune(surrogate, jax.jit(_toy), jnp.zeros(5), mask(("wb_hz", "zeta", "vmin")), 200, learning_rate=0.05)
     assert res.value < 1e-3
     assert len(traces) == 1  # one trace for the jitted step (its first value starts the history)
     assert res.history[0][1] == pytest.approx(float(_toy(jnp.zeros(5))), rel=1e-12)
     # runs from two starts on one surrogate share one compiled step
     step = make_step(surrogate, 0.05)
     for start in (jnp.zeros(5), jnp.full(5, 0.3)):
-        gradient_tune(surrogate, jax.vmap(_toy), start, mask(("wb_hz",)), 3, learning_rate=0.05, step=step)
+        gradient_tune(surrogate, jax.jit(_toy), start, mask(("wb_hz",)), 3, learning_rate=0.05, step=step)
     assert len(traces) == 2
 
     nan_loss = lambda theta, temperature: jnp.sqrt(-jnp.sum(theta**2) - 1.0)  # noqa: E731
-    res = gradient_tune(nan_loss, jax.vmap(_toy), jnp.ones(5), mask(("wb_hz",)), 5)
+    res = gradient_tune(nan_loss, jax.jit(_toy), jnp.ones(5), mask(("wb_hz",)), 5)
     np.testing.assert_array_equal(res.theta, np.ones(5))  # every non-finite update was skipped
 
 

@@ -31,7 +31,7 @@ from tuning.optim import objectives as obj
 from tuning.optim import blend_rule, registry
 from tuning.optim.evaluate import held_out_key
 from tuning.optim.gradient import gradient_tune
-from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, in_batches, random_search
+from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, random_search
 from tuning.optim.space import PAPER
 from tuning.optim.threads import thread_count, thread_map
 
@@ -176,8 +176,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         value = float(_objective(entry, data, spec)(jnp.zeros(0)))
         return {"values": {}, "objective": value, "start_objective": value, "evaluations": 1}
     hard_one = _objective(entry, data, spec)
-    hard_batch = batched(hard_one)
-    hard = in_batches(hard_batch)  # every hard value in the search's compiled shape
+    hard, hard_batch = jax.jit(hard_one), batched(hard_one)
     theta0 = registry.from_values(entry, entry.start)
     active = np.array([p not in entry.held for p in entry.params])
     k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
@@ -192,7 +191,7 @@ def tune_entry(entry, data, spec, seed: int, budget: int, grad_steps: int, progr
         if gr.value < value:
             theta, value = gr.theta, gr.value
     values = {n: float(v) for n, v in zip(entry.params, registry.to_values(entry, jnp.asarray(theta)))}
-    out = {"values": values, "objective": float(value), "start_objective": float(hard(theta0[None])[0]), "evaluations": evals}
+    out = {"values": values, "objective": float(value), "start_objective": float(hard(theta0)), "evaluations": evals}
     if entry.choose is not None:
         out["values"], out["validation_choice"] = entry.choose(values, spec, seed, vmax)
     return out

@@ -418,7 +418,7 @@ def refine(problem: ControllerProblem, start, start_value: float, rms_cap: float
         ``value``, ``kept`` and the run's ``history`` and ``best_objective``.
     """
     surrogate = surrogate or surrogate_objective(problem, rms_cap)
-    hard = lambda ths: [value for value, *_ in score_candidates(problem, ths, rms_cap)]  # noqa: E731
+    hard = lambda th: score_candidates(problem, np.asarray(th)[None], rms_cap)[0][0]  # noqa: E731
     gr = gradient_tune(surrogate, hard, jnp.asarray(start), np.ones(len(COORDINATES), bool), steps,
                        learning_rate=learning_rate, record_every=max(1, steps // 4), progress=progress)
     kept = gr.value < start_value

@@ -2,9 +2,8 @@
 
 The objective is evaluated with the smooth switching rule whose temperature falls geometrically
 from ``t_start`` to ``t_end`` over the run, so early steps see useful gradients and late steps
-optimise almost the hard rule; the hard objective of the start and of the points recorded along
-the way is evaluated once, as a batch, after the steps, and the best hard point is returned (tuned
-gains are always judged by the hard rule).
+optimise almost the hard rule; the hard objective is recorded along the way and the best hard
+point is returned (tuned gains are always judged by the hard rule).
 """
 from __future__ import annotations
 
@@ -113,10 +112,7 @@ def gradient_tune(surrogate: Callable, hard: Callable, theta0, active, steps: in
     surrogate : callable
         ``(theta [5], temperature) -> scalar``, differentiable.
     hard : callable
-        ``thetas [n, 5] -> values [n]``, the hard objective used to pick the result, batched
-        like the searches' (e.g. :func:`tuning.optim.search.in_batches` of
-        :func:`tuning.optim.search.batched`): called once, after the steps, on the start and every
-        recorded point, so they are scored in the searches' compiled shape and not one at a time.
+        ``theta [5] -> scalar``, the hard objective used to pick the result.
     theta0 : array [5]
         Start (e.g. the best point of a batched search).
     active : bool array [5]
@@ -147,19 +143,17 @@ def gradient_tune(surrogate: Callable, hard: Callable, theta0, active, steps: in
     theta = jnp.asarray(theta0)
     theta = jnp.asarray(theta, theta.dtype)  # a strong type, as the updates return it: one compiled step
     state = make_optimizer(learning_rate).init(theta)
-    recorded = [(0, theta, None)]  # (step, point, surrogate value); the hard values come after the steps
+    best_theta, best_value = np.asarray(theta), float(hard(theta))
+    history = []
     for i in range(steps):
         theta, state, value = step(theta, state, schedule(i), active)
         if i == 0:  # the first step's value is the surrogate at the start (no forward-only program)
-            recorded[0] = (0, recorded[0][1], value)
+            history.append((0, float(value), best_value))
         if progress is not None:
             progress.update(1)
         if (i + 1) % record_every == 0 or i + 1 == steps:
-            recorded.append((i + 1, theta, value))
-    points = np.stack([np.asarray(th) for _, th, _ in recorded])
-    values = np.asarray(hard(jnp.asarray(points)), float)
-    if values.shape != (len(recorded),):
-        raise ValueError(f"hard must return one value per point: {len(recorded)} points gave shape {values.shape}")
-    history = [(k, float(v), float(h)) for (k, _, v), h in zip(recorded, values)]
-    best = int(np.argmin(np.where(np.isnan(values), np.inf, values)))  # ties: the earliest, the start first
-    return GradientResult(points[best], float(values[best]), steps, history)
+            h = float(hard(theta))
+            history.append((i + 1, float(value), h))
+            if h < best_value:
+                best_theta, best_value = np.asarray(theta), h
+    return GradientResult(best_theta, best_value, steps, history)

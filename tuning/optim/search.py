@@ -43,30 +43,6 @@ class SearchResult(NamedTuple):
     values: np.ndarray
 
 
-#: Candidates per compiled batch of :func:`random_search` and :func:`in_batches`.
-SEARCH_BATCH = 64
-
-
-def in_batches(objective: Callable, batch: int = SEARCH_BATCH) -> Callable:
-    """A batched objective evaluated ``batch`` points at a time, the last batch padded: one shape.
-
-    Parameters
-    ----------
-    objective : callable
-        ``thetas [batch, 5] -> values [batch]`` (e.g. :func:`batched`).
-    batch : int
-        Points per call, >= 1.
-
-    Returns
-    -------
-    callable
-        ``thetas [n, 5] -> numpy.ndarray [n]``, any ``n``, non-finite values as ``inf``.
-    """
-    if batch < 1:
-        raise ValueError(f"batch must be >= 1, got {batch!r}")
-    return lambda thetas: _evaluate(objective, jnp.asarray(thetas), batch)
-
-
 def _evaluate(objective: Callable, thetas, batch: int):
     values = []
     for i in range(0, thetas.shape[0], batch):
@@ -96,7 +72,7 @@ def batched(objective_one: Callable) -> Callable:
     return jax.jit(lambda thetas: over_devices(jax.vmap(objective_one), (thetas,), (0,)))
 
 
-def random_search(objective: Callable, key, theta0, active, n: int, batch: int = SEARCH_BATCH, scale: float = 2.5,
+def random_search(objective: Callable, key, theta0, active, n: int, batch: int = 64, scale: float = 2.5,
                   progress=None) -> SearchResult:
     """Uniform-in-the-bounds random search over the active gains.
 

@@ -47,7 +47,7 @@ from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import SCHEMA_VERSION as GAINS_SCHEMA_VERSION, make_gains, write_gains
 from tuning.optim.gradient import gradient_tune, make_step
-from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, describe, in_batches, random_search
+from tuning.optim.search import batched, cross_entropy, cross_entropy_plan, describe, random_search
 from tuning.optim.space import (ESTIMATOR_PARAMS, NAMES, PAPER, TunableGains, bounds_for, from_unconstrained, mask,
                                 to_unconstrained)
 
@@ -61,12 +61,11 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bound
     hard_one = lambda th: gen.bounded_objective(from_unconstrained(th, bounds), data, spec, estimator, mapping=MAPPING)  # noqa: E731
     soft_one = lambda th, temp: gen.bounded_objective(  # noqa: E731
         from_unconstrained(th, bounds), data, spec, estimator, "smooth", temp, mapping=MAPPING)
-    hard_batch = batched(hard_one)
-    hard = in_batches(hard_batch)  # every hard value in the search's compiled shape
+    hard_batch, hard = batched(hard_one), jax.jit(hard_one)
     theta0 = to_unconstrained(PAPER, bounds)
     active = mask(ESTIMATOR_PARAMS[estimator])
     keys = jax.random.split(jax.random.PRNGKey(seed), 3)
-    paper_value = float(hard(theta0[None])[0])
+    paper_value = float(hard(theta0))
     rs = random_search(hard_batch, keys[0], theta0, active, budget, progress=bar)
     ce = cross_entropy(hard_batch, keys[1], theta0, active, *cross_entropy_plan(budget), progress=bar)
     seed_theta = rs.theta if rs.value < ce.value else ce.theta
@@ -90,7 +89,7 @@ def _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bound
         "surrogate_gap": {
             "temperature": temp_end,
             "surrogate": float(soft_one(jnp.asarray(best), temp_end)),
-            "hard": float(hard(best[None])[0]),
+            "hard": float(hard(jnp.asarray(best))),
         },
     }
     stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
@@ -153,10 +152,10 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
     grid = np.linspace(lo, KA_GRID_MAX * setup.ka_scale, n_grid)
     margins = lambda g: lae_margins(g.wb_hz, g.zeta, g.Ka, spec, plant=setup.rig, mapping=MAPPING,  # noqa: E731
                                     controller=ctrl, law=setup.law)
-    scores_of = lambda res: loop_scores(res, ref.v, spec, ripple_window=window)  # noqa: E731
-    # every loop of the stage runs in the grid's compiled shape, the reference's too
-    (_, baseline, _), = _grid_runs([(None, obj.baseline_gains(setup), None)], draws, ref, spec, config, ctrl)
-    reference = obj.reference_scores(scores_of(baseline), spec.Ts)
+    scores_of = lambda g, cfg=config: loop_scores(  # noqa: E731
+        obj.loop_batch(g, draws, ref.v, ref.a, spec, cfg, MAPPING, controller=ctrl, fields=SCORED_FIELDS), ref.v, spec,
+        ripple_window=window)
+    reference = obj.reference_scores(scores_of(obj.baseline_gains(setup)), spec.Ts)
     rows, points = [], []  # points: (row, gains, margins) of the pairs worth simulating
     for rank, (theta, ol_value) in enumerate(shortlist):
         base = from_unconstrained(jnp.asarray(theta), bounds)
@@ -173,7 +172,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
             else:
                 points.append((row, g, margin))
     for row, res, margin in _grid_runs(points, draws, ref, spec, config, ctrl):
-        scores = scores_of(res)
+        scores = loop_scores(res, ref.v, spec, ripple_window=window)
         value, violations = obj.closed_loop_score(scores, margin, limits, reference)
         row.update(objective=value, feasible=not any(violations.values()), simulated=True,
                    stop_region_p95_ms=float(np.nanpercentile(scores["stop_region_ms"], 95)),
@@ -202,18 +201,17 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
         return (jnp.mean(stop_ms) / reference["stop_region_p95_ms"] + err / reference["rms_velocity_error"]
                 + 100.0 * penalty)
 
-    def hard_values(thetas):
-        points = [(None, g, margins(g)) for g in (from_unconstrained(jnp.asarray(th), bounds) for th in thetas)]
-        return np.array([obj.closed_loop_score(scores_of(res), margin, limits, reference)[0]
-                         for _, res, margin in _grid_runs(points, draws, ref, spec, config, ctrl)])
+    def hard_value(th):
+        g = from_unconstrained(jnp.asarray(th), bounds)
+        return obj.closed_loop_score(scores_of(g), margins(g), limits, reference)[0]
 
     start = np.asarray(theta).copy()
     ka_frac = min(max((best_row["Ka"] - lo) / (hi - lo), 1e-4), 1 - 1e-4)
     start[KA_INDEX] = np.log(ka_frac / (1 - ka_frac))
     active = mask(("Ka",))
-    gr = gradient_tune(surrogate, hard_values, start, active, grad_steps, learning_rate=0.1,
+    gr = gradient_tune(surrogate, hard_value, start, active, grad_steps, learning_rate=0.1,
                        record_every=max(1, grad_steps // 4), progress=bar)
-    # the start's Ka comes back through the logit to within rounding: a gain within rounding is no gain
+    # the grid's runs are batched and the gradient's are not: a gain within rounding is no gain
     improved = gr.value < best_row["objective"] - 1e-9 * abs(best_row["objective"])
     chosen = gr.theta if improved else start
     stage = {
@@ -228,7 +226,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
         "limits": limits,
         # at the grid's pair the gradient's first step has the surrogate's value already
         "surrogate_gap": {"surrogate": float(surrogate(jnp.asarray(chosen), 0.0)) if improved else gr.history[0][1],
-                          "hard": float(hard_values([chosen])[0])},
+                          "hard": float(hard_value(chosen))},
     }
     return np.asarray(chosen), stage
 
