@@ -55,6 +55,16 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
 def result_fields(fields) -> tuple | None:
     """``fields`` as a checked tuple of :class:`~lae_jax.control.loop.LoopResult` names (None: all).
 
+    Parameters
+    ----------
+    fields : str, sequence of str or None
+        Names of result fields.
+
+    Returns
+    -------
+    tuple of str or None
+        The names in order (hashable: a static argument), or None for every field.
+
     Raises
     ------
     ValueError
