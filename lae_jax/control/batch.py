@@ -43,8 +43,8 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
     Raises
     ------
     ValueError
-        When a name in ``fields`` is not a field of the result; outside a trace, when a period held more
-        edges than the estimator's edge slots.
+        When a name in ``fields`` is not a field of the result; outside a trace, when a period
+        held more edges than the estimator's edge slots.
     """
     fields = result_fields(fields)
     res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields)
