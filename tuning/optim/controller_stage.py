@@ -176,7 +176,7 @@ def _estimator(candidate: Candidate, spec, mapping):
 
 @partial(jax.jit, static_argnames=("spec", "config", "mapping", "bounds"))
 def run_candidates(thetas, nominal, draws, v_ref, a_ref, spec, config, mapping="pole_matched", bounds=None):
-    """The loop of every candidate over every plant draw: ``(v, u, saturated)``, each ``[n, K, D]``.
+    """The loop of every candidate over every plant draw: its scored fields, each ``[n, K, D]``.
 
     Parameters
     ----------
@@ -199,21 +199,15 @@ def run_candidates(thetas, nominal, draws, v_ref, a_ref, spec, config, mapping="
 
     Returns
     -------
-    tuple of array
+    lae_jax.control.loop.LoopResult
+        :data:`lae_jax.control.scores.SCORED_FIELDS` and ``edge_overflow``; the others None.
     """
     def one(theta):
         c = decode(theta, nominal, bounds)
-        res = batch.loop_batch(c.controller, _estimator(c, spec, mapping), draws, v_ref, a_ref, spec, config,
-                               SCORED_FIELDS)
-        return res.v, res.u, res.saturated
+        return batch.loop_batch(c.controller, _estimator(c, spec, mapping), draws, v_ref, a_ref, spec, config,
+                                SCORED_FIELDS)
 
     return jax.vmap(one)(thetas)
-
-
-class _Runs(NamedTuple):
-    v: object
-    u: object
-    saturated: object
 
 
 def constrained_objective(scores: dict, margin, rms_cap: float, limits=LIMITS) -> tuple:
@@ -336,10 +330,11 @@ def score_candidates(problem: ControllerProblem, thetas, rms_cap: float) -> list
         part = thetas[i:i + chunk]
         n = part.shape[0]
         padded = np.concatenate([part, np.repeat(part[-1:], chunk - n, axis=0)]) if n < chunk else part
-        v, u, sat = run_candidates(jnp.asarray(padded), problem.nominal, problem.draws, ref.v, ref.a, problem.spec,
-                                   problem.config(), problem.mapping, _bounds(problem.nominal))
+        runs = run_candidates(jnp.asarray(padded), problem.nominal, problem.draws, ref.v, ref.a, problem.spec,
+                              problem.config(), problem.mapping, _bounds(problem.nominal))
         for j in range(n):
-            scores = loop_scores(_Runs(v[j], u[j], sat[j]), ref.v, problem.spec, ripple_window=problem.ripple_window)
+            run = jax.tree_util.tree_map(lambda f, j=j: f[j], runs)
+            scores = loop_scores(run, ref.v, problem.spec, ripple_window=problem.ripple_window)
             margin = candidate_margins(decode(jnp.asarray(part[j]), problem.nominal), problem.spec, problem.plant,
                                        problem.law, problem.mapping)
             value, violations = constrained_objective(scores, margin, rms_cap, problem.limits)
