@@ -49,10 +49,10 @@ class BlendRule(NamedTuple):
         Weight of the newest disagreement in its low-pass, in (0, 1] (0.1: about 10 periods).
     """
 
-    slow_wb_hz: float = 60.0
-    slow_zeta: float = 0.707
-    speed_scale: float = 0.3
-    floor: float = 0.005
+    slow_wb_hz: float = 75.0
+    slow_zeta: float = 0.39
+    speed_scale: float = 0.19
+    floor: float = 0.02
     smoothing: float = 0.1
 
 

@@ -9,7 +9,8 @@ from tuning.optim import blend_rule, registry
 from tuning.optim.compare import tune_entry
 
 SPEC = encoder_spec()
-SMALL = {"slow_ratio": (0.33, 0.55), "speed_level": (0.7,), "floor_level": (0.046, 5.0), "smoothing": (0.1,)}
+SMALL = {"slow_ratio": (0.33, 0.55), "slow_zeta": (0.707,), "speed_level": (0.7,), "floor_level": (0.046, 5.0),
+         "smoothing": (0.1,)}
 
 
 @pytest.mark.slow  # a validation set and four rules: 5 s
@@ -24,6 +25,9 @@ def test_rule_grid_picks_the_best_worst_kind_on_validation():
     assert out["chosen"].speed_scale == pytest.approx(0.7 * per_speed)
     assert out["chosen"].floor in (pytest.approx(0.046 * at_rest), pytest.approx(5.0 * at_rest))
     assert "validation_key(3)" in out["set"] and "2 of each kind" in out["set"]
+    levels = out["rows"][int(np.argmin(worst))]["levels"]
+    edge = {k: "lowest" if levels[k] == min(SMALL[k]) else "highest" for k in ("slow_ratio", "floor_level")}
+    assert out["on_grid_edge"] == edge, "a one-level key is no edge; a two-level one always is"
 
 
 def test_noise_scales_follow_the_rig():
@@ -36,7 +40,8 @@ def test_noise_scales_follow_the_rig():
 
 
 @pytest.mark.parametrize("grid, match", [({"slow_ratio": (0.5,)}, "keys"),
-                                         ({**SMALL, "slow_ratio": (-1.0,)}, "wb_hz")])
+                                         ({**SMALL, "slow_ratio": (-1.0,)}, "wb_hz"),
+                                         ({**SMALL, "slow_zeta": (0.35,)}, "noise-gain peak of 3.6.* dB")])
 def test_bad_grid_is_refused(grid, match):
     with pytest.raises(ValueError, match=match):
         blend_rule.rule_grid(130.0, 0.35, SPEC, grid=grid, n_periods=400, per_kind=1)
@@ -45,7 +50,7 @@ def test_bad_grid_is_refused(grid, match):
 @pytest.mark.slow  # a search and a validation grid: about 15 s
 def test_the_search_holds_the_rule_and_validation_sets_it(monkeypatch):
     entry = registry.get("lae_edge_blend")
-    assert set(entry.held) == {"slow_wb_hz", "speed_scale", "floor", "smoothing"}
+    assert set(entry.held) == {"slow_wb_hz", "slow_zeta", "speed_scale", "floor", "smoothing"}
     seen = {}
 
     def choose(values, spec, seed, vmax):

@@ -91,8 +91,9 @@ def test_peer_gains_files_are_checked():
 
     blend = {**good, "estimator": "lae_edge_blend", "params": dict(blend_rule.START)}
     validate(blend)
-    with pytest.raises(ValueError, match="params of lae_edge_blend is missing 'smoothing'"):
-        validate({**blend, "params": {k: v for k, v in blend_rule.START.items() if k != "smoothing"}})
+    for key in ("smoothing", "slow_zeta"):  # a file from before the slow damping was chosen lacks slow_zeta
+        with pytest.raises(ValueError, match=f"params of lae_edge_blend is missing '{key}'"):
+            validate({**blend, "params": {k: v for k, v in blend_rule.START.items() if k != key}})
     with pytest.raises(ValueError, match=r"smoothing must lie in \[0.01, 1\]"):
         validate({**blend, "params": {**blend_rule.START, "smoothing": 1.5}})
 

@@ -19,21 +19,25 @@ import itertools
 import math
 
 from lae_jax.estimators.gains import lae_gains
+from lae_jax.estimators.response import PEAK_LIMIT_DB, peak_gain_db
 from lae_jax.motion_kinds import motion_set, validation_key
 from lae_jax.peers.lae_edge_blend import RULE, BlendRule, LAEEdgeBlend, blend_params
 
-PARAMS = ("wb_hz", "zeta", "slow_wb_hz", "speed_scale", "floor", "smoothing")
+PARAMS = ("wb_hz", "zeta", "slow_wb_hz", "slow_zeta", "speed_scale", "floor", "smoothing")
 #: What the validation choice sets; the search holds them at :data:`START`.
 HELD = PARAMS[2:]
 BOUNDS = {"wb_hz": (5.0, 400.0, True), "zeta": (0.3, 2.0, False), "slow_wb_hz": (5.0, 400.0, True),
-          "speed_scale": (1e-3, 1e3, True), "floor": (1e-5, 10.0, True), "smoothing": (0.01, 1.0, False)}
+          "slow_zeta": (0.3, 2.0, False), "speed_scale": (1e-3, 1e3, True), "floor": (1e-5, 10.0, True),
+          "smoothing": (0.01, 1.0, False)}
 #: The paper's LAE as the fast one and :data:`lae_jax.peers.lae_edge_blend.RULE`.
-START = {"wb_hz": 50.0, "zeta": 0.707, "slow_wb_hz": RULE.slow_wb_hz, "speed_scale": RULE.speed_scale,
-         "floor": RULE.floor, "smoothing": RULE.smoothing}
-#: Multipliers of the grid: the slow LAE's bandwidth over the fast one's, the noise levels over
-#: their scales (module docstring), and the low-pass weight.
-GRID = {"slow_ratio": (0.33, 0.44, 0.55), "speed_level": (0.45, 0.7, 1.15), "floor_level": (0.023, 0.046, 0.093),
-        "smoothing": (0.1, 0.2)}
+START = {"wb_hz": 50.0, "zeta": 0.707, "slow_wb_hz": RULE.slow_wb_hz, "slow_zeta": RULE.slow_zeta,
+         "speed_scale": RULE.speed_scale, "floor": RULE.floor, "smoothing": RULE.smoothing}
+#: The grid: the slow LAE's bandwidth over the fast one's and its damping (at constant speed with
+#: ripple its error is mostly lag, which less damping cuts; 0.39 is the lowest two-decimal damping
+#: whose noise-gain peak, 2.87 dB, is within the LAE's 3 dB bound, which :func:`rule_grid`
+#: enforces), the noise levels over their scales (module docstring), and the low-pass weight.
+GRID = {"slow_ratio": (0.33, 0.44, 0.55), "slow_zeta": (0.39, 0.55, 0.707), "speed_level": (0.45, 0.7, 1.15),
+        "floor_level": (0.023, 0.046, 0.093), "smoothing": (0.1, 0.2)}
 
 
 def params_of(values, spec):
@@ -41,9 +45,9 @@ def params_of(values, spec):
 
     Parameters
     ----------
-    values : array [6]
-        Fast wb (Hz) and damping, slow wb (Hz), noise per unit speed (1/s), at rest (m/s^2), the
-        low-pass weight; may be traced.
+    values : array [7]
+        Fast wb (Hz) and damping, slow wb (Hz) and damping, noise per unit speed (1/s), at rest
+        (m/s^2), the low-pass weight; may be traced.
     spec : EncoderSpec
         Encoder and sampling.
 
@@ -51,7 +55,7 @@ def params_of(values, spec):
     -------
     BlendParams
     """
-    rule = BlendRule(values[2], RULE.slow_zeta, values[3], values[4], values[5])
+    rule = BlendRule(*values[2:])
     return blend_params(lae_gains(values[0], values[1], spec.Ts), spec.Ts, rule)
 
 
@@ -97,14 +101,18 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
     Returns
     -------
     dict
-        ``rows`` (each rule with its pooled and per-kind ratios to the paper's gains in the paper's
-        combined estimator, and its worst kind), ``chosen`` (a :class:`BlendRule`) and ``scales``.
+        ``rows`` (each rule with its grid levels, its pooled and per-kind ratios to the paper's
+        gains in the paper's combined estimator, and its worst kind), ``chosen`` (a
+        :class:`BlendRule`), ``on_grid_edge`` (the grid keys whose lowest or highest level the
+        choice took: a grid edge may be what decides it; the lowest ``slow_zeta`` is the noise-gain
+        bound's) and ``scales``.
 
     Raises
     ------
     ValueError
-        For a grid without exactly the keys of :data:`GRID`, or a rule the LAE gains or
-        :func:`~lae_jax.peers.lae_edge_blend.blend_params` refuse.
+        For a grid without exactly the keys of :data:`GRID`, a rule the LAE gains or
+        :func:`~lae_jax.peers.lae_edge_blend.blend_params` refuse, or a slow LAE whose noise-gain
+        peak is above :data:`lae_jax.estimators.response.PEAK_LIMIT_DB`.
     """
     from tuning.optim.generalise import paper_estimate, scores_against_paper
     from tuning.optim.registry import batch_estimate
@@ -114,23 +122,36 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
         raise ValueError(f"grid must have the keys {sorted(GRID)}, got {sorted(grid)}")
     per_speed, at_rest = noise_scales(wb_hz, spec)
     fast = lae_gains(wb_hz, zeta, spec.Ts)
-    rules = [BlendRule(ratio * wb_hz, RULE.slow_zeta, speed * per_speed, floor * at_rest, smoothing)
-             for ratio, speed, floor, smoothing in itertools.product(*(grid[k] for k in GRID))]
+    levels = [dict(zip(GRID, combo)) for combo in itertools.product(*(grid[k] for k in GRID))]
+    rules = [BlendRule(lv["slow_ratio"] * wb_hz, lv["slow_zeta"], lv["speed_level"] * per_speed,
+                       lv["floor_level"] * at_rest, lv["smoothing"]) for lv in levels]
     params = [blend_params(fast, spec.Ts, rule) for rule in rules]  # refuses a bad rule before any work
+    _check_noise_gain({(r.slow_wb_hz, r.slow_zeta) for r in rules}, spec)
     val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
     a_paper = paper_estimate(val.data, spec)  # the same baseline for every rule
     rows = []
-    for rule, p in zip(rules, params):
+    for rule, p, lv in zip(rules, params, levels):
         a = batch_estimate(LAEEdgeBlend(spec), p, val.data, spec)
         s = scores_against_paper(a, val.data, spec, val.kind, val.kinds, a_paper=a_paper)
         kinds = {k: v["ratio"] for k, v in s["per_kind"].items()}
-        rows.append({"rule": rule._asdict(), "pooled": s["pooled"]["ratio"], "per_kind": kinds,
+        rows.append({"rule": rule._asdict(), "levels": lv, "pooled": s["pooled"]["ratio"], "per_kind": kinds,
                      "worst_kind": max(kinds.values())})
     best = min(rows, key=lambda r: (r["worst_kind"], r["pooled"]))
+    edges = {k: ("lowest" if best["levels"][k] == min(grid[k]) else "highest")
+             for k in GRID if len(set(grid[k])) > 1 and best["levels"][k] in (min(grid[k]), max(grid[k]))}
     return {"set": f"lae_jax.motion_kinds.motion_set(validation_key({seed})), {per_kind} of each kind",
             "fast": {"wb_hz": float(wb_hz), "zeta": float(zeta)},
             "scales": {"per_speed_1_s": per_speed, "at_rest_m_s2": at_rest}, "rows": rows,
-            "chosen": BlendRule(**best["rule"])}
+            "chosen": BlendRule(**best["rule"]), "on_grid_edge": edges}
+
+
+def _check_noise_gain(slow_lae, spec) -> None:
+    """Refuse a slow LAE whose peak ``|a_e/a|`` is above the LAE's bound (a sharper grid would pass noise)."""
+    for wb_hz, zeta in sorted(slow_lae):
+        peak = float(peak_gain_db(lae_gains(wb_hz, zeta, spec.Ts), spec.Ts))
+        if peak > PEAK_LIMIT_DB:
+            raise ValueError(f"slow_zeta {zeta} at {wb_hz:.1f} Hz gives the slow LAE a noise-gain peak of {peak:.2f} dB, "
+                             f"above the {PEAK_LIMIT_DB} dB bound")
 
 
 def choose(values: dict, spec, seed: int, vmax: float) -> tuple:
@@ -154,11 +175,11 @@ def choose(values: dict, spec, seed: int, vmax: float) -> tuple:
     """
     grid = rule_grid(values["wb_hz"], values["zeta"], spec, seed, vmax)
     rule = grid["chosen"]
-    chosen = dict(values, slow_wb_hz=float(rule.slow_wb_hz), speed_scale=float(rule.speed_scale),
-                  floor=float(rule.floor), smoothing=float(rule.smoothing))
+    chosen = dict(values, **{k: float(v) for k, v in rule._asdict().items()})
     best = next(r for r in grid["rows"] if r["rule"] == rule._asdict())
     report = {"set": grid["set"], "criterion": "worst kind's ratio to the paper's gains, then pooled",
               "rules": len(grid["rows"]), "scales": grid["scales"], "chosen": rule._asdict(),
+              "on_grid_edge": grid["on_grid_edge"],
               "validation": {k: best[k] for k in ("pooled", "per_kind", "worst_kind")}}
     return chosen, report
 
