@@ -118,7 +118,9 @@ def _start_jax(cpu_devices: int | None = None) -> None:
     folder = cache_dir()
     if folder is not None:
         jax.config.update("jax_compilation_cache_dir", str(folder))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)  # what is worth a disk read
+        # every program: a run also compiles some 300 small eager ones (25-45 ms each), which a disk
+        # read returns faster (docs/performance.md, "Wall time")
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     if cpu_devices is not None:
         try:
             jax.config.update("jax_num_cpu_devices", cpu_devices)

@@ -134,7 +134,10 @@ def test_a_command_fills_the_compilation_cache(tmp_path):
     out = subprocess.run([sys.executable, "-m", "tuning.cli", "paper", "--out", str(tmp_path / "p"), "--quiet"],
                          capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert len(list((tmp_path / "cache").iterdir())) > 0
+    names = [f.name for f in (tmp_path / "cache").iterdir()]
+    assert any(n.startswith("jit_") for n in names)
+    # the small eager programs (tens of ms each) are kept too: the threshold is 0, not 0.5 s
+    assert any(n.startswith(("jit_multiply-", "jit_add-", "jit_subtract-")) for n in names), sorted(names)[:20]
 
 
 def test_the_bench_refuses_kernels_that_differ_between_device_sets():
