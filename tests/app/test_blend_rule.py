@@ -28,6 +28,16 @@ def test_rule_grid_picks_the_best_worst_kind_on_validation():
     levels = out["rows"][int(np.argmin(worst))]["levels"]
     edge = {k: "lowest" if levels[k] == min(SMALL[k]) else "highest" for k in ("slow_ratio", "floor_level")}
     assert out["on_grid_edge"] == edge, "a one-level key is no edge; a two-level one always is"
+    assert out["left_out_over_noise_bound"] == 0
+
+
+@pytest.mark.slow  # a validation set and two rules: 4 s
+def test_a_slow_lae_over_the_noise_bound_is_left_out():
+    """Damping 0.35 peaks at 3.67 dB: of a grid with 0.35 and 0.707, only the 0.707 rules are scored."""
+    grid = {**SMALL, "slow_ratio": (0.33,), "floor_level": (0.046,), "slow_zeta": (0.35, 0.707)}
+    out = blend_rule.rule_grid(130.0, 0.35, SPEC, seed=3, grid=grid, n_periods=400, per_kind=1)
+    assert out["left_out_over_noise_bound"] == 1
+    assert [r["rule"]["slow_zeta"] for r in out["rows"]] == [0.707]
 
 
 def test_noise_scales_follow_the_rig():
@@ -41,7 +51,7 @@ def test_noise_scales_follow_the_rig():
 
 @pytest.mark.parametrize("grid, match", [({"slow_ratio": (0.5,)}, "keys"),
                                          ({**SMALL, "slow_ratio": (-1.0,)}, "wb_hz"),
-                                         ({**SMALL, "slow_zeta": (0.35,)}, "noise-gain peak of 3.6.* dB")])
+                                         ({**SMALL, "slow_zeta": (0.35,)}, "every slow LAE .* above the 3.0 dB")])
 def test_bad_grid_is_refused(grid, match):
     with pytest.raises(ValueError, match=match):
         blend_rule.rule_grid(130.0, 0.35, SPEC, grid=grid, n_periods=400, per_kind=1)

@@ -35,9 +35,10 @@ START = {"wb_hz": 50.0, "zeta": 0.707, "slow_wb_hz": RULE.slow_wb_hz, "slow_zeta
 #: The grid: the slow LAE's bandwidth over the fast one's and its damping (at constant speed with
 #: ripple its error is mostly lag, which less damping cuts; 0.39 is the lowest two-decimal damping
 #: whose noise-gain peak, 2.87 dB, is within the LAE's 3 dB bound, which :func:`rule_grid`
-#: enforces), the noise levels over their scales (module docstring), and the low-pass weight.
-GRID = {"slow_ratio": (0.33, 0.44, 0.55), "slow_zeta": (0.39, 0.55, 0.707), "speed_level": (0.45, 0.7, 1.15),
-        "floor_level": (0.023, 0.046, 0.093), "smoothing": (0.1, 0.2)}
+#: enforces by leaving out a slow LAE above it), the noise levels over their scales (module
+#: docstring), and the low-pass weight.
+GRID = {"slow_ratio": (0.33, 0.44, 0.55), "slow_zeta": (0.39, 0.55, 0.707),
+        "speed_level": (0.45, 0.7, 1.15), "floor_level": (0.023, 0.046, 0.093), "smoothing": (0.1, 0.2)}
 
 
 def params_of(values, spec):
@@ -111,8 +112,9 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
     ------
     ValueError
         For a grid without exactly the keys of :data:`GRID`, a rule the LAE gains or
-        :func:`~lae_jax.peers.lae_edge_blend.blend_params` refuse, or a slow LAE whose noise-gain
-        peak is above :data:`lae_jax.estimators.response.PEAK_LIMIT_DB`.
+        :func:`~lae_jax.peers.lae_edge_blend.blend_params` refuse, or no slow LAE whose noise-gain
+        peak is within :data:`lae_jax.estimators.response.PEAK_LIMIT_DB` (those above it are left
+        out, and counted in ``left_out_over_noise_bound``).
     """
     from tuning.optim.generalise import paper_estimate, scores_against_paper
     from tuning.optim.registry import batch_estimate
@@ -126,7 +128,16 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
     rules = [BlendRule(lv["slow_ratio"] * wb_hz, lv["slow_zeta"], lv["speed_level"] * per_speed,
                        lv["floor_level"] * at_rest, lv["smoothing"]) for lv in levels]
     params = [blend_params(fast, spec.Ts, rule) for rule in rules]  # refuses a bad rule before any work
-    _check_noise_gain({(r.slow_wb_hz, r.slow_zeta) for r in rules}, spec)
+    # a slow LAE above the noise-gain bound is left out (on a coarse Ts the lowest damping's peak
+    # creeps up at high bandwidth); a grid with nothing within it is refused
+    quiet = _within_noise_bound({(r.slow_wb_hz, r.slow_zeta) for r in rules}, spec)
+    kept = [i for i, r in enumerate(rules) if quiet[(r.slow_wb_hz, r.slow_zeta)]]
+    if not kept:
+        worst = min(quiet, key=lambda k: k[1])
+        raise ValueError(f"every slow LAE of the grid has a noise-gain peak above the {PEAK_LIMIT_DB} dB bound "
+                         f"(e.g. slow_zeta {worst[1]} at {worst[0]:.1f} Hz)")
+    left_out = len(rules) - len(kept)
+    levels, rules, params = ([x[i] for i in kept] for x in (levels, rules, params))
     val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
     a_paper = paper_estimate(val.data, spec)  # the same baseline for every rule
     rows = []
@@ -142,16 +153,12 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
     return {"set": f"lae_jax.motion_kinds.motion_set(validation_key({seed})), {per_kind} of each kind",
             "fast": {"wb_hz": float(wb_hz), "zeta": float(zeta)},
             "scales": {"per_speed_1_s": per_speed, "at_rest_m_s2": at_rest}, "rows": rows,
-            "chosen": BlendRule(**best["rule"]), "on_grid_edge": edges}
+            "chosen": BlendRule(**best["rule"]), "on_grid_edge": edges, "left_out_over_noise_bound": left_out}
 
 
-def _check_noise_gain(slow_lae, spec) -> None:
-    """Refuse a slow LAE whose peak ``|a_e/a|`` is above the LAE's bound (a sharper grid would pass noise)."""
-    for wb_hz, zeta in sorted(slow_lae):
-        peak = float(peak_gain_db(lae_gains(wb_hz, zeta, spec.Ts), spec.Ts))
-        if peak > PEAK_LIMIT_DB:
-            raise ValueError(f"slow_zeta {zeta} at {wb_hz:.1f} Hz gives the slow LAE a noise-gain peak of {peak:.2f} dB, "
-                             f"above the {PEAK_LIMIT_DB} dB bound")
+def _within_noise_bound(slow_lae, spec) -> dict:
+    """Whether each slow LAE ``(wb_hz, zeta)`` has its peak ``|a_e/a|`` within the LAE's bound."""
+    return {(wb, z): float(peak_gain_db(lae_gains(wb, z, spec.Ts), spec.Ts)) <= PEAK_LIMIT_DB for wb, z in slow_lae}
 
 
 def choose(values: dict, spec, seed: int, vmax: float) -> tuple:
@@ -179,7 +186,7 @@ def choose(values: dict, spec, seed: int, vmax: float) -> tuple:
     best = next(r for r in grid["rows"] if r["rule"] == rule._asdict())
     report = {"set": grid["set"], "criterion": "worst kind's ratio to the paper's gains, then pooled",
               "rules": len(grid["rows"]), "scales": grid["scales"], "chosen": rule._asdict(),
-              "on_grid_edge": grid["on_grid_edge"],
+              "on_grid_edge": grid["on_grid_edge"], "left_out_over_noise_bound": grid["left_out_over_noise_bound"],
               "validation": {k: best[k] for k in ("pooled", "per_kind", "worst_kind")}}
     return chosen, report
 
