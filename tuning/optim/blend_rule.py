@@ -11,7 +11,8 @@ The grid follows the rig and the fast LAE rather than fixed numbers: the fast LA
 noise grows as ``w^2 sqrt(w Ts)`` times its position noise (``w = 2 pi wb``), which is a latch
 error of ``|v| * clock_period`` at speed and a fraction of a count at rest, so the noise levels
 are multiples of ``clock_period * w^2 sqrt(w Ts)`` (per unit speed) and ``resolution * w^2
-sqrt(w Ts)`` (at rest), and the slow LAE a fraction of the fast one's bandwidth.
+sqrt(w Ts)`` (at rest), and the slow LAE a fraction of the fast one's bandwidth, its damping no
+lower than the LAE's noise-gain bound allows.
 """
 from __future__ import annotations
 
@@ -106,7 +107,8 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
         gains in the paper's combined estimator, and its worst kind), ``chosen`` (a
         :class:`BlendRule`), ``on_grid_edge`` (the grid keys whose lowest or highest level the
         choice took: a grid edge may be what decides it; the lowest ``slow_zeta`` is the noise-gain
-        bound's) and ``scales``.
+        bound's), ``left_out_over_noise_bound`` (rules not scored, their slow LAE above the bound)
+        and ``scales``.
 
     Raises
     ------
@@ -133,9 +135,9 @@ def rule_grid(wb_hz: float, zeta: float, spec, seed: int = 0, vmax: float = 0.1,
     quiet = _within_noise_bound({(r.slow_wb_hz, r.slow_zeta) for r in rules}, spec)
     kept = [i for i, r in enumerate(rules) if quiet[(r.slow_wb_hz, r.slow_zeta)]]
     if not kept:
-        worst = min(quiet, key=lambda k: k[1])
+        wb, z = min(quiet, key=lambda k: k[1])
         raise ValueError(f"every slow LAE of the grid has a noise-gain peak above the {PEAK_LIMIT_DB} dB bound "
-                         f"(e.g. slow_zeta {worst[1]} at {worst[0]:.1f} Hz)")
+                         f"(e.g. slow_zeta {z} at {wb:.1f} Hz)")
     left_out = len(rules) - len(kept)
     levels, rules, params = ([x[i] for i in kept] for x in (levels, rules, params))
     val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
