@@ -205,7 +205,8 @@ def _cmd_tune(args) -> int:
             p = r["pooled"]
             print(f"  {label:10s} {r['params']}: rms all {p['rms_all']:.4f}, low velocity {p['rms_low_velocity']:.4f}, "
                   f"low acceleration {p['rms_low_acceleration']:.4f} m/s^2 (held out, pooled)")
-        print(f"wrote gains.json and report.json to {args.out_name} ({report['seconds']:.0f} s)")
+        header = ", lae_gains.h" if report["estimator"] == "lae_edge_blend" else ""
+        print(f"wrote gains.json{header} and report.json to {args.out_name} ({report['seconds']:.0f} s)")
         return 0
     _print_evaluation(report["held_out"])
     if report["setup"].get("motion"):  # say which held-out profiles the open-loop rows are
@@ -396,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
     rig(p)
     p.add_argument("--estimator", default="combined",
                    help="estimator to tune: combined (default), lae, or a peer (nd, kalman, kalman_edges, pll, "
-                        "levant, foaw, timestamp, lae_edge, lae_edge_blend); peers export their params only")
+                        "levant, foaw, timestamp, lae_edge, lae_edge_blend); peers export their params only, "
+                        "lae_edge_blend also a firmware header")
     p.add_argument("--target", action=_Given, choices=("estimation", "loop", "both"), default="both",
                    help="what the exported gains serve: both (default): two LAEs on the same counts, one tuned "
                         "for the acceleration estimate and a loop LAE (gains.json 'loop' block) with the Ka that "

@@ -78,8 +78,20 @@ _LOOP_DEFINES = (
 )
 
 
-def _c_double(x: float) -> str:
-    # 17 significant digits round-trip every double; keep a '.' or 'e' so C reads a double.
+def c_double(x: float) -> str:
+    """A C double literal that reads back as exactly ``x``.
+
+    Parameters
+    ----------
+    x : float
+        The value.
+
+    Returns
+    -------
+    str
+        17 significant digits (they round-trip every double), with a ``.`` or ``e`` so C reads a
+        double.
+    """
     text = f"{x:.17g}"
     return text if ("." in text or "e" in text) else text + ".0"
 
@@ -99,7 +111,7 @@ def _checked(gains: dict) -> dict:
         if not math.isfinite(g[key]):
             raise ValueError(f"{key} must be finite, got {g[key]!r}")
     if g["estimator"] not in ESTIMATORS:
-        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {g['estimator']!r}")
+        raise ValueError(f"estimator must be one of {(*ESTIMATORS, 'lae_edge_blend')}, got {g['estimator']!r}")
     if g["mapping"] not in MAPPINGS:
         raise ValueError(f"mapping must be one of {MAPPINGS}, got {g['mapping']!r}")
     stale = gains.get("stale_bound", False)
@@ -151,7 +163,9 @@ def header_text(gains: dict) -> str:
         :data:`lae_jax.estimators.gains.MAPPINGS`); optional ``hysteresis`` >= 0 (default 0) and
         ``stale_bound`` (default False), and ``loop``: ``{"wb_hz", "zeta", "KD1", "KD2"}`` of the
         loop LAE (checked as in :func:`tuning.optim.gainsfile.validate_loop`), whose output ``a_loop``
-        the step returns for Ka (default: none, ``a_loop`` is the main LAE's output).
+        the step returns for Ka (default: none, ``a_loop`` is the main LAE's output).  A
+        ``lae_edge_blend`` gains file gets the blend's header
+        (:func:`tuning.optim.export_blend.blend_header_text`).
 
     Returns
     -------
@@ -163,6 +177,10 @@ def header_text(gains: dict) -> str:
     ValueError
         On a missing key (named) or a value outside its range.
     """
+    if isinstance(gains, dict) and gains.get("estimator") == "lae_edge_blend":  # the other header
+        from tuning.optim.export_blend import blend_header_text
+
+        return blend_header_text(gains)
     g = _checked(gains)
     width = len("LAE_TICKS_PER_PERIOD") + 1
     loop = g["loop"]
@@ -177,7 +195,7 @@ def header_text(gains: dict) -> str:
             ("LAE_USE_COMBINED", int(g["estimator"] == "combined")), ("LAE_HAS_LOOP", int(loop is not None)),
             ("LAE_PD_POSITION", int(g["controller"]["kind"] == "pd_position")),
             ("LAE_SIM_SUBSTEPS", g["substeps"]))
-    defines = "\n".join([f"#define {m:<{width}}{_c_double(value)}" for m, value, *_ in rows]
+    defines = "\n".join([f"#define {m:<{width}}{c_double(value)}" for m, value, *_ in rows]
                         + [f"#define {m:<{width}}{value}" for m, value in ints])
     return _TEMPLATE.format(
         table=table, defines=defines, estimator=g["estimator"], wb_hz=repr(g["wb_hz"]),

@@ -36,7 +36,7 @@ from lae_jax.control.loop import check_edge_slots
 from lae_jax.control.scores import SCORED_FIELDS, loop_scores, ripple
 from lae_jax.estimation_set import estimation_set, pooled_errors
 from lae_jax.devices import device_report
-from lae_jax.io.atomic import save_figure_atomic, write_json_atomic
+from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.rig_setup import paper_setup, with_spread
 
@@ -388,7 +388,8 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     Parameters
     ----------
     out_dir : str or Path
-        Output folder (``gains.json`` with the peer's ``params``, ``report.json``).
+        Output folder (``gains.json`` with the peer's ``params``, ``report.json``; for
+        ``lae_edge_blend`` also ``lae_gains.h``, :mod:`tuning.optim.export_blend`).
     name : str
         Registered peer (see :mod:`tuning.optim.registry`).
     seed, n_profiles, duration_s, budget, grad_steps, eval_profiles, progress, setup
@@ -448,7 +449,13 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     if "validation_choice" in tuned:  # the held tunables, set on validation motion
         gains["provenance"]["validation_choice"] = {k: tuned["validation_choice"][k] for k in ("set", "criterion")}
     out_dir = Path(out_dir)
+    if name == "lae_edge_blend":  # the one peer with a firmware header; checked before anything is written
+        from tuning.optim.export import header_text
+
+        header = header_text(gains)
     write_gains(out_dir / "gains.json", gains)
+    if name == "lae_edge_blend":
+        write_text_atomic(out_dir / "lae_gains.h", header)
     write_json_atomic(out_dir / "report.json", report)
     return report
 

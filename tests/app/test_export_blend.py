@@ -1,0 +1,180 @@
+"""The blend's C header against the JAX kernel, sample by sample (tuning.optim.export_blend)."""
+import re
+import shutil
+import subprocess
+
+import jax
+import numpy as np
+import pytest
+
+from lae_jax import profiles
+from lae_jax.encoder.edges import substep_times
+from lae_jax.encoder.mt import mt_velocity
+from lae_jax.estimators.interface import readings_of, run
+from lae_jax.params import encoder_spec
+from lae_jax.peers.lae_edge_blend import LAEEdgeBlend
+from lae_jax.pipeline import open_loop
+from lae_jax.params import LAEGains, SwitchParams
+from tuning.optim import blend_rule
+from tuning.optim.export import header_text, write_header
+from tuning.optim.export_blend import FLOAT32_BOUND, FLOAT32_WEIGHT_BOUND
+
+jax.config.update("jax_enable_x64", True)
+
+K = 2500
+CC = shutil.which("cc") or shutil.which("gcc")
+DRIVER = r"""
+#include <stdio.h>
+#include "lae_gains.h"
+
+int main(int argc, char **argv)
+{
+    long k, n, count, has_edge, tick, edge_count;
+    lae_state s;
+    FILE *in = fopen(argv[argc - 1], "r");
+    if (!in || fscanf(in, "%ld", &n) != 1) return 2;
+    for (k = 0; k < n; k++) {
+        lae_output o;
+        if (fscanf(in, "%ld %ld %ld %ld", &count, &has_edge, &tick, &edge_count) != 4) return 3;
+        if (k == 0) lae_init(&s, (int32_t)count);
+        o = lae_step(&s, (int32_t)count, (int)has_edge, (int32_t)tick, (int32_t)edge_count);
+        printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", (double)o.v, (double)o.a_fast, (double)o.a_slow,
+               (double)o.w, (double)o.a, (double)o.v_lae);
+    }
+    return 0;
+}
+"""
+FIELDS = ("v", "a_fast", "a_slow", "w", "a", "v_lae")
+PAPER = encoder_spec()
+OTHER = encoder_spec(1e-6, 1e-3, 5e-7, 10)  # Ts = 1 ms, R = 1 um, 2000 ticks per period
+
+
+def blend_gains(spec, wb_hz=137.6, zeta=0.301, slow_wb_hz=75.7, slow_zeta=0.39, speed_scale=0.198,
+                floor=0.0205, smoothing=0.1):
+    """A ``lae_edge_blend`` gains.json-like dict, as ``lae-tune tune --estimator lae_edge_blend`` writes it."""
+    params = dict(wb_hz=wb_hz, zeta=zeta, slow_wb_hz=slow_wb_hz, slow_zeta=slow_zeta, speed_scale=speed_scale,
+                  floor=floor, smoothing=smoothing)
+    return {"schema_version": 2, "estimator": "lae_edge_blend", "Ts": spec.Ts, "resolution": spec.resolution,
+            "clock_period": spec.clock_period, "substeps": spec.substeps, "params": params,
+            "provenance": {"seed": 0}}
+
+
+def _reference(gains, profile, spec):
+    """JAX outputs (float64) of the blend and the readings as an int64 table [K, 4]."""
+    t = substep_times(K, spec)
+    motion = profiles.eq12(t) if profile == "eq12" else profiles.random_profile(jax.random.PRNGKey(5), t, vmax=0.05)
+    r = open_loop(motion.x, motion.v, spec, LAEGains(1e4, 200.0), SwitchParams()).readings
+    table = np.stack([np.asarray(r.counts), np.asarray(r.has_edge), np.asarray(r.edge_tick),
+                      np.asarray(r.edge_count)], axis=1)
+    assert np.array_equal(table, np.round(table)), "hard readings must be whole numbers"
+    params = blend_rule.params_of([gains["params"][n] for n in blend_rule.PARAMS], spec)
+    mt = mt_velocity(r, spec, stale_bound=True)
+    seen = readings_of(r, mt)
+    out = run(LAEEdgeBlend(spec), params, seen)
+    one = LAEEdgeBlend(spec)
+    from lae_jax.peers.lae_edge import LAEEdge
+
+    fast, slow = (run(LAEEdge(spec), g, seen) for g in (params.fast, params.slow))
+    del one
+    ref = {"v": mt.v, "a_fast": fast.a, "a_slow": slow.a, "w": out.aux, "a": out.a, "v_lae": out.v}
+    return {k: np.asarray(val, dtype=float) for k, val in ref.items()}, table.astype(np.int64)
+
+
+def _run_c(folder, gains, table, float32=False):
+    write_header(folder, gains)
+    (folder / "drv.c").write_text(DRIVER)
+    exe = folder / ("drv32" if float32 else "drv64")
+    flags = ["-DLAE_FLOAT32"] if float32 else []
+    subprocess.run([CC, "-std=c99", "-O2", "-ffp-contract=off", "-pedantic", "-Wall", "-Wextra", "-Werror",
+                    *flags, "-o", str(exe), str(folder / "drv.c"), "-lm"], check=True, capture_output=True)
+    data = folder / "readings.txt"
+    np.savetxt(data, table, fmt="%d", header=str(len(table)), comments="")
+    out = np.loadtxt(subprocess.run([str(exe), str(data)], check=True, capture_output=True, text=True)
+                     .stdout.splitlines())
+    return dict(zip(FIELDS, out.T))
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler (cc or gcc) on PATH")
+@pytest.mark.parametrize("profile", ["random", "eq12"])
+@pytest.mark.parametrize("spec", [PAPER, OTHER], ids=["paper-rig", "1ms-1um-rig"])
+def test_c_blend_matches_jax(profile, spec, tmp_path):
+    """Double build: the M/T velocity within 8 ulp; the LAEs and the blend within 1e-12 of each
+    signal's peak, the weight within 1e-10 (JAX rounds positions in absolute counts, the header
+    as a count difference plus a fraction: 1e-16 of the count; f/noise enlarges it by the peak
+    acceleration over the noise level at rest).  Float build: within ``FLOAT32_BOUND`` of each
+    peak, the weight within ``FLOAT32_WEIGHT_BOUND``.  Both ends of the weight are exercised."""
+    gains = blend_gains(spec)
+    ref, table = _reference(gains, profile, spec)
+    assert (ref["w"] == 0).mean() > 0.05 and (ref["w"] == 1).mean() > 0.05  # both LAEs get chosen
+    got = _run_c(tmp_path, gains, table)
+    np.testing.assert_array_max_ulp(got["v"], ref["v"], maxulp=8)
+    for name in FIELDS[1:]:
+        peak = max(np.max(np.abs(ref[name])), 1.0 if name == "w" else 0.0)
+        err = np.max(np.abs(got[name] - ref[name])) / peak
+        print(f"{profile} Ts={spec.Ts:g} {name}: double error {err:.1e} of peak")
+        assert err <= (1e-10 if name == "w" else 1e-12), name
+    f32 = _run_c(tmp_path, gains, table, float32=True)
+    for name in FIELDS:
+        peak = max(np.max(np.abs(ref[name])), 1.0 if name == "w" else 0.0)
+        err = np.max(np.abs(f32[name] - ref[name])) / peak
+        print(f"{profile} Ts={spec.Ts:g} {name}: float32 error {err:.1e} of peak")
+        assert err <= (FLOAT32_WEIGHT_BOUND if name == "w" else FLOAT32_BOUND), name
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler (cc or gcc) on PATH")
+def test_wrapping_counter_gives_the_same_outputs(tmp_path):
+    """Positions are counts from the first one: a counter wrapping past INT32_MAX changes nothing."""
+    gains = blend_gains(PAPER)
+    _, table = _reference(gains, "eq12", PAPER)
+    shifted = table.copy()
+    for col in (0, 3):
+        shifted[:, col] = (table[:, col] + 2**31 - 7000 + 2**31) % 2**32 - 2**31
+    assert shifted[:, 0].min() < 0 < shifted[:, 0].max()
+    plain, wrapped = _run_c(tmp_path, gains, table), _run_c(tmp_path, gains, shifted)
+    for name in FIELDS:
+        assert np.array_equal(plain[name], wrapped[name]), name
+
+
+def test_header_carries_the_rig_and_both_laes():
+    gains = blend_gains(OTHER)
+    values = dict(re.findall(r"^#define (LAE_\w+)\s+(\S+)$", header_text(gains), flags=re.M))
+    params = blend_rule.params_of([gains["params"][n] for n in blend_rule.PARAMS], OTHER)
+    assert float(values["LAE_TS"]) == OTHER.Ts and float(values["LAE_RESOLUTION"]) == OTHER.resolution
+    assert values["LAE_TICKS_PER_PERIOD"] == "2000" and values["LAE_STALE_BOUND"] == "1"
+    for macro, val in (("LAE_FAST_KD1", params.fast.KD1), ("LAE_FAST_KD2", params.fast.KD2),
+                       ("LAE_SLOW_KD1", params.slow.KD1), ("LAE_SLOW_KD2", params.slow.KD2),
+                       ("LAE_SPEED_SCALE", params.speed_scale), ("LAE_FLOOR", params.floor)):
+        assert float(values[macro]) == float(val), macro  # bit-identical round trip
+    assert float(values["LAE_FAST_KD1"]) > float(values["LAE_SLOW_KD1"])
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda g: g["params"].pop("slow_zeta"), "missing 'slow_zeta'"),
+    (lambda g: g["params"].update(smoothing=1.5), "smoothing must lie in"),
+    (lambda g: g.update(clock_period=3e-6), "whole number"),
+    (lambda g: g.pop("Ts"), "missing key"),
+], ids=["missing-param", "out-of-range", "clock-not-dividing", "missing-Ts"])
+def test_bad_blend_gains_are_refused_and_nothing_written(edit, match, tmp_path):
+    gains = blend_gains(PAPER)
+    edit(gains)
+    with pytest.raises(ValueError, match=match):
+        write_header(tmp_path, gains)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow  # a small search, then the validation grid of the blend's rule: about 50 s
+def test_tuning_the_blend_writes_its_header(tmp_path):
+    """``lae-tune tune --estimator lae_edge_blend`` exports the header of the gains file it writes."""
+    from tuning.cli import main
+    from tuning.optim.gainsfile import read_gains
+
+    out = tmp_path / "blend"
+    assert main(["tune", "--estimator", "lae_edge_blend", "--out", str(out), "--quiet", "--profiles", "2",
+                 "--duration", "0.2", "--budget", "4", "--grad-steps", "1", "--eval-profiles", "2"]) == 0
+    text = (out / "lae_gains.h").read_text()
+    assert text == header_text(read_gains(out / "gains.json"))
+    assert "#define LAE_SLOW_KD1" in text
+    other = tmp_path / "kalman"  # a peer without a header writes none
+    assert main(["tune", "--estimator", "kalman", "--out", str(other), "--quiet", "--profiles", "2",
+                 "--duration", "0.2", "--budget", "4", "--grad-steps", "1", "--eval-profiles", "2"]) == 0
+    assert not (other / "lae_gains.h").exists()
