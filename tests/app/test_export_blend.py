@@ -153,7 +153,8 @@ def test_header_carries_the_rig_and_both_laes():
     (lambda g: g["params"].update(smoothing=1.5), "smoothing must lie in"),
     (lambda g: g.update(clock_period=3e-6), "whole number"),
     (lambda g: g.pop("Ts"), "missing key"),
-], ids=["missing-param", "out-of-range", "clock-not-dividing", "missing-Ts"])
+    (lambda g: g.update(clock_period=g["Ts"] / 2**31), "at most 2\\*\\*30 ticks"),
+], ids=["missing-param", "out-of-range", "clock-not-dividing", "missing-Ts", "too-many-ticks"])
 def test_bad_blend_gains_are_refused_and_nothing_written(edit, match, tmp_path):
     gains = blend_gains(PAPER)
     edit(gains)

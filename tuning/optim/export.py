@@ -96,6 +96,30 @@ def c_double(x: float) -> str:
     return text if ("." in text or "e" in text) else text + ".0"
 
 
+def header_spec(resolution: float, Ts: float, clock_period: float):
+    """The encoder spec of a header, whose C code keeps ticks in int32.
+
+    Parameters
+    ----------
+    resolution, Ts, clock_period : float
+        As in :func:`lae_jax.params.encoder_spec`.
+
+    Returns
+    -------
+    EncoderSpec
+
+    Raises
+    ------
+    ValueError
+        As :func:`~lae_jax.params.encoder_spec` (a clock that does not divide ``Ts``...), or for
+        more than 2**30 ticks per period (int32 with room for a period on top).
+    """
+    spec = encoder_spec(resolution, Ts, clock_period, 1)  # whole ticks per period
+    if spec.ticks_per_period > 2**30:
+        raise ValueError(f"Ts / clock_period must be at most 2**30 ticks, got {spec.ticks_per_period}")
+    return spec
+
+
 def _checked(gains: dict) -> dict:
     """Validate ``gains`` and return its values as Python floats, ints and strings."""
     missing = [key for key in _REQUIRED if key not in gains]
@@ -118,10 +142,7 @@ def _checked(gains: dict) -> dict:
     if stale not in (True, False):  # 0/1 and numpy bools pass, strings do not
         raise ValueError(f"stale_bound must be true or false, got {stale!r}")
     g["stale_bound"] = bool(stale)
-    spec = encoder_spec(g["resolution"], g["Ts"], g["clock_period"], 1)  # whole ticks per period
-    g["ticks"] = spec.ticks_per_period
-    if g["ticks"] > 2**30:  # the C code keeps ticks in int32 with room for a period on top
-        raise ValueError(f"Ts / clock_period must be at most 2**30 ticks, got {g['ticks']}")
+    g["ticks"] = header_spec(g["resolution"], g["Ts"], g["clock_period"]).ticks_per_period
     check_jury(LAEGains(g["KD1"], g["KD2"]), g["Ts"])
     check_positive("vmin", g["vmin"], "m/s")
     check_positive("C", g["C"])

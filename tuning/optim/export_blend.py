@@ -13,9 +13,9 @@ anything to the size of the count.
 from __future__ import annotations
 
 from lae_jax.estimators.gains import check_jury
-from lae_jax.params import LAEGains, encoder_spec
+from lae_jax.params import LAEGains
 
-from tuning.optim.export import SHARED_C, c_double
+from tuning.optim.export import SHARED_C, c_double, header_spec
 
 ESTIMATOR = "lae_edge_blend"
 #: Float build against float64 JAX, relative to each signal's peak, asserted by
@@ -63,9 +63,7 @@ def blend_defines(gains: dict) -> dict:
     validate(gains)
     if gains["estimator"] != ESTIMATOR:
         raise ValueError(f"estimator must be {ESTIMATOR!r} for this header, got {gains['estimator']!r}")
-    spec = encoder_spec(gains["resolution"], gains["Ts"], gains["clock_period"], 1)  # whole ticks per period
-    if spec.ticks_per_period > 2**30:  # int32 ticks with room for a period on top
-        raise ValueError(f"Ts / clock_period must be at most 2**30 ticks, got {spec.ticks_per_period}")
+    spec = header_spec(gains["resolution"], gains["Ts"], gains["clock_period"])
     p = blend_rule.params_of([gains["params"][name] for name in blend_rule.PARAMS], spec)
     for lae in (p.fast, p.slow):
         check_jury(LAEGains(float(lae.KD1), float(lae.KD2)), spec.Ts)
