@@ -1,7 +1,6 @@
 """The exported C header against the JAX kernels, sample by sample (tuning.optim.export)."""
 import re
 import shutil
-import subprocess
 
 import jax
 import numpy as np
@@ -13,6 +12,7 @@ from lae_jax.estimators.paper import lae
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.params import LAEGains, SwitchParams, encoder_spec
 from lae_jax.pipeline import EstimatorOptions, open_loop
+from tests.helpers import DRIVER_END, DRIVER_START, run_header
 from tuning.optim.export import FLOAT32_BOUND, header_text, write_header
 
 jax.config.update("jax_enable_x64", True)
@@ -23,27 +23,9 @@ DEFINES = ("LAE_TS", "LAE_RESOLUTION", "LAE_CLOCK_PERIOD", "LAE_TICKS_PER_PERIOD
            "LAE_VMIN", "LAE_C", "LAE_KA", "LAE_KP", "LAE_KI", "LAE_U_MAX", "LAE_HYSTERESIS",
            "LAE_STALE_BOUND", "LAE_USE_COMBINED", "LAE_HAS_LOOP")
 
-DRIVER = r"""
-#include <stdio.h>
-#include "lae_gains.h"
-
-int main(int argc, char **argv)
-{
-    long k, n, count, has_edge, tick, edge_count;
-    lae_state s;
-    FILE *in = fopen(argv[argc - 1], "r");
-    if (!in || fscanf(in, "%ld", &n) != 1) return 2;
-    for (k = 0; k < n; k++) {
-        lae_output o;
-        if (fscanf(in, "%ld %ld %ld %ld", &count, &has_edge, &tick, &edge_count) != 4) return 3;
-        if (k == 0) lae_init(&s, (int32_t)count);
-        o = lae_step(&s, (int32_t)count, (int)has_edge, (int32_t)tick, (int32_t)edge_count);
-        printf("%.17g %.17g %.17g %.17g %.17g %.17g %d\n", (double)o.v, (double)o.dv, (double)o.a_nd,
+DRIVER = DRIVER_START + r"""        printf("%.17g %.17g %.17g %.17g %.17g %.17g %d\n", (double)o.v, (double)o.dv, (double)o.a_nd,
                (double)o.a_lae, (double)o.a, (double)o.a_loop, o.use_lae);
-    }
-    return 0;
-}
-"""
+""" + DRIVER_END
 FIELDS = ("v", "dv", "a_nd", "a_lae", "a", "a_loop", "use_lae")
 
 
@@ -92,17 +74,7 @@ def _reference(gains, motion, spec):
 
 def _run_c(folder, gains, table, float32=False):
     """Compile the driver against the exported header and run it over ``table``."""
-    write_header(folder, gains)
-    (folder / "drv.c").write_text(DRIVER)
-    exe = folder / ("drv32" if float32 else "drv64")
-    flags = ["-DLAE_FLOAT32"] if float32 else []
-    subprocess.run([CC, "-std=c99", "-O2", "-ffp-contract=off", "-pedantic", "-Wall", "-Wextra", "-Werror",
-                    *flags, "-o", str(exe), str(folder / "drv.c"), "-lm"], check=True, capture_output=True)
-    data = folder / "readings.txt"
-    np.savetxt(data, table, fmt="%d", header=str(len(table)), comments="")
-    out = np.loadtxt(subprocess.run([str(exe), str(data)], check=True, capture_output=True, text=True)
-                     .stdout.splitlines())
-    return dict(zip(FIELDS, out.T))
+    return run_header(folder, write_header, gains, table, DRIVER, FIELDS, float32)
 
 
 CASES = {

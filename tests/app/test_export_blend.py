@@ -1,7 +1,6 @@
 """The blend's C header against the JAX kernel, sample by sample (tuning.optim.export_blend)."""
 import re
 import shutil
-import subprocess
 
 import jax
 import numpy as np
@@ -11,10 +10,11 @@ from lae_jax import profiles
 from lae_jax.encoder.edges import substep_times
 from lae_jax.encoder.mt import mt_velocity
 from lae_jax.estimators.interface import readings_of, run
-from lae_jax.params import encoder_spec
+from lae_jax.params import LAEGains, SwitchParams, encoder_spec
+from lae_jax.peers.lae_edge import LAEEdge
 from lae_jax.peers.lae_edge_blend import LAEEdgeBlend
 from lae_jax.pipeline import open_loop
-from lae_jax.params import LAEGains, SwitchParams
+from tests.helpers import DRIVER_END, DRIVER_START, run_header
 from tuning.optim import blend_rule
 from tuning.optim.export import header_text, write_header
 from tuning.optim.export_blend import FLOAT32_BOUND, FLOAT32_WEIGHT_BOUND
@@ -23,27 +23,9 @@ jax.config.update("jax_enable_x64", True)
 
 K = 2500
 CC = shutil.which("cc") or shutil.which("gcc")
-DRIVER = r"""
-#include <stdio.h>
-#include "lae_gains.h"
-
-int main(int argc, char **argv)
-{
-    long k, n, count, has_edge, tick, edge_count;
-    lae_state s;
-    FILE *in = fopen(argv[argc - 1], "r");
-    if (!in || fscanf(in, "%ld", &n) != 1) return 2;
-    for (k = 0; k < n; k++) {
-        lae_output o;
-        if (fscanf(in, "%ld %ld %ld %ld", &count, &has_edge, &tick, &edge_count) != 4) return 3;
-        if (k == 0) lae_init(&s, (int32_t)count);
-        o = lae_step(&s, (int32_t)count, (int)has_edge, (int32_t)tick, (int32_t)edge_count);
-        printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", (double)o.v, (double)o.a_fast, (double)o.a_slow,
+DRIVER = DRIVER_START + r"""        printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", (double)o.v, (double)o.a_fast, (double)o.a_slow,
                (double)o.w, (double)o.a, (double)o.v_lae);
-    }
-    return 0;
-}
-"""
+""" + DRIVER_END
 FIELDS = ("v", "a_fast", "a_slow", "w", "a", "v_lae")
 PAPER = encoder_spec()
 OTHER = encoder_spec(1e-6, 1e-3, 5e-7, 10)  # Ts = 1 ms, R = 1 um, 2000 ticks per period
@@ -71,27 +53,14 @@ def _reference(gains, profile, spec):
     mt = mt_velocity(r, spec, stale_bound=True)
     seen = readings_of(r, mt)
     out = run(LAEEdgeBlend(spec), params, seen)
-    one = LAEEdgeBlend(spec)
-    from lae_jax.peers.lae_edge import LAEEdge
-
     fast, slow = (run(LAEEdge(spec), g, seen) for g in (params.fast, params.slow))
-    del one
     ref = {"v": mt.v, "a_fast": fast.a, "a_slow": slow.a, "w": out.aux, "a": out.a, "v_lae": out.v}
     return {k: np.asarray(val, dtype=float) for k, val in ref.items()}, table.astype(np.int64)
 
 
 def _run_c(folder, gains, table, float32=False):
-    write_header(folder, gains)
-    (folder / "drv.c").write_text(DRIVER)
-    exe = folder / ("drv32" if float32 else "drv64")
-    flags = ["-DLAE_FLOAT32"] if float32 else []
-    subprocess.run([CC, "-std=c99", "-O2", "-ffp-contract=off", "-pedantic", "-Wall", "-Wextra", "-Werror",
-                    *flags, "-o", str(exe), str(folder / "drv.c"), "-lm"], check=True, capture_output=True)
-    data = folder / "readings.txt"
-    np.savetxt(data, table, fmt="%d", header=str(len(table)), comments="")
-    out = np.loadtxt(subprocess.run([str(exe), str(data)], check=True, capture_output=True, text=True)
-                     .stdout.splitlines())
-    return dict(zip(FIELDS, out.T))
+    """Compile the driver against the exported header and run it over ``table``."""
+    return run_header(folder, write_header, gains, table, DRIVER, FIELDS, float32)
 
 
 @pytest.mark.skipif(CC is None, reason="no C compiler (cc or gcc) on PATH")
