@@ -252,10 +252,9 @@ def _cmd_evaluate(args) -> int:
     from tuning.optim.space import TunableGains
 
     gains = read_gains(args.gains)
-    if gains["estimator"] not in ("lae", "combined"):
-        raise ValueError(f"evaluate takes LAE or combined gains (it runs the loop with Ka); {gains['estimator']!r} "
-                         f"gains are evaluated by lae-tune compare")
     model = read_setup(args.model, args.spread) if args.model else None
+    if gains["estimator"] not in ("lae", "combined"):
+        return _evaluate_peer(args, gains, model)
     setup = gains_setup(gains, model)  # the file's rig; with --model every key must agree with the model
     if model is None:
         setup = with_spread(setup, args.spread)
@@ -274,6 +273,38 @@ def _cmd_evaluate(args) -> int:
 
     write_json_atomic(f"{args.out}/evaluation.json", held)
     _print_evaluation(held)
+    print(f"wrote {args.out_name}/evaluation.json")
+    return 0
+
+
+def _evaluate_peer(args, gains: dict, model) -> int:
+    """``evaluate`` on a peer's gains: open loop only (a peer has no Ka and no controller)."""
+    from lae_jax.io.atomic import write_json_atomic
+    from tuning.optim.evaluate_peer import evaluate_peer, peer_setup
+
+    loop_flags = [f for f in ("--plants",) if f in getattr(args, "given", ())] + (["--spread"] if args.spread else [])
+    if loop_flags:
+        raise ValueError(f"{loop_flags[0]} does not apply to {gains['estimator']!r} gains: a peer has no loop, so "
+                         "evaluate runs the open loop only (held-out profiles and the test suite)")
+    setup = peer_setup(gains, model)  # the file's rig; with --model its encoder and sampling must agree
+    held = None
+    if args.motion:  # every window of the user's logs is held out
+        from tuning.optim.tune import read_motion
+
+        motion = read_motion(args.motion, args.motion_truth, setup, args.duration, args.seed, train_fraction=0.0)
+        held = (motion[0].held_out, motion[1])
+    report = evaluate_peer(gains, setup, args.seed, args.profiles, int(round(args.duration / setup.spec.Ts)), held)
+    if args.motion:
+        report["setup"]["motion"] = motion[0].info
+    write_json_atomic(f"{args.out}/evaluation.json", report)
+    print(f"held-out evaluation of {gains['estimator']} (hard quantiser; open loop, a peer has no Ka):")
+    for label in ("tuned", "paper_lae"):
+        r = report["held_out"][label]["pooled"]
+        print(f"  {label:10s} rms all {r['rms_all']:.4f}, low velocity {r['rms_low_velocity']:.4f}, "
+              f"low acceleration {r['rms_low_acceleration']:.4f} m/s^2 (pooled)")
+    suite = report["test_suite"]
+    kinds = ", ".join(f"{k} {v['ratio']:.3f}" for k, v in suite["per_kind"].items())
+    print(f"  test suite, ratio to the paper's gains: pooled {suite['pooled']['ratio']:.3f}; {kinds}")
     print(f"wrote {args.out_name}/evaluation.json")
     return 0
 
@@ -423,13 +454,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "within the ripple, saturation and margin limits (docs/tuning.md)")
     p.set_defaults(func=_cmd_tune, check=lambda args, p=p: _check_tune(p, args))
 
-    p = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a gains file beside the paper's gains")
+    p = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a gains file beside the paper's gains (a peer's: "
+                                        "open loop and the test suite)")
     common(p, "out/evaluate")
     p.add_argument("--gains", required=True, help="gains.json written by lae-tune tune (its rig is used)")
     rig(p)
     p.add_argument("--profiles", action=_Given, type=flags.count(1), default=64, help="held-out profiles (default: 64)")
     p.add_argument("--duration", type=flags.seconds, default=1.0, help="seconds per profile (default: 1.0)")
-    p.add_argument("--plants", type=flags.count(1), default=32, help="plant draws (default: 32)")
+    p.add_argument("--plants", action=_Given, type=flags.count(1), default=32,
+                   help="plant draws (default: 32; LAE and combined gains only, a peer has no loop)")
     motion_flags(p, "every window held out (replaces --profiles)")
     p.set_defaults(func=_cmd_evaluate, check=lambda args, p=p: _check_motion(p, args, ("--profiles",)))
 

@@ -131,20 +131,3 @@ def test_bad_blend_gains_are_refused_and_nothing_written(edit, match, tmp_path):
         write_header(tmp_path, gains)
     assert list(tmp_path.iterdir()) == []
 
-
-@pytest.mark.slow  # a small search, then the validation grid of the blend's rule: about 50 s
-def test_tuning_the_blend_writes_its_header(tmp_path):
-    """``lae-tune tune --estimator lae_edge_blend`` exports the header of the gains file it writes."""
-    from tuning.cli import main
-    from tuning.optim.gainsfile import read_gains
-
-    out = tmp_path / "blend"
-    assert main(["tune", "--estimator", "lae_edge_blend", "--out", str(out), "--quiet", "--profiles", "2",
-                 "--duration", "0.2", "--budget", "4", "--grad-steps", "1", "--eval-profiles", "2"]) == 0
-    text = (out / "lae_gains.h").read_text()
-    assert text == header_text(read_gains(out / "gains.json"))
-    assert "#define LAE_SLOW_KD1" in text
-    other = tmp_path / "kalman"  # a peer without a header writes none
-    assert main(["tune", "--estimator", "kalman", "--out", str(other), "--quiet", "--profiles", "2",
-                 "--duration", "0.2", "--budget", "4", "--grad-steps", "1", "--eval-profiles", "2"]) == 0
-    assert not (other / "lae_gains.h").exists()

@@ -34,7 +34,7 @@ from lae_jax import metrics
 from lae_jax.control.linear import lae_margins
 from lae_jax.control.loop import check_edge_slots
 from lae_jax.control.scores import SCORED_FIELDS, loop_scores, ripple
-from lae_jax.estimation_set import estimation_set, pooled_errors
+from lae_jax.estimation_set import estimation_set
 from lae_jax.devices import device_report
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
 from lae_jax.encoder.quantizer import quantizer
@@ -405,7 +405,8 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     """
     from tuning.optim import registry
     from tuning.optim.compare import tune_entry, tune_entry_steps
-    from tuning.optim.evaluate import held_out_key, summarise
+    from tuning.optim.evaluate import held_out_key
+    from tuning.optim.evaluate_peer import peer_held_out
 
     for label, val in (("n_profiles", n_profiles), ("budget", budget), ("eval_profiles", eval_profiles)):
         if not isinstance(val, int) or val < 1:
@@ -426,14 +427,7 @@ def tune_peer(out_dir, name, seed=0, n_profiles=32, duration_s=1.0, budget=512, 
     bar = stage_bar(f"tune {name}", 1, 1, "search", tune_entry_steps(entry, budget, grad_steps), not progress)
     tuned = tune_entry(entry, data, spec, seed, budget, grad_steps, progress=bar, vmax=vmax)
     bar.close()
-    held = registry.prepare(entry, held, spec)
-    out = {}
-    for label, est, vals in (("tuned", entry, tuned["values"]), ("paper_lae", registry.get("lae"), registry.get("lae").start)):
-        a = est.estimate(registry.estimate_values(est, vals), held, spec, None)
-        err = metrics.region_errors(a, held.a_true, held.v_true, spec.Ts)
-        out[label] = {"params": vals, "pooled": dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"),
-                                                         map(float, pooled_errors(a, held)))),
-                      **{k: summarise(getattr(err, k)) for k in err._fields}}
+    out = peer_held_out(entry, tuned["values"], registry.prepare(entry, held, spec), spec)
     generalisation = gen.peer_generalisation(entry, registry.estimate_values(entry, tuned["values"]), train, spec,
                                              seed, vmax)
     generalisation["bounds"] = gen.box_report(tuned["values"], entry.bounds, [p for p in entry.params if p not in entry.held])
