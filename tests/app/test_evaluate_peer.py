@@ -67,3 +67,21 @@ def test_evaluate_reproduces_the_tuning_report_from_the_gains_file(tmp_path):
     assert main(["tune", "--estimator", "kalman", "--out", str(other), "--quiet", "--profiles", "2",
                  "--duration", "0.2", "--budget", "4", "--grad-steps", "1", "--eval-profiles", "2"]) == 0
     assert not (other / "lae_gains.h").exists()
+
+
+@pytest.mark.slow  # the held-out windows and the test suite: about 7 s
+def test_a_peer_is_scored_on_every_window_of_a_log(tmp_path):
+    """With ``--motion`` every window is held out and is what the held-out block scores."""
+    from tests.app.test_motion_tune import _write_log
+
+    path = _blend_file(tmp_path, encoder_spec())
+    log = _write_log(tmp_path / "moves.npz", n=1501)  # 1500 periods: three windows of 0.2 s
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--gains", str(path), "--out", str(out), "--quiet", "--motion", str(log),
+                 "--duration", "0.2"]) == 0
+    evaluation = json.loads((out / "evaluation.json").read_text())
+    assert "moves.npz" in evaluation["setup"]["profiles"]
+    assert evaluation["setup"]["motion"]["logs"][0]["held_out_windows"] == 3
+    tuned, paper = evaluation["held_out"]["tuned"], evaluation["held_out"]["paper_lae"]
+    assert tuned["params"] == dict(blend_rule.START) and paper["params"] == {"wb_hz": 50.0, "zeta": 0.707}
+    assert 0 < tuned["pooled"]["rms_all"] < paper["pooled"]["rms_all"]  # the blend beats the paper's LAE here
