@@ -1,4 +1,6 @@
-"""Motions shared by the tests."""
+"""Motions and the C-header runner shared by the tests."""
+import shutil
+
 import jax
 import jax.numpy as jnp
 
@@ -23,6 +25,10 @@ def ramp(speed: float, n_periods: int, spec, x0: float = 0.0):
     return x0 + speed * t, jnp.full_like(t, speed)
 
 
+#: The C compiler the header tests use (None: they are skipped).
+CC = shutil.which("cc") or shutil.which("gcc")
+
+
 def run_header(folder, header_writer, gains, table, driver: str, fields, float32: bool = False) -> dict:
     """Compile ``driver`` against the header ``header_writer(folder, gains)`` writes; run it over ``table``.
 
@@ -30,17 +36,15 @@ def run_header(folder, header_writer, gains, table, driver: str, fields, float32
     driver prints one row of ``fields`` per instant.  Compiled as C99 without FMA contraction,
     warnings as errors, in double or (``float32``) with ``LAE_FLOAT32``.
     """
-    import shutil
     import subprocess
 
     import numpy as np
 
-    cc = shutil.which("cc") or shutil.which("gcc")
     header_writer(folder, gains)
     (folder / "drv.c").write_text(driver)
     exe = folder / ("drv32" if float32 else "drv64")
     flags = ["-DLAE_FLOAT32"] if float32 else []
-    subprocess.run([cc, "-std=c99", "-O2", "-ffp-contract=off", "-pedantic", "-Wall", "-Wextra", "-Werror",
+    subprocess.run([CC, "-std=c99", "-O2", "-ffp-contract=off", "-pedantic", "-Wall", "-Wextra", "-Werror",
                     *flags, "-o", str(exe), str(folder / "drv.c"), "-lm"], check=True, capture_output=True)
     data = folder / "readings.txt"
     np.savetxt(data, table, fmt="%d", header=str(len(table)), comments="")

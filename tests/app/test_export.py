@@ -1,6 +1,5 @@
 """The exported C header against the JAX kernels, sample by sample (tuning.optim.export)."""
 import re
-import shutil
 
 import jax
 import numpy as np
@@ -12,13 +11,12 @@ from lae_jax.estimators.paper import lae
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.params import LAEGains, SwitchParams, encoder_spec
 from lae_jax.pipeline import EstimatorOptions, open_loop
-from tests.helpers import DRIVER_END, DRIVER_START, run_header
+from tests.helpers import CC, DRIVER_END, DRIVER_START, run_header
 from tuning.optim.export import FLOAT32_BOUND, header_text, write_header
 
 jax.config.update("jax_enable_x64", True)
 
 K = 2500  # 1 s at Ts = 400 us
-CC = shutil.which("cc") or shutil.which("gcc")
 DEFINES = ("LAE_TS", "LAE_RESOLUTION", "LAE_CLOCK_PERIOD", "LAE_TICKS_PER_PERIOD", "LAE_KD1", "LAE_KD2",
            "LAE_VMIN", "LAE_C", "LAE_KA", "LAE_KP", "LAE_KI", "LAE_U_MAX", "LAE_HYSTERESIS",
            "LAE_STALE_BOUND", "LAE_USE_COMBINED", "LAE_HAS_LOOP")

@@ -1,6 +1,5 @@
 """The blend's C header against the JAX kernel, sample by sample (tuning.optim.export_blend)."""
 import re
-import shutil
 
 import jax
 import numpy as np
@@ -14,7 +13,7 @@ from lae_jax.params import LAEGains, SwitchParams, encoder_spec
 from lae_jax.peers.lae_edge import LAEEdge
 from lae_jax.peers.lae_edge_blend import LAEEdgeBlend
 from lae_jax.pipeline import open_loop
-from tests.helpers import DRIVER_END, DRIVER_START, run_header
+from tests.helpers import CC, DRIVER_END, DRIVER_START, run_header
 from tuning.optim import blend_rule
 from tuning.optim.export import header_text, write_header
 from tuning.optim.export_blend import FLOAT32_BOUND, FLOAT32_WEIGHT_BOUND
@@ -22,7 +21,6 @@ from tuning.optim.export_blend import FLOAT32_BOUND, FLOAT32_WEIGHT_BOUND
 jax.config.update("jax_enable_x64", True)
 
 K = 2500
-CC = shutil.which("cc") or shutil.which("gcc")
 DRIVER = DRIVER_START + r"""        printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", (double)o.v, (double)o.a_fast, (double)o.a_slow,
                (double)o.w, (double)o.a, (double)o.v_lae);
 """ + DRIVER_END
@@ -49,7 +47,7 @@ def _reference(gains, profile, spec):
     table = np.stack([np.asarray(r.counts), np.asarray(r.has_edge), np.asarray(r.edge_tick),
                       np.asarray(r.edge_count)], axis=1)
     assert np.array_equal(table, np.round(table)), "hard readings must be whole numbers"
-    params = blend_rule.params_of([gains["params"][n] for n in blend_rule.PARAMS], spec)
+    params = blend_rule.params_from(gains["params"], spec)
     mt = mt_velocity(r, spec, stale_bound=True)
     seen = readings_of(r, mt)
     out = run(LAEEdgeBlend(spec), params, seen)
@@ -107,7 +105,7 @@ def test_wrapping_counter_gives_the_same_outputs(tmp_path):
 def test_header_carries_the_rig_and_both_laes():
     gains = blend_gains(OTHER)
     values = dict(re.findall(r"^#define (LAE_\w+)\s+(\S+)$", header_text(gains), flags=re.M))
-    params = blend_rule.params_of([gains["params"][n] for n in blend_rule.PARAMS], OTHER)
+    params = blend_rule.params_from(gains["params"], OTHER)
     assert float(values["LAE_TS"]) == OTHER.Ts and float(values["LAE_RESOLUTION"]) == OTHER.resolution
     assert values["LAE_TICKS_PER_PERIOD"] == "2000" and values["LAE_STALE_BOUND"] == "1"
     for macro, val in (("LAE_FAST_KD1", params.fast.KD1), ("LAE_FAST_KD2", params.fast.KD2),

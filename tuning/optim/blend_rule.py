@@ -61,6 +61,23 @@ def params_of(values, spec):
     return blend_params(lae_gains(values[0], values[1], spec.Ts), spec.Ts, rule)
 
 
+def params_from(values: dict, spec):
+    """:func:`params_of` of the values by name (a gains file's ``params``).
+
+    Parameters
+    ----------
+    values : dict
+        The seven values of :data:`PARAMS` by name.
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    BlendParams
+    """
+    return params_of([values[name] for name in PARAMS], spec)
+
+
 def noise_scales(wb_hz: float, spec) -> tuple:
     """Acceleration noise of an LAE per unit of position noise: per m/s of speed, and at rest.
 

@@ -46,7 +46,7 @@ def _loop_setup(name, values, setup):
         "kalman_edges": lambda v: kalman.KalmanParams(v["q"], 0.0),
         "levant": lambda v: levant.LevantParams(v["L"]),
         "foaw": lambda v: foaw.FOAWParams(v["d"]),
-        "lae_edge_blend": lambda v: blend_rule.params_of([v[n] for n in blend_rule.PARAMS], setup.spec),
+        "lae_edge_blend": lambda v: blend_rule.params_from(v, setup.spec),
     }
     rig = obj.rig_choices(setup)
     if name in peers:

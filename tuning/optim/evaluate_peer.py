@@ -121,14 +121,11 @@ def peer_setup(gains: dict, model=None):
         the model's (named).
     """
     from lae_jax.rig_setup import paper_setup
-    from tuning.optim.gainsfile import gains_spec
+    from tuning.optim.gainsfile import check_agrees, gains_spec
 
     spec = gains_spec(gains)
     if model is None:
         return paper_setup(spec)
-    for key in ("Ts", "resolution", "clock_period", "substeps"):
-        mine, theirs = getattr(spec, key), getattr(model.spec, key)
-        if abs(mine - theirs) > 1e-9 * abs(theirs):
-            raise ValueError(f"gains file {key} = {mine!r} disagrees with the model {model.name!r} ({theirs!r}): "
-                             "the gains were tuned for another rig")
+    check_agrees([(k, getattr(spec, k), getattr(model.spec, k)) for k in ("Ts", "resolution", "clock_period", "substeps")],
+                 model.name)
     return model

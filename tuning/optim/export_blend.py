@@ -64,7 +64,7 @@ def blend_defines(gains: dict) -> dict:
     if gains["estimator"] != ESTIMATOR:
         raise ValueError(f"estimator must be {ESTIMATOR!r} for this header, got {gains['estimator']!r}")
     spec = header_spec(gains["resolution"], gains["Ts"], gains["clock_period"])
-    p = blend_rule.params_of([gains["params"][name] for name in blend_rule.PARAMS], spec)
+    p = blend_rule.params_from(gains["params"], spec)
     for lae in (p.fast, p.slow):
         check_jury(LAEGains(float(lae.KD1), float(lae.KD2)), spec.Ts)
     values = (p.fast.KD1, p.fast.KD2, p.slow.KD1, p.slow.KD2, p.speed_scale, p.floor, p.smoothing)

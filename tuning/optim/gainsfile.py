@@ -372,12 +372,30 @@ def gains_setup(gains: dict, setup=None):
                   for k in CONTROLLER_GAINS[controller_kind(ctrl)]]
     pairs += [("u_max", float(ctrl.u_max), setup.u_max), ("controller.velocity", law.velocity, setup.law.velocity),
               ("controller.ka", law.ka, setup.law.ka)]
+    check_agrees(pairs, setup.name)
+    return setup
+
+
+def check_agrees(pairs, model_name: str) -> None:
+    """Refuse a gains file whose values disagree with a model's (numbers to 1e-9 relative).
+
+    Parameters
+    ----------
+    pairs : iterable of tuple
+        ``(key, value in the file, value in the model)``; strings must be equal.
+    model_name : str
+        The model, for the message.
+
+    Raises
+    ------
+    ValueError
+        Naming the first key that disagrees.
+    """
     for key, mine, theirs in pairs:
         same = mine == theirs if isinstance(mine, str) else abs(mine - theirs) <= 1e-9 * max(abs(theirs), 1e-300)
         if not same:
-            raise ValueError(f"gains file {key} = {mine!r} disagrees with the model {setup.name!r} ({theirs!r}): "
+            raise ValueError(f"gains file {key} = {mine!r} disagrees with the model {model_name!r} ({theirs!r}): "
                              f"the gains were tuned for another rig")
-    return setup
 
 
 def write_gains(path, gains: dict) -> Path:
