@@ -6,6 +6,8 @@ the combined estimator is chosen when its pooled RMS error on the validation set
 ``min_gain`` (3 %) below that of its own LAE (same bandwidth and damping, no switching) *and* the
 upper end of a paired bootstrap interval of the ratio ``rms_combined / rms_lae`` (95 %, profiles
 resampled with replacement, 1000 resamples, fixed seed) is below 1; otherwise the plain LAE.
+The same rule decides whether ``lae-tune tune`` exports the blended edge LAE instead of the chosen
+M/T design (``names``).
 """
 from __future__ import annotations
 
@@ -26,11 +28,13 @@ class Selection(NamedTuple):
     Attributes
     ----------
     estimator : str
-        ``"combined"`` or ``"lae"``.
-    rms_combined, rms_lae : float
+        The chosen one of ``candidate`` and ``incumbent``.
+    candidate, incumbent : str
+        The estimator that must prove itself (``"combined"``) and the one kept otherwise (``"lae"``).
+    rms_candidate, rms_incumbent : float
         Pooled RMS errors (m/s^2).
     ratio : float
-        ``rms_combined / rms_lae``.
+        ``rms_candidate / rms_incumbent``.
     ci_low, ci_high : float
         Bootstrap interval of the ratio.
     reason : str
@@ -38,8 +42,10 @@ class Selection(NamedTuple):
     """
 
     estimator: str
-    rms_combined: float
-    rms_lae: float
+    candidate: str
+    incumbent: str
+    rms_candidate: float
+    rms_incumbent: float
     ratio: float
     ci_low: float
     ci_high: float
@@ -112,19 +118,22 @@ def bootstrap_ratio(ss_num, ss_den, n_boot: int = N_BOOT, level: float = LEVEL, 
 
 
 def select_estimator(ss_combined, ss_lae, n, min_gain: float = MIN_GAIN, n_boot: int = N_BOOT,
-                     level: float = LEVEL, seed: int = BOOT_SEED) -> Selection:
+                     level: float = LEVEL, seed: int = BOOT_SEED, names=("combined", "lae")) -> Selection:
     """The combined estimator if it is significantly better than its own LAE, else the LAE.
 
     Parameters
     ----------
     ss_combined, ss_lae : array_like [B]
-        Per-profile sums of squared errors of the two on the same validation samples.
+        Per-profile sums of squared errors of the two on the same validation samples (the
+        candidate's, then the incumbent's).
     n : array_like [B]
         Samples per profile (the same for both).
     min_gain : float
         Required relative reduction of the pooled RMS, in [0, 1).
     n_boot, level, seed
         Bootstrap settings (:func:`bootstrap_ratio`).
+    names : tuple of str
+        ``(candidate, incumbent)``.
 
     Returns
     -------
@@ -146,14 +155,15 @@ def select_estimator(ss_combined, ss_lae, n, min_gain: float = MIN_GAIN, n_boot:
     rms_l = float(np.sqrt(np.sum(ss_lae) / total))
     better = ratio <= 1.0 - min_gain
     significant = hi < 1.0
-    numbers = (f"validation pooled RMS {rms_c:.4g} (combined) against {rms_l:.4g} m/s^2 (its LAE), ratio "
+    cand, inc = names
+    numbers = (f"validation pooled RMS {rms_c:.4g} ({cand}) against {rms_l:.4g} m/s^2 ({inc}), ratio "
                f"{ratio:.4f}, {100 * level:.0f} % bootstrap interval [{lo:.4f}, {hi:.4f}]")
     if better and significant:
-        return Selection("combined", rms_c, rms_l, ratio, lo, hi,
-                         f"combined: {numbers}; at least {100 * min_gain:.0f} % below and the interval below 1")
+        return Selection(cand, cand, inc, rms_c, rms_l, ratio, lo, hi,
+                         f"{cand}: {numbers}; at least {100 * min_gain:.0f} % below and the interval below 1")
     why = []
     if not better:
-        why.append(f"not {100 * min_gain:.0f} % below its LAE")
+        why.append(f"not {100 * min_gain:.0f} % below {inc}")
     if not significant:
         why.append("the interval reaches 1")
-    return Selection("lae", rms_c, rms_l, ratio, lo, hi, f"lae: {numbers}; " + " and ".join(why))
+    return Selection(inc, cand, inc, rms_c, rms_l, ratio, lo, hi, f"{inc}: {numbers}; " + " and ".join(why))

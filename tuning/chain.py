@@ -329,7 +329,7 @@ def chain(out_dir, seed: int = 0, effect: str = "stribeck", fraction: float = 0.
     write_model(extended_path, diag.extended)
     kept = [e["name"] for e in diag.report["effects"] if e["significant"]]
     say(f"chain: diagnosis cause {diag.report['cause']} (kept {kept})")
-    options = {"budget": 128, **(tune_options or {})}
+    options = {"budget": 128, "blend": False, **(tune_options or {})}
     setups = {"nominal": rig_setup(read_model(model_path), model_path.name),
               "extended": rig_setup(read_model(extended_path), extended_path.name)}
     gains, tuned = {}, {}

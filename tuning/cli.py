@@ -197,7 +197,7 @@ def _cmd_tune(args) -> int:
         budget=args.budget, grad_steps=args.grad_steps, n_plants=args.plants, ka_grid=args.ka_grid,
         ka_steps=args.ka_steps, eval_profiles=args.eval_profiles,
         eval_plants=_eval_plants(args), target=args.target, progress=not args.quiet, setup=setup,
-        tune_controller=args.tune_controller,
+        tune_controller=args.tune_controller, blend=args.blend,
         **({"motion": args.motion, "motion_truth": args.motion_truth} if args.motion else {}),
     )
     if "ratios" not in report["held_out"]:  # a peer estimator
@@ -248,12 +248,12 @@ def _cmd_evaluate(args) -> int:
     from tuning.optim.evaluate import evaluate
     from lae_jax.rig_setup import read_setup, with_spread
 
-    from tuning.optim.gainsfile import gains_setup, read_gains
+    from tuning.optim.gainsfile import gains_setup, is_loop_file, read_gains
     from tuning.optim.space import TunableGains
 
     gains = read_gains(args.gains)
     model = read_setup(args.model, args.spread) if args.model else None
-    if gains["estimator"] not in ("lae", "combined"):
+    if not is_loop_file(gains):
         return _evaluate_peer(args, gains, model)
     setup = gains_setup(gains, model)  # the file's rig; with --model every key must agree with the model
     if model is None:
@@ -266,7 +266,7 @@ def _cmd_evaluate(args) -> int:
         motion = read_motion(args.motion, args.motion_truth, setup, args.duration, args.seed, train_fraction=0.0)
     held = evaluate(tuned, gains["estimator"], args.seed, args.profiles, int(round(args.duration / setup.spec.Ts)),
                     args.plants, gains["mapping"], progress=not args.quiet, loop_lae=gains.get("loop"), setup=setup,
-                    held_out=None if motion is None else (motion[0].held_out, motion[1]))
+                    held_out=None if motion is None else (motion[0].held_out, motion[1]), blend=gains.get("blend"))
     if motion is not None:
         held["setup"]["motion"] = motion[0].info
     from lae_jax.io.atomic import write_json_atomic
@@ -452,6 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tune the controller gains (Kp, Ki or kp, kv) jointly with Ka and the loop LAE instead of Ka "
                         "alone: p95 stop region subject to an RMS velocity error no worse than the rig's controller, "
                         "within the ripple, saturation and margin limits (docs/tuning.md)")
+    p.add_argument("--no-blend", dest="blend", action="store_false",
+                   help="export the paper's system only (LAE or combined rule); by default the blended edge LAE "
+                        "is tuned beside it and reported instead where validation motion says so (docs/tuning.md)")
     p.set_defaults(func=_cmd_tune, check=lambda args, p=p: _check_tune(p, args))
 
     p = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a gains file beside the paper's gains (a peer's: "

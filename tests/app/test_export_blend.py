@@ -129,3 +129,55 @@ def test_bad_blend_gains_are_refused_and_nothing_written(edit, match, tmp_path):
         write_header(tmp_path, gains)
     assert list(tmp_path.iterdir()) == []
 
+
+
+LOOP_DRIVER = DRIVER_START + r"""        printf("%.17g %.17g %.17g %.17g\n", (double)o.a_lae, (double)o.a_loop, (double)o.w, (double)o.a);
+""" + DRIVER_END
+LOOP_FIELDS = ("a_lae", "a_loop", "w", "a")
+
+
+def loop_file_with_blend(spec):
+    """A loop gains file (LAE, loop LAE, Ka, controller) reporting the blend, as ``lae-tune tune`` writes it."""
+    from tuning.optim.gainsfile import make_gains
+
+    return {**make_gains("lae_edge_blend", spec, 40.0, 0.8, 0.002, 0.05, 12.0, loop_wb_hz=25.0, loop_zeta=1.0,
+                         blend=blend_gains(spec)["params"]), "stale_bound": True}
+
+
+@pytest.mark.skipif(CC is None, reason="no C compiler (cc or gcc) on PATH")
+@pytest.mark.parametrize("spec", [PAPER, OTHER], ids=["paper-rig", "1ms-1um-rig"])
+def test_loop_header_reports_the_blend(spec, tmp_path):
+    """A loop file whose estimator is the blend: ``a`` and ``w`` are the blend's (the bounds of the
+    blend's own header), ``a_lae`` and ``a_loop`` the two M/T LAEs (1e-12 of their peak), on another
+    rig too."""
+    from lae_jax.estimators.paper import lae
+
+    gains = loop_file_with_blend(spec)
+    ref, table = _reference({"params": gains["blend"]}, "random", spec)
+    counts = table[:, 0].astype(float)
+    want = {"a_lae": lae(counts, LAEGains(gains["KD1"], gains["KD2"]), spec).a,
+            "a_loop": lae(counts, LAEGains(gains["loop"]["KD1"], gains["loop"]["KD2"]), spec).a,
+            "w": ref["w"], "a": ref["a"]}
+    got = run_header(tmp_path, write_header, gains, table, LOOP_DRIVER, LOOP_FIELDS)
+    for name in LOOP_FIELDS:
+        want_ = np.asarray(want[name], float)
+        peak = max(np.max(np.abs(want_)), 1.0 if name == "w" else 0.0)
+        err = np.max(np.abs(got[name] - want_)) / peak
+        assert err <= (1e-10 if name == "w" else 1e-12), (name, err)
+    assert np.max(np.abs(got["a"] - got["a_lae"])) > 0.1 * np.max(np.abs(want["a_lae"]))  # really the blend
+
+
+def test_loop_header_with_a_blend_needs_the_stale_bound_and_a_good_block(tmp_path):
+    gains = loop_file_with_blend(PAPER)
+    with pytest.raises(ValueError, match="stale_bound must be true"):
+        write_header(tmp_path, {**gains, "stale_bound": False})
+    with pytest.raises(ValueError, match="smoothing must lie in"):
+        write_header(tmp_path, {**gains, "blend": {**gains["blend"], "smoothing": 2.0}})
+    with pytest.raises(ValueError, match="blend block goes with"):
+        write_header(tmp_path, {k: v for k, v in gains.items() if k != "blend"})
+    assert list(tmp_path.iterdir()) == []
+    values = dict(re.findall(r"^#define (LAE_\w+)\s+(\S+)$", header_text(gains), flags=re.M))
+    assert values["LAE_USE_BLEND"] == "1" and values["LAE_HAS_LOOP"] == "1" and "LAE_FAST_KD1" in values
+    lae_file = {k: v for k, v in gains.items() if k != "blend"} | {"estimator": "lae"}
+    plain = dict(re.findall(r"^#define (LAE_\w+)\s+(\S+)$", header_text(lae_file), flags=re.M))
+    assert plain["LAE_USE_BLEND"] == "0" and "LAE_FAST_KD1" not in plain

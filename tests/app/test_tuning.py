@@ -236,7 +236,16 @@ def test_tune_end_to_end_small(tmp_path, monkeypatch):
     assert chosen["validation_objective"] == min(r["validation_objective"] for r in rows.values())
     assert gains["wb_hz"] == pytest.approx(chosen["wb_hz"], rel=1e-12)
     assert gains["zeta"] == pytest.approx(chosen["zeta"], rel=1e-12)
-    assert gains["estimator"] == report["exported_estimator"] == val["selection"]["estimator"]
+    assert report["lae_design"] == val["selection"]["estimator"]
+    # the blend is tuned beside the M/T design and reported where validation prefers it
+    blend = stage["blend"]
+    assert gains["estimator"] == report["exported_estimator"] == blend["selection"]["estimator"]
+    assert blend["selection"]["incumbent"] == report["lae_design"]
+    assert ("blend" in gains) == blend["exported"] == (gains["estimator"] == "lae_edge_blend")
+    if blend["exported"]:
+        assert gains["blend"] == blend["values"] and "#define LAE_USE_BLEND        1" in (tmp_path / "lae_gains.h").read_text()
+        assert report["generalisation"]["exported_estimator"] == "lae_edge_blend"
+        assert report["generalisation"]["lae_design"]["exported_estimator"] == report["lae_design"]
     best = report["ka_stage"]["grid_best"]
     loop = report["loop_lae"]
     assert (loop["wb_hz"], loop["zeta"]) == pytest.approx((best["wb_hz"], best["zeta"]), rel=1e-12)
@@ -257,9 +266,15 @@ def test_tune_end_to_end_small(tmp_path, monkeypatch):
 
     ev = evaluate_file(gains, "ev")
     assert ev["loop_lae"]["source"] == ("loop" if "loop" in gains else "estimation")
+    # on the tuning's held-out sizes evaluate gives back its held-out open loop (the blend's, if reported)
+    assert main(["evaluate", "--gains", str(tmp_path / "gains.json"), "--out", str(tmp_path / "ev3"), "--quiet",
+                 "--profiles", "3", "--duration", "0.2", "--plants", "2"]) == 0
+    ev3 = json.loads((tmp_path / "ev3" / "evaluation.json").read_text())
+    assert ev3["tuned"]["open_loop"] == report["held_out"]["tuned"]["open_loop"]
+    assert ev3["paper"]["open_loop"] == report["held_out"]["paper"]["open_loop"]
 
     # evaluate reads the loop block: the closed loop runs the loop LAE, the open loop the estimation LAE
-    base = (gains["estimator"], SPEC, gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
+    base = (report["lae_design"], SPEC, gains["wb_hz"], gains["zeta"], gains["vmin"], gains["C"], gains["Ka"])
     one = evaluate_file(make_gains(*base), "one_lae")
     two = evaluate_file(make_gains(*base, loop_wb_hz=40.0, loop_zeta=1.0), "two_lae")
     slow = evaluate_file(make_gains(*base[:2], 40.0, 1.0, *base[4:]), "slow_lae")

@@ -18,8 +18,8 @@ from lae_jax.devices import device_report
 from lae_jax.io.atomic import write_json_atomic
 
 from tuning.progress import stage_bar
+from tuning.optim import blend_stage as bs
 from tuning.optim import controller_stage as cs
-from tuning.optim import generalise as gen
 from tuning.optim import objectives as obj
 from tuning.optim.evaluate import evaluate
 from tuning.optim.gainsfile import make_gains, write_gains
@@ -32,7 +32,7 @@ MAPPING = "pole_matched"
 def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, seed: int, n_periods: int,
                         n_plants: int, budget: int, grad_steps: int, eval_profiles: int, eval_plants: int,
                         progress: bool, started: float, bounds=None, settings=None, exported: str | None = None,
-                        training=None, validation=None, held_out=None) -> dict:
+                        training=None, validation=None, held_out=None, blend=None) -> dict:
     """Controller stage, held-out evaluation and export; write the files of ``lae-tune tune``.
 
     Parameters
@@ -75,6 +75,9 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     held_out : tuple, optional
         ``(EstimationSet, label)`` of the user's held-out windows (``--motion``), which replace
         the held-out family in the open-loop evaluation.
+    blend : dict, optional
+        The blend's values where validation chose it over the M/T design
+        (:mod:`tuning.optim.blend_stage`): the reported estimator.
 
     Returns
     -------
@@ -97,14 +100,19 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     tuned = TunableGains(**describe(best, bounds))._replace(Ka=float(chosen.controller.Ka))
     if estimator == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
+    design, design_gains = estimator, tuned  # the M/T design; the reported estimator may be the blend
+    if blend is not None:
+        estimator, tuned = bs.BLEND, tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     loop = tuned._replace(wb_hz=chosen.wb_hz, zeta=chosen.zeta)
     loop_lae = None if same_design(loop, tuned) else (float(chosen.wb_hz), float(chosen.zeta))
     held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress,
-                    setup.spec, loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation", held_out=held_out)
+                    setup.spec, loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation", held_out=held_out,
+                    blend=blend)
     comparison = cs.held_out_targets(setup, chosen, seed, eval_plants, MAPPING)
     cs.merge_held_out(held, comparison)
     report = {
         "estimator": estimator,
+        "lae_design": design,
         "target": "both",
         "tune_controller": True,
         "tuned": {k: float(v) for k, v in tuned._asdict().items()},
@@ -123,12 +131,13 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
         "seconds": time.perf_counter() - started,
     }
     if training is not None and validation is not None:
-        report["generalisation"] = gen.generalisation_report(tuned, estimator, training, validation, setup.spec,
-                                                             setup.vmax, MAPPING, bounds)
+        report["generalisation"] = bs.run_generalisation(design_gains, design, blend, training, validation, setup.spec,
+                                                         seed, setup.vmax, MAPPING, bounds)
     gains = make_gains(
         estimator, setup.spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
         controller=chosen.controller, law=setup.law,
         loop_wb_hz=None if loop_lae is None else loop_lae[0], loop_zeta=None if loop_lae is None else loop_lae[1],
+        blend=blend,
         provenance={"seed": seed, "target": "both", "tune_controller": True,
                     "objective": {"open_loop": ol_stage["objective"], "closed_loop": stage["objective"]},
                     "metrics": {"held_out_ratios": held["ratios"],
@@ -140,5 +149,5 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
     _plots(out_dir, report, held, setup.spec, estimator, tuned, seed, setup.vmax,
-           held_data=None if held_out is None else held_out[0], held_shape=(eval_profiles, n_periods))
+           held_data=None if held_out is None else held_out[0], held_shape=(eval_profiles, n_periods), blend=blend)
     return report

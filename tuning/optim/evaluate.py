@@ -80,11 +80,30 @@ def open_loop_report(gains: TunableGains, data, spec, estimator: str, mapping="p
     dict
     """
     a, use = obj.estimate(gains, data, spec, estimator, "hard", mapping=mapping)
-    err = metrics.region_errors(a, data.a_true, data.v_true, spec.Ts)
-    pooled = pooled_errors(a, data)
-    out = {name: summarise(getattr(err, name)) for name in err._fields}
-    out["pooled"] = dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"), map(float, pooled)))
+    out = error_report(a, data, spec)
     out["lae_fraction"] = float(jnp.mean(jnp.where(data.keep, use, 0)) / jnp.mean(data.keep))
+    return out
+
+
+def error_report(a, data, spec) -> dict:
+    """Per-profile region errors of an estimate, summarised, plus the pooled RMS.
+
+    Parameters
+    ----------
+    a : array [K, B]
+        Any estimator's acceleration on ``data``.
+    data : EstimationSet
+        The set.
+    spec : EncoderSpec
+        Sampling.
+
+    Returns
+    -------
+    dict
+    """
+    err = metrics.region_errors(a, data.a_true, data.v_true, spec.Ts)
+    out = {name: summarise(getattr(err, name)) for name in err._fields}
+    out["pooled"] = dict(zip(("rms_all", "rms_low_velocity", "rms_low_acceleration"), map(float, pooled_errors(a, data))))
     return out
 
 
@@ -158,15 +177,16 @@ def loop_gains(gains: TunableGains, loop_lae=None) -> TunableGains:
 
 def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int = 64, n_periods: int = 2500,
              n_plants: int = 32, mapping: str = "pole_matched", progress: bool = False, spec=None,
-             loop_lae=None, setup=None, held_out=None, desc: str = "evaluate") -> dict:
+             loop_lae=None, setup=None, held_out=None, desc: str = "evaluate", blend=None) -> dict:
     """Evaluate ``gains`` and the paper's gains on held-out profiles and perturbed plants.
 
     Parameters
     ----------
     gains : TunableGains
         Gains to evaluate.
-    estimator : {"lae", "combined"}
-        Estimator the gains belong to.
+    estimator : {"lae", "combined", "lae_edge_blend"}
+        Estimator the gains belong to (``"lae_edge_blend"`` with ``blend``: the paper's gains then
+        run the paper's combined estimator).
     seed : int
         Run seed (the held-out key is derived from it, never used in tuning).
     n_profiles : int
@@ -195,6 +215,9 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
         :func:`lae_jax.motion_files.motion_sets`); the closed loop is unchanged.
     desc : str
         Label of the progress bar.
+    blend : dict, optional
+        The blend's values (a loop file's ``blend`` block): the tuned row's open loop is the
+        blend's (:mod:`tuning.optim.blend_stage`), its closed loop unchanged.
 
     Returns
     -------
@@ -203,6 +226,8 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
         ``paper`` each carry ``loop_lae``, the LAE that drove the closed loop.
     """
     from tqdm import tqdm
+
+    from tuning.optim.blend_stage import blend_estimate
 
     setup = setup or paper_setup(spec)
     if spec is not None and spec != setup.spec:
@@ -224,12 +249,14 @@ def evaluate(gains: TunableGains, estimator: str, seed: int = 0, n_profiles: int
                      "limits": setup.limits, "quantiser": "hard", "switching": "hard", "estimator": estimator,
                      "rig": setup.describe()}}
     reference = None
+    mt_estimator = "combined" if blend is not None else estimator  # beside a blend: the paper's own system
     for name, g, lae_loop in (("paper", obj.baseline_gains(setup), None), ("tuned", gains, loop_lae)):
         g_loop = loop_gains(g, lae_loop)
         out[name] = {"gains": {k: float(v) for k, v in g._asdict().items()},
                      "loop_lae": {"wb_hz": float(g_loop.wb_hz), "zeta": float(g_loop.zeta),
                                   "source": "estimation" if lae_loop is None else "loop"},
-                     "open_loop": open_loop_report(g, data, spec, estimator, mapping)}
+                     "open_loop": (open_loop_report(g, data, spec, mt_estimator, mapping) if name == "paper" or blend is None
+                                   else error_report(blend_estimate(blend, data, spec), data, spec))}
         bar.update()
         out[name]["closed_loop"] = closed_loop_report(g_loop, draws, spec, estimator, mapping, setup, reference)
         reference = out[name]["closed_loop"]["objective_reference"]  # the paper row normalises both

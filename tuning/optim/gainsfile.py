@@ -5,7 +5,10 @@
 
 Version 2 carries the rig's own spec: ``substeps`` beside ``Ts``, ``resolution`` and
 ``clock_period``, and a ``controller`` block ``{"kind", "Kp", "Ki" | "kp", "kv", "velocity", "ka"}``
-(the controller's gains; ``u_max`` and the tuned ``Ka`` stay at the top level).  Version 1 files
+(the controller's gains; ``u_max`` and the tuned ``Ka`` stay at the top level).  Estimator
+``"lae_edge_blend"`` adds a ``blend`` block (the seven values of
+:data:`tuning.optim.blend_rule.PARAMS`): the reported acceleration is that blend, the top-level LAE
+stays the M/T LAE (and Ka's, without a ``loop`` block).  Version 1 files
 (top-level ``Kp``, ``Ki``; the paper loop's law; 10 sub-steps) are still read
 (:func:`controller_block`, :func:`gains_spec`).
 """
@@ -24,6 +27,8 @@ SCHEMA_VERSION = 2
 #: Versions this module reads.
 READS = (1, 2)
 ESTIMATORS = ("lae", "combined")
+#: The estimator a loop file may report instead (its ``blend`` block, :func:`is_loop_file`).
+BLEND = "lae_edge_blend"
 #: Keys of a peer estimator's gains file (an extension of schema 1: the peer's tunables in ``params``).
 PEER_REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "params", "provenance")
 REQUIRED = ("schema_version", "estimator", "Ts", "resolution", "clock_period", "wb_hz", "zeta", "mapping",
@@ -40,13 +45,14 @@ _AGREE = 1e-9
 
 def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_max=10.0,
                mapping="pole_matched", provenance=None, loop_wb_hz=None, loop_zeta=None, controller=None,
-               law=None) -> dict:
+               law=None, blend=None) -> dict:
     """Assemble a gains dictionary with ``KD1``/``KD2`` computed from ``wb_hz``/``zeta``.
 
     Parameters
     ----------
-    estimator : {"lae", "combined"}
-        Estimator the gains belong to.
+    estimator : {"lae", "combined", "lae_edge_blend"}
+        Estimator whose output is reported (``"lae_edge_blend"``: ``blend``; the LAE gains are then
+        the M/T LAE's).
     spec : EncoderSpec
         Encoder and sampling they were tuned for.
     wb_hz, zeta : float
@@ -67,6 +73,9 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
         (its Ka is not written: ``Ka`` is the tuned one).
     law : lae_jax.control.law.ControllerLaw, optional
         Its fed-back velocity and Ka convention (default: the paper loop's).
+    blend : dict, optional
+        The blend's seven values (:data:`tuning.optim.blend_rule.PARAMS`); given exactly when
+        ``estimator`` is ``"lae_edge_blend"``.
 
     Returns
     -------
@@ -95,6 +104,8 @@ def make_gains(estimator, spec, wb_hz, zeta, vmin, C, Ka, Kp=60.0, Ki=2000.0, u_
         gl = lae_gains(float(loop_wb_hz), float(loop_zeta), spec.Ts, mapping)
         gains["loop"] = {"wb_hz": float(loop_wb_hz), "zeta": float(loop_zeta), "KD1": float(gl.KD1),
                          "KD2": float(gl.KD2)}
+    if blend is not None:
+        gains["blend"] = {k: float(v) for k, v in blend.items()}
     validate(gains)
     return gains
 
@@ -121,18 +132,21 @@ def validate(gains: dict) -> dict:
     """
     if not isinstance(gains, dict):
         raise ValueError(f"gains file must hold a JSON object, got {type(gains).__name__}")
-    if gains.get("estimator") not in ESTIMATORS and "estimator" in gains:
+    if "estimator" in gains and not is_loop_file(gains):
         return _validate_peer(gains)
     version = gains.get("schema_version")
     if version not in READS:
         raise ValueError(f"gains file has schema_version {version!r}; this version reads {READS}")
     required = REQUIRED if version == 1 else REQUIRED_V2
-    _refuse_unknown(gains, required + ("loop",))
+    _refuse_unknown(gains, required + ("loop", "blend"))
     missing = [k for k in required if k not in gains]
     if missing:
         raise ValueError(f"gains file is missing key(s): {', '.join(missing)}")
-    if gains["estimator"] not in ESTIMATORS:
-        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {gains['estimator']!r}")
+    if gains["estimator"] not in ESTIMATORS + (BLEND,):
+        raise ValueError(f"estimator must be one of {ESTIMATORS + (BLEND,)}, got {gains['estimator']!r}")
+    if (gains["estimator"] == BLEND) != ("blend" in gains):
+        raise ValueError(f"a blend block goes with estimator {BLEND!r} and it needs one: got estimator "
+                         f"{gains['estimator']!r} {'with' if 'blend' in gains else 'without'} a blend block")
     if gains["mapping"] not in MAPPINGS:
         raise ValueError(f"mapping must be one of {MAPPINGS}, got {gains['mapping']!r}")
     for key in required[2:-1]:
@@ -153,7 +167,27 @@ def validate(gains: dict) -> dict:
     _check_lae(gains, gains["Ts"], gains["mapping"], "")
     if "loop" in gains:
         validate_loop(gains["loop"], gains["Ts"], gains["mapping"])
+    if "blend" in gains:
+        check_params(BLEND, gains["blend"], "blend")
     return gains
+
+
+def is_loop_file(gains: dict) -> bool:
+    """Whether a gains dictionary is a loop file (LAE, Ka, controller) rather than a peer's.
+
+    Parameters
+    ----------
+    gains : dict
+        Parsed ``gains.json``.
+
+    Returns
+    -------
+    bool
+        True for ``"lae"`` and ``"combined"``, and for ``"lae_edge_blend"`` with a ``blend``
+        block or a ``Ka`` (a loop file reporting its blend; a peer file has ``params``).
+    """
+    name = gains.get("estimator")
+    return name in ESTIMATORS or (name == BLEND and ("blend" in gains or "Ka" in gains))
 
 
 def validate_loop(loop: dict, Ts: float, mapping: str) -> dict:
@@ -223,27 +257,54 @@ def _validate_peer(gains: dict) -> dict:
         val = gains[key]
         if not _finite(val) or val <= 0:
             raise ValueError(f"{key} must be a finite number > 0, got {val!r}")
+    check_params(name, gains["params"])
+    return gains
+
+
+def check_params(name: str, params, key: str = "params") -> dict:
+    """Check a peer's values (a peer file's ``params``, a loop file's ``blend``) against its bounds.
+
+    Parameters
+    ----------
+    name : str
+        Registered peer.
+    params : dict
+        Its values by name.
+    key : str
+        The block's key in the file, for the messages.
+
+    Returns
+    -------
+    dict
+        ``params``.
+
+    Raises
+    ------
+    ValueError
+        Naming a missing, unknown or out-of-bounds value.
+    """
+    from tuning.optim.registry import REGISTRY
+
     entry = REGISTRY[name]
-    params = gains["params"]
     if not isinstance(params, dict):
-        raise ValueError(f"params must be a JSON object of {name}'s parameters {list(entry.params)}, got "
+        raise ValueError(f"{key} must be a JSON object of {name}'s parameters {list(entry.params)}, got "
                          f"{type(params).__name__}")
     if entry.choices:  # discrete settings (static sizes): the params must be one of them
         if params not in [dict(c) for c in entry.choices]:
-            raise ValueError(f"params of {name} must be one of its settings {[dict(c) for c in entry.choices]}, "
+            raise ValueError(f"{key} of {name} must be one of its settings {[dict(c) for c in entry.choices]}, "
                              f"got {params!r}")
-        return gains
+        return params
     unknown = sorted(set(params) - set(entry.params))
     if unknown:
-        raise ValueError(f"params of {name} has unknown key(s) {unknown}; it has {list(entry.params)}")
-    for key in entry.params:
-        if key not in params:
-            raise ValueError(f"params of {name} is missing {key!r}")
-        lo, hi, _ = entry.bounds[key]
-        val = params[key]
+        raise ValueError(f"{key} of {name} has unknown key(s) {unknown}; it has {list(entry.params)}")
+    for name_ in entry.params:
+        if name_ not in params:
+            raise ValueError(f"{key} of {name} is missing {name_!r}")
+        lo, hi, _ = entry.bounds[name_]
+        val = params[name_]
         if not _finite(val) or not lo <= val <= hi:
-            raise ValueError(f"{name} parameter {key} must lie in [{lo:g}, {hi:g}], got {val!r}")
-    return gains
+            raise ValueError(f"{name} parameter {name_} must lie in [{lo:g}, {hi:g}], got {val!r}")
+    return params
 
 
 def _finite(val) -> bool:

@@ -299,7 +299,7 @@ def scores_against_paper(a_t, data, spec, kind=None, kinds=(), mapping: str = "p
 
 
 def peer_generalisation(entry, values, training, spec, seed: int, vmax: float = 0.1,
-                        per_kind: int = VALIDATION_PER_KIND) -> dict:
+                        per_kind: int = VALIDATION_PER_KIND, validation=None) -> dict:
     """Training, validation and test side by side for a peer estimator (nothing is chosen on validation).
 
     Parameters
@@ -318,6 +318,8 @@ def peer_generalisation(entry, values, training, spec, seed: int, vmax: float = 
         Peak speed of the validation motions and the test suite in m/s.
     per_kind : int
         Validation motions of each kind.
+    validation : lae_jax.motion_kinds.KindSet, optional
+        The validation set already drawn (that of ``seed`` and ``per_kind``).
 
     Returns
     -------
@@ -328,7 +330,7 @@ def peer_generalisation(entry, values, training, spec, seed: int, vmax: float = 
     from tuning.optim import registry
 
     n_periods = int(training.a_true.shape[0])
-    val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax)
+    val = motion_set(validation_key(seed), per_kind, n_periods, spec, vmax) if validation is None else validation
     test = test_suite(spec, n_periods=n_periods, vmax=vmax)
 
     def estimate(data):

@@ -232,7 +232,7 @@ def _ka_stage(shortlist, draws, spec, estimator, n_grid, grad_steps, bar, setup=
 
 
 def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vmax=0.1, held_data=None,
-           held_shape=(64, 2500)):
+           held_shape=(64, 2500), blend=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -282,7 +282,12 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vm
     t = np.arange(data.a_true.shape[0]) * spec.Ts
     fig, ax = plt.subplots(figsize=(9, 4))
     for name, g in (("paper gains", PAPER), ("tuned gains", tuned)):
-        a, _ = obj.estimate(g, data, spec, estimator, mapping=MAPPING)
+        if name == "tuned gains" and blend is not None:
+            from tuning.optim.blend_stage import blend_estimate
+
+            a = blend_estimate(blend, data, spec)
+        else:  # beside the blend, the paper's gains run the paper's combined estimator
+            a, _ = obj.estimate(g, data, spec, estimator if blend is None else "combined", mapping=MAPPING)
         ax.plot(t, np.asarray(a[:, 0]), lw=0.7, label=name)
     ax.plot(t, np.asarray(data.a_true[:, 0]), "k--", lw=1, label="truth")
     ax.set_xlabel("time (s)")
@@ -458,7 +463,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
          budget: int = 512, grad_steps: int = 60, n_plants: int = 8, ka_grid: int = 13, ka_steps: int = 8,
          eval_profiles: int = 64, eval_plants: int = 32, target: str = "both", progress: bool = True,
          setup=None, spread: float | None = None, tune_controller: bool = False, motion=None,
-         motion_truth: str = "reference") -> dict:
+         motion_truth: str = "reference", blend: bool = True) -> dict:
     """Tune, evaluate and export; write ``gains.json``, ``lae_gains.h``, ``report.json`` and PNGs.
 
     Parameters
@@ -511,12 +516,17 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         the open-loop evaluation (``n_profiles`` and ``eval_profiles`` are then unused).
     motion_truth : {"reference", "closed_loop"}
         Truth of the windows: the reference, or the rig model's closed loop driven by it.
+    blend : bool
+        Also tune the blended edge LAE and report it instead of the M/T design where validation
+        says so (:mod:`tuning.optim.blend_stage`; not for ``target="loop"``).  False: the paper's
+        system only.
 
     Returns
     -------
     dict
         The report.
     """
+    from tuning.optim import blend_stage as bs
     from tuning.optim.export import write_header
 
     if target not in TARGETS:
@@ -554,12 +564,18 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     best, shortlist, ol_stage = _open_loop_stage(data, spec, estimator, seed, budget, grad_steps, bar, bounds)
     bar.close()
     loop_designs = 0 if tune_controller or target == "estimation" else len(_loop_designs())
-    bar = stage_bar("tune", 2, 4, "validation" + (" and loop designs" if loop_designs else ""), 1 + loop_designs,
-                    not progress)
+    blend = blend and target != "loop"
+    steps = 1 + loop_designs + (bs.blend_steps(budget, grad_steps) if blend else 0)
+    bar = stage_bar("tune", 2, 4, "validation" + (", blend" if blend else "") + (" and loop designs" if loop_designs
+                                                                                   else ""), steps, not progress)
     # the design is chosen on validation motion of other kinds, not on training (docs/tuning.md)
     chosen_gains, exported, val_set = gen.validation_stage(ol_stage, shortlist, spec, estimator, seed, n_periods,
                                                           setup.vmax, MAPPING, bounds)
     bar.update()
+    blend_values = None  # the blend's values where it replaces the M/T design's output
+    if blend:
+        blend_values, ol_stage["blend"] = bs.blend_stage(data, val_set.data, chosen_gains, exported, spec, seed, budget,
+                                                         grad_steps, setup.vmax, MAPPING, bar)
     best = np.asarray(to_unconstrained(chosen_gains, bounds))
     n_estimation = len(shortlist)
     if tune_controller:
@@ -571,7 +587,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
                                    {"n_profiles": n_profiles, "duration_s": duration_s, "profile_family": family,
                                     "motion": None if user_motion is None else user_motion[0].info},
                                    exported=exported, training=data, validation=val_set,
-                                   held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]))
+                                   held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]),
+                                   blend=blend_values)
     if target == "loop":
         shortlist = _loop_shortlist(data, spec, estimator, bounds, bar)
         ol_stage["shortlist"] = [{"open_loop_objective": v, **describe(th, bounds)} for th, v in shortlist]
@@ -600,13 +617,18 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     if estimator == "lae" or exported == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
+    design, design_gains = exported, tuned  # the M/T design; the reported estimator may be the blend
+    if blend_values is not None:
+        exported, tuned = bs.BLEND, tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     held = evaluate(tuned, exported, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
                     loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation",
-                    held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]))
+                    held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]),
+                    blend=blend_values)
     loop_wb, loop_zeta = loop_lae if loop_lae is not None else (float(tuned.wb_hz), float(tuned.zeta))
     report = {
         "estimator": estimator,
         "exported_estimator": exported,
+        "lae_design": design,
         "target": target,
         "tuned": {k: float(v) for k, v in tuned._asdict().items()},
         "paper": {k: float(v) for k, v in obj.baseline_gains(setup)._asdict().items()},
@@ -623,7 +645,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         "open_loop_stage": ol_stage,
         "ka_stage": ka_stage,
         "held_out": held,
-        "generalisation": gen.generalisation_report(tuned, exported, data, val_set, spec, setup.vmax, MAPPING, bounds),
+        "generalisation": bs.run_generalisation(design_gains, design, blend_values, data, val_set, spec, seed,
+                                                setup.vmax, MAPPING, bounds),
         "devices": device_report(),
         "seconds": time.perf_counter() - started,
     }
@@ -631,6 +654,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         exported, spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
         controller=setup.controller, law=setup.law,
         loop_wb_hz=None if loop_lae is None else loop_lae[0], loop_zeta=None if loop_lae is None else loop_lae[1],
+        blend=blend_values,
         provenance={"seed": seed, "target": target, "profile_family": report["setup"]["profile_family"],
                     "objective": {"open_loop": ol_stage["objective"], "closed_loop": ka_stage["objective"]},
                     "metrics": {"held_out_ratios": held["ratios"],
@@ -641,7 +665,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     write_header(out_dir / "lae_gains.h", {**gains, "stale_bound": True})
     write_json_atomic(out_dir / "report.json", report)
     _plots(out_dir, report, held, spec, exported, tuned, seed, setup.vmax,
-           held_data=None if user_motion is None else user_motion[0].held_out, held_shape=(eval_profiles, n_periods))
+           held_data=None if user_motion is None else user_motion[0].held_out, held_shape=(eval_profiles, n_periods),
+           blend=blend_values)
     return report
 
 
