@@ -222,6 +222,9 @@ def _print_evaluation(held: dict) -> None:
     print("held-out evaluation (hard quantiser, hard switching):")
     print("  gains   tuned: " + ", ".join(f"{k} = {v:.4g}" for k, v in tuned["gains"].items()))
     print("          paper: " + ", ".join(f"{k} = {v:.4g}" for k, v in paper["gains"].items()))
+    if held["setup"]["estimator"] == "lae_edge_blend":
+        print("  open loop: tuned = the blended edge LAE (gains.json 'blend'; the LAE above is its M/T LAE, a_lae), "
+              "paper = the paper's combined estimator")
     print(f"  {'metric (m/s^2)':24s} {'paper mean/median/p95':>28s} {'tuned mean/median/p95':>28s}")
     for key in ("rms_all", "rms_low_velocity", "rms_low_acceleration", "max_error"):
         fmt = lambda d: f"{d['mean']:.4f}/{d['median']:.4f}/{d['p95']:.4f}"  # noqa: E731

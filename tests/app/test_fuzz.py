@@ -66,6 +66,9 @@ def _gains_with(**changes):
     return json.dumps(g, allow_nan=True)
 
 
+#: A loop file's blend block (tuning.optim.blend_rule.PARAMS).
+BLEND_VALUES = {"wb_hz": 137.6, "zeta": 0.301, "slow_wb_hz": 75.7, "slow_zeta": 0.39, "speed_scale": 0.198,
+                "floor": 0.0205, "smoothing": 0.1}
 #: (what is wrong, the gains file's text, a word the message must hold)
 BAD_GAINS = [
     ("negative Ts", lambda: _gains_with(Ts=-1.0), "Ts"),
@@ -77,6 +80,12 @@ BAD_GAINS = [
     ("unknown key", lambda: _gains_with(bandwith=50.0), "bandwith"),
     ("unknown schema", lambda: _gains_with(schema_version=99), "schema_version"),
     ("a peer's name on LAE gains", lambda: _gains_with(estimator="nd"), "params"),
+    ("a blend block on LAE gains", lambda: _gains_with(blend=dict(BLEND_VALUES)), "blend"),
+    ("the blend without its block", lambda: _gains_with(estimator="lae_edge_blend"), "blend"),
+    ("a blend value out of range", lambda: _gains_with(estimator="lae_edge_blend",
+                                                        blend={**BLEND_VALUES, "floor": -1.0}), "floor"),
+    ("a blend value missing", lambda: _gains_with(estimator="lae_edge_blend",
+                                                   blend={k: v for k, v in BLEND_VALUES.items() if k != "zeta"}), "zeta"),
     ("a list, not an object", lambda: "[1, 2, 3]", "object"),
     ("not JSON", lambda: "{wb_hz: 50", "JSON"),
 ]

@@ -74,8 +74,8 @@ LOOP = ["--plants", "2", "--ka-grid", "3", "--ka-steps", "1", "--eval-plants", "
 
 @pytest.mark.slow  # three small tunings end to end
 @pytest.mark.parametrize("extra, stages", [
-    (LOOP, ["tune 1/4: open-loop search", "tune 2/4: validation and loop designs", "tune 3/4: Ka grid"]),
-    (["--tune-controller", *LOOP], ["tune 1/4: open-loop search", "tune 2/4: validation", "tune 3/4: controller stage"]),
+    (LOOP, ["tune 1/4: open-loop search", "tune 2/4: validation, blend and loop designs", "tune 3/4: Ka grid"]),
+    (["--tune-controller", *LOOP], ["tune 1/4: open-loop search", "tune 2/4: validation, blend", "tune 3/4: controller stage"]),
     (["--estimator", "kalman"], ["tune kalman 1/1: search"]),
 ])
 def test_every_stage_ends_at_its_total(tmp_path, bars, extra, stages):

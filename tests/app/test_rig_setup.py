@@ -163,7 +163,7 @@ def test_tune_with_a_model_file_end_to_end(tmp_path):
     assert main(["tune", "--model", str(path), "--out", str(out), "--quiet", "--estimator", "lae", "--target",
                  "estimation", "--profiles", "2", "--duration", "0.5", "--budget", "8", "--grad-steps", "1",
                  "--plants", "2", "--ka-grid", "2", "--ka-steps", "1", "--eval-profiles", "2",
-                 "--eval-plants", "2"]) == 0
+                 "--eval-plants", "2", "--no-blend"]) == 0  # the model file's rig is the subject: no blend stage
     gains = json.loads((out / "gains.json").read_text())
     assert gains["schema_version"] == 2
     assert (gains["Ts"], gains["resolution"], gains["clock_period"], gains["substeps"]) == (1e-3, 1e-6, 5e-7, 10)
