@@ -41,6 +41,21 @@ def test_lae_chosen_when_not_significant():
     assert sel.estimator == "lae" and "interval reaches 1" in sel.reason
 
 
+def test_the_same_rule_under_other_names():
+    """The default run's blend-or-design choice: the candidate and incumbent are named, the rule the same."""
+    rng = np.random.default_rng(1)
+    ss_b, ss_d = _sums(rng, 48, 0.8, 0.05)
+    names = ("lae_edge_blend", "lae")
+    sel = select_estimator(ss_b, ss_d, np.full(48, 2400), names=names)
+    plain = select_estimator(ss_b, ss_d, np.full(48, 2400))
+    assert (sel.estimator, sel.candidate, sel.incumbent) == ("lae_edge_blend", *names)
+    assert (sel.ratio, sel.ci_low, sel.ci_high, sel.rms_candidate) == (plain.ratio, plain.ci_low, plain.ci_high,
+                                                                       plain.rms_candidate)
+    assert "(lae_edge_blend)" in sel.reason and "combined" not in sel.reason
+    kept = select_estimator(ss_d, ss_b, np.full(48, 2400), names=names)  # the candidate worse: the incumbent
+    assert kept.estimator == "lae" and "not 3 % below lae" in kept.reason
+
+
 def test_bootstrap_is_paired_and_seeded():
     rng = np.random.default_rng(3)
     ss = rng.uniform(0.1, 3.0, 20)
