@@ -246,6 +246,8 @@ def test_tune_end_to_end_small(tmp_path, monkeypatch):
         assert gains["blend"] == blend["values"] and "#define LAE_USE_BLEND        1" in (tmp_path / "lae_gains.h").read_text()
         assert report["generalisation"]["exported_estimator"] == "lae_edge_blend"
         assert report["generalisation"]["lae_design"]["exported_estimator"] == report["lae_design"]
+        noise = report["generalisation"]["noise_gain"]  # the blend's: its slow LAE's at constant speed
+        assert noise == blend["noise_gain"] and noise["bounded"] and noise["noise_gain_db"] <= noise["limit_db"]
     best = report["ka_stage"]["grid_best"]
     loop = report["loop_lae"]
     assert (loop["wb_hz"], loop["zeta"]) == pytest.approx((best["wb_hz"], best["zeta"]), rel=1e-12)

@@ -132,7 +132,8 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     }
     if training is not None and validation is not None:
         report["generalisation"] = bs.run_generalisation(design_gains, design, blend, training, validation, setup.spec,
-                                                         seed, setup.vmax, MAPPING, bounds)
+                                                         seed, setup.vmax, MAPPING, bounds,
+                                                         ol_stage.get("blend", {}).get("noise_gain"))
     gains = make_gains(
         estimator, setup.spec, tuned.wb_hz, tuned.zeta, tuned.vmin, tuned.C, tuned.Ka, mapping=MAPPING,
         controller=chosen.controller, law=setup.law,

@@ -646,7 +646,8 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
         "ka_stage": ka_stage,
         "held_out": held,
         "generalisation": bs.run_generalisation(design_gains, design, blend_values, data, val_set, spec, seed,
-                                                setup.vmax, MAPPING, bounds),
+                                                setup.vmax, MAPPING, bounds,
+                                                ol_stage.get("blend", {}).get("noise_gain")),
         "devices": device_report(),
         "seconds": time.perf_counter() - started,
     }
