@@ -148,8 +148,8 @@ def loop_file_with_blend(spec):
 @pytest.mark.parametrize("spec", [PAPER, OTHER], ids=["paper-rig", "1ms-1um-rig"])
 def test_loop_header_reports_the_blend(spec, tmp_path):
     """A loop file whose estimator is the blend: ``a`` and ``w`` are the blend's (the bounds of the
-    blend's own header), ``a_lae`` and ``a_loop`` the two M/T LAEs (1e-12 of their peak), on another
-    rig too."""
+    blend's own header), ``a_lae`` and ``a_loop`` the two M/T LAEs (1e-12 of their peak; float within
+    the paper header's bound), on another rig too."""
     from lae_jax.estimators.paper import lae
 
     gains = loop_file_with_blend(spec)
@@ -158,12 +158,18 @@ def test_loop_header_reports_the_blend(spec, tmp_path):
     want = {"a_lae": lae(counts, LAEGains(gains["KD1"], gains["KD2"]), spec).a,
             "a_loop": lae(counts, LAEGains(gains["loop"]["KD1"], gains["loop"]["KD2"]), spec).a,
             "w": ref["w"], "a": ref["a"]}
+    from tuning.optim.export import FLOAT32_BOUND as LAE_FLOAT32_BOUND
+
     got = run_header(tmp_path, write_header, gains, table, LOOP_DRIVER, LOOP_FIELDS)
+    f32 = run_header(tmp_path, write_header, gains, table, LOOP_DRIVER, LOOP_FIELDS, float32=True)
+    float_bounds = {"a_lae": LAE_FLOAT32_BOUND, "a_loop": LAE_FLOAT32_BOUND, "w": FLOAT32_WEIGHT_BOUND,
+                    "a": FLOAT32_BOUND}
     for name in LOOP_FIELDS:
         want_ = np.asarray(want[name], float)
         peak = max(np.max(np.abs(want_)), 1.0 if name == "w" else 0.0)
         err = np.max(np.abs(got[name] - want_)) / peak
         assert err <= (1e-10 if name == "w" else 1e-12), (name, err)
+        assert np.max(np.abs(f32[name] - want_)) / peak <= float_bounds[name], name
     assert np.max(np.abs(got["a"] - got["a_lae"])) > 0.1 * np.max(np.abs(want["a_lae"]))  # really the blend
 
 
