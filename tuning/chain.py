@@ -298,7 +298,8 @@ def chain(out_dir, seed: int = 0, effect: str = "stribeck", fraction: float = 0.
     n_draws : int
         Plant draws around the true rig (>= 2; the issue asks for >= 128).
     tune_options : dict, optional
-        Keyword arguments of :func:`tuning.optim.tune.tune` (sizes; default ``budget = 128``).
+        Keyword arguments of :func:`tuning.optim.tune.tune` (sizes; default ``budget = 128``;
+        ``blend`` is always False: the chain tunes and scores the paper's system).
     progress : bool
         Show progress.
 
@@ -329,7 +330,8 @@ def chain(out_dir, seed: int = 0, effect: str = "stribeck", fraction: float = 0.
     write_model(extended_path, diag.extended)
     kept = [e["name"] for e in diag.report["effects"] if e["significant"]]
     say(f"chain: diagnosis cause {diag.report['cause']} (kept {kept})")
-    options = {"budget": 128, "blend": False, **(tune_options or {})}
+    # the chain compares the paper's system (its LAE runs in the loop and is what it scores): no blend stage
+    options = {"budget": 128, **(tune_options or {}), "blend": False}
     setups = {"nominal": rig_setup(read_model(model_path), model_path.name),
               "extended": rig_setup(read_model(extended_path), extended_path.name)}
     gains, tuned = {}, {}

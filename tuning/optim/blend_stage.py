@@ -135,7 +135,7 @@ def blend_or_design(values: dict, design, estimator: str, validation, spec, mapp
 
 def blend_stage(training, validation, design, estimator: str, spec, seed: int, budget: int, grad_steps: int,
                 vmax: float, mapping: str = "pole_matched", progress=None) -> tuple:
-    """:func:`tune_blend`, then :func:`blend_or_design`.
+    """:func:`tune_blend`, then :func:`blend_or_design` and :func:`noise_check`: the blend or the design.
 
     Parameters
     ----------
@@ -159,8 +159,10 @@ def blend_stage(training, validation, design, estimator: str, spec, seed: int, b
     Returns
     -------
     tuple
-        ``(values or None, report)``: the blend's values when it is exported, and the stage's
-        report (its tuning, values and the selection).
+        ``(values or None, report)``: the blend's values when it is exported (preferred on
+        validation and its noise gain bounded), and the stage's report (its tuning, values, the
+        selection, ``noise_gain``, ``exported`` and, for a blend preferred but refused,
+        ``why_not``).
     """
     tuned = tune_blend(training, spec, seed, budget, grad_steps, vmax, progress)
     sel = blend_or_design(tuned["values"], design, estimator, validation, spec, mapping)
@@ -203,8 +205,8 @@ def noise_check(values: dict, spec, vmax: float, n_periods: int = 2500) -> dict:
     Returns
     -------
     dict
-        ``fast_peak_db``, ``slow_peak_db``, ``limit_db``; ``fast_fraction`` (samples with ``w > 0``
-        after the settling) and ``rms_over_slow`` (the blend's RMS output over the slow LAE's, the
+        ``fast_peak_db``, ``slow_peak_db``, ``limit_db``; ``fast_fraction`` (samples after the
+        settling where the output is not the slow LAE's, i.e. ``w > 0``) and ``rms_over_slow`` (the blend's RMS output over the slow LAE's, the
         largest over the runs); ``noise_gain_db`` (the slow LAE's peak plus the excess
         ``20 log10(rms_over_slow)``) and ``bounded`` (it is within the limit).
     """
