@@ -288,7 +288,8 @@ def _plots(out_dir, report, held, spec, estimator, tuned: TunableGains, seed, vm
             a = blend_estimate(blend, data, spec)
         else:  # beside the blend, the paper's gains run the paper's combined estimator
             a, _ = obj.estimate(g, data, spec, estimator if blend is None else "combined", mapping=MAPPING)
-        ax.plot(t, np.asarray(a[:, 0]), lw=0.7, label=name)
+        ax.plot(t, np.asarray(a[:, 0]), lw=0.7, label=name if blend is None else
+                {"paper gains": "paper gains, combined estimator", "tuned gains": "tuned blend"}[name])
     ax.plot(t, np.asarray(data.a_true[:, 0]), "k--", lw=1, label="truth")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("acceleration (m/s$^2$)")
