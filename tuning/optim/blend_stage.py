@@ -100,8 +100,7 @@ def blend_estimate(values: dict, data, spec):
     """
     from tuning.optim import registry
 
-    entry = _entry()
-    return entry.estimate(registry.estimate_values(entry, values), registry.prepare(entry, data, spec), spec, None)
+    return registry.estimate_set(_entry(), values, data, spec)
 
 
 def blend_or_design(values: dict, design, estimator: str, validation, spec, mapping: str = "pole_matched"):
@@ -247,49 +246,6 @@ def noise_check(values: dict, spec, vmax: float, n_periods: int = 2500) -> dict:
             "noise_gain_db": float(gain_db), "bounded": bool(gain_db <= PEAK_LIMIT_DB)}
 
 
-def blend_generalisation(values: dict, design_report: dict, training, validation, spec, seed: int,
-                         vmax: float, noise=None) -> dict:
-    """The generalisation block of a run that exports the blend: its sets, with the M/T design's beside.
-
-    Parameters
-    ----------
-    values : dict
-        The blend's values.
-    design_report : dict
-        :func:`tuning.optim.generalise.generalisation_report` of the M/T design.
-    training : EstimationSet
-        Training set.
-    validation : lae_jax.motion_kinds.KindSet
-        Validation set.
-    spec : EncoderSpec
-        Encoder and sampling.
-    seed : int
-        Run seed.
-    vmax : float
-        Peak speed of the validation motions and the test suite in m/s.
-    noise : dict, optional
-        :func:`noise_check` of the blend (default: run it).
-
-    Returns
-    -------
-    dict
-        The blend's ``sets``, ``targets`` and ``noise_gain`` (:func:`noise_check`); ``bounds`` of
-        the M/T design and ``blend_bounds`` of the blend's search; ``lae_design``: the M/T design's
-        estimator, sets, targets and noise gain.
-    """
-    from tuning.optim import registry
-    from tuning.optim.generalise import box_report, peer_generalisation
-
-    entry = _entry()
-    out = peer_generalisation(entry, registry.estimate_values(entry, values), training, spec, seed, vmax,
-                              validation=validation)
-    out["bounds"] = design_report["bounds"]
-    out["noise_gain"] = noise if noise is not None else noise_check(values, spec, vmax)
-    out["blend_bounds"] = box_report(values, entry.bounds, [p for p in entry.params if p not in entry.held])
-    out["lae_design"] = {k: design_report[k] for k in ("exported_estimator", "sets", "targets", "noise_gain")}
-    return out
-
-
 def run_generalisation(gains, estimator: str, blend, training, validation, spec, seed: int, vmax: float,
                        mapping: str = "pole_matched", bounds=None, noise=None) -> dict:
     """A run's generalisation block: the M/T design's, or the blend's with the design's beside it.
@@ -317,15 +273,51 @@ def run_generalisation(gains, estimator: str, blend, training, validation, spec,
     bounds : dict, optional
         Search bounds of the M/T design.
     noise : dict, optional
-        The blend's :func:`noise_check` (the blend stage's).
+        The blend's :func:`noise_check` (the blend stage's; default: run it).
 
     Returns
     -------
     dict
+        The M/T design's :func:`tuning.optim.generalise.generalisation_report`; with a blend, the
+        blend's ``sets``, ``targets`` and ``noise_gain``, ``bounds`` of the M/T design,
+        ``blend_bounds`` of the blend's search and ``lae_design`` (the M/T design's estimator, sets,
+        targets and noise gain).
     """
-    from tuning.optim.generalise import generalisation_report
+    from tuning.optim import registry
+    from tuning.optim.generalise import box_report, generalisation_report, peer_generalisation
 
     design = generalisation_report(gains, estimator, training, validation, spec, vmax, mapping, bounds)
     if blend is None:
         return design
-    return blend_generalisation(blend, design, training, validation, spec, seed, vmax, noise)
+    entry = _entry()
+    out = peer_generalisation(entry, registry.estimate_values(entry, blend), training, spec, seed, vmax,
+                              validation=validation)
+    out["bounds"] = design["bounds"]
+    out["noise_gain"] = noise if noise is not None else noise_check(blend, spec, vmax)
+    out["blend_bounds"] = box_report(blend, entry.bounds, [p for p in entry.params if p not in entry.held])
+    out["lae_design"] = {k: design[k] for k in ("exported_estimator", "sets", "targets", "noise_gain")}
+    return out
+
+
+def reported(estimator: str, gains, blend):
+    """What a run reports: the M/T design, or the blend with the paper's inert thresholds.
+
+    Parameters
+    ----------
+    estimator : {"lae", "combined"}
+        The M/T design's estimator.
+    gains : TunableGains
+        Its gains (and Ka).
+    blend : dict or None
+        The blend's values where it is exported.
+
+    Returns
+    -------
+    tuple
+        ``(estimator, gains)`` for the gains file and the held-out evaluation.
+    """
+    if blend is None:
+        return estimator, gains
+    from tuning.optim.space import PAPER
+
+    return BLEND, gains._replace(vmin=PAPER.vmin, C=PAPER.C)

@@ -101,8 +101,7 @@ def tune_controller_run(out_dir, estimator: str, setup, best, ol_stage: dict, se
     if estimator == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     design, design_gains = estimator, tuned  # the M/T design; the reported estimator may be the blend
-    if blend is not None:
-        estimator, tuned = bs.BLEND, tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
+    estimator, tuned = bs.reported(design, design_gains, blend)
     loop = tuned._replace(wb_hz=chosen.wb_hz, zeta=chosen.zeta)
     loop_lae = None if same_design(loop, tuned) else (float(chosen.wb_hz), float(chosen.zeta))
     held = evaluate(tuned, estimator, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress,

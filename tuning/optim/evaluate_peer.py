@@ -91,7 +91,7 @@ def evaluate_peer(gains: dict, setup, seed: int = 0, n_profiles: int = 64, n_per
     values = gains["params"]
     out = peer_held_out(entry, values, registry.prepare(entry, held, spec), spec)
     test = test_suite(spec, n_periods=n_periods, vmax=vmax)
-    a = entry.estimate(registry.estimate_values(entry, values), registry.prepare(entry, test.data, spec), spec, None)
+    a = registry.estimate_set(entry, values, test.data, spec)
     suite = scores_against_paper(a, test.data, spec, test.kind, test.kinds)
     suite["set"] = "lae_jax.motion_kinds.test_suite (fixed key)"
     suite["targets"] = targets(suite)

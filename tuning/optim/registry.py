@@ -177,6 +177,28 @@ def estimate_values(entry: Entry, values: dict):
     return dict(values) if entry.choices else jnp.asarray([values[name] for name in entry.params])
 
 
+def estimate_set(entry: Entry, values: dict, data, spec):
+    """``entry``'s acceleration with tuned ``values`` on a set not yet prepared for it (hard rule).
+
+    Parameters
+    ----------
+    entry : Entry
+        Estimator.
+    values : dict
+        Tuned values by name (as a gains file's ``params``).
+    data : EstimationSet
+        Readings and truth (:func:`prepare` is applied here).
+    spec : EncoderSpec
+        Encoder and sampling.
+
+    Returns
+    -------
+    jax.Array
+        ``a`` [K, B].
+    """
+    return entry.estimate(estimate_values(entry, values), prepare(entry, data, spec), spec, None)
+
+
 # -- peers ----------------------------------------------------------------------------------
 
 #: Edges per period the time-stamping estimator holds: 0.1 m/s is 80 edges per Ts on the paper's encoder.

@@ -619,8 +619,7 @@ def tune(out_dir, estimator: str = "combined", seed: int = 0, n_profiles: int = 
     if estimator == "lae" or exported == "lae":
         tuned = tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
     design, design_gains = exported, tuned  # the M/T design; the reported estimator may be the blend
-    if blend_values is not None:
-        exported, tuned = bs.BLEND, tuned._replace(vmin=PAPER.vmin, C=PAPER.C)
+    exported, tuned = bs.reported(design, design_gains, blend_values)
     held = evaluate(tuned, exported, seed, eval_profiles, n_periods, eval_plants, MAPPING, progress, spec,
                     loop_lae=loop_lae, setup=setup, desc="tune 4/4: held-out evaluation",
                     held_out=None if user_motion is None else (user_motion[0].held_out, user_motion[1]),
