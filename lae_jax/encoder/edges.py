@@ -165,15 +165,14 @@ def _first_tick(c, lo, hi, level, rising, ticks: int):
         q = _horner(c, jnp.clip(j / ticks, lo, hi))
         return jnp.where(rising, q >= level, q < level)
 
-    def body(_, bounds):
-        lo_j, hi_j = bounds
+    lo_j, hi_j = jnp.floor(lo * ticks), jnp.ceil(hi * ticks)
+    # unrolled: a handful of steps fuse into one loop over the lanes, where a fori_loop launched
+    # each step's selects and carry copies separately (0.85x the encoder's time at 64 lanes)
+    for _ in range(max(1, int(np.ceil(np.log2(ticks)))) + 1):
         mid = jnp.floor(0.5 * (lo_j + hi_j))
         hit = crossed(mid)
-        return jnp.where(hit, lo_j, mid), jnp.where(hit, mid, hi_j)
-
-    steps = max(1, int(np.ceil(np.log2(ticks)))) + 1
-    bounds = (jnp.floor(lo * ticks), jnp.ceil(hi * ticks))
-    return jax.lax.fori_loop(0, steps, body, bounds)[1] - 1.0
+        lo_j, hi_j = jnp.where(hit, lo_j, mid), jnp.where(hit, mid, hi_j)
+    return hi_j - 1.0
 
 
 def _piece_bracket(brk, floors, piece, within):
@@ -399,8 +398,19 @@ def read_encoder_batch(x, v, spec: EncoderSpec, *, offset=0.0) -> EncoderReading
 
 @partial(jax.jit, static_argnums=(2,))
 def _read_encoder_batch(x, v, spec, offset):
-    step = lambda carry, pm: (carry, _hard_readings_substeps_first(pm[0], pm[1], spec.ticks_per_substep))  # noqa: E731
-    return jax.lax.scan(step, None, _period_windows(x, v, spec, offset))[1]  # [K, S+1, B] blocks
+    # Each period's window [S+1, B] is assembled and scaled to counts inside the scan step, in
+    # cache: building every window of the record first was a memory-bound copy of both paths
+    # (a quarter of the encoder's time).
+    S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
+    starts = lambda a: a[:-1].reshape((K, S) + a.shape[1:])  # noqa: E731
+
+    def step(carry, window):
+        x_start, x_end, v_start, v_end = window
+        p = (jnp.concatenate([x_start, x_end[None]]) + offset) / spec.resolution
+        m = jnp.concatenate([v_start, v_end[None]]) * (spec.substep_period / spec.resolution)
+        return carry, _hard_readings_substeps_first(p, m, spec.ticks_per_substep)
+
+    return jax.lax.scan(step, None, (starts(x), x[S::S], starts(v), v[S::S]))[1]
 
 
 def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:
