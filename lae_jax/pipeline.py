@@ -1,18 +1,20 @@
 """The open-loop chain: motion -> encoder -> M/T velocity -> ND, LAE, combined estimator (one scan of
-:class:`lae_jax.estimators.paper.Combined`, :mod:`lae_jax.estimators.interface`)."""
+:class:`lae_jax.estimators.paper.Combined`, :mod:`lae_jax.estimators.interface`); over a batch with
+the hard quantiser the whole chain is one scan over periods."""
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from lae_jax.encoder import quantizer as qz
-from lae_jax.encoder.edges import read_encoder, read_encoder_batch
+from lae_jax.encoder.edges import check_batch_path, period_blocks, read_encoder, read_period_block
 from lae_jax.estimators.gains import check_jury
-from lae_jax.estimators.interface import readings_of, run_jit
+from lae_jax.estimators.interface import Reading, empty_row, readings_of, run_jit
 from lae_jax.estimators.paper import Combined, CombinedGains, CombinedResult, LAEResult, check_switch
-from lae_jax.encoder.mt import mt_velocity
+from lae_jax.encoder.mt import mt_init, mt_output, mt_update, mt_velocity
 from lae_jax.params import EncoderSpec, LAEGains, SwitchParams
 from lae_jax.encoder.readings import EncoderReadings, MTVelocity
 
@@ -157,8 +159,43 @@ def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, opt
     if options.quantizer.kind != "hard":
         run = lambda xi, vi: open_loop(xi, vi, spec, gains, switch, offset=offset, options=options)  # noqa: E731
         return jax.vmap(run, in_axes=(1, 1), out_axes=1)(x, v)
-    # the hard quantiser's encoder runs on the whole batch at once (the batch is what vectorises)
-    readings = read_encoder_batch(x, v, spec, offset=offset)
-    run = lambda r: estimate(r, spec, gains, switch, options)  # noqa: E731
-    mt, a_nd, lae, comb = jax.vmap(run, in_axes=1, out_axes=1)(readings)
-    return OpenLoopResult(readings, mt, a_nd, lae, comb)
+    x, v = check_batch_path(x, v, spec)
+    check_switch(switch)
+    check_jury(gains, spec.Ts)
+    return _open_loop_batch(x, v, spec, gains, switch, offset, options)
+
+
+def _reading_at(count, seen: MTVelocity, prev: EncoderReadings) -> Reading:
+    """What an estimator step gets at ``t_k``: the count, the M/T values seen and the last period's edge
+    (one row of :func:`lae_jax.estimators.interface.readings_of`)."""
+    return Reading(count, v=seen.v, dv=seen.dv, published=seen.published, window_ticks=seen.window_ticks,
+                   pulses=seen.pulses, open_ticks=seen.open_ticks, has_edge=prev.has_edge, edge_tick=prev.edge_tick,
+                   edge_count=prev.edge_count)
+
+
+@partial(jax.jit, static_argnums=(2, 6))
+def _open_loop_batch(x, v, spec, gains, switch, offset, options):
+    # The chain in one scan over periods, the batch the vectorised axis: a period's readings go
+    # straight to M/T and the combined estimator, where three scans wrote every stage to memory
+    # and read it back (0.75x the time of encoder, M/T and estimator scanned one after another).
+    estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, nd_use_window=options.nd_use_window)
+    dtype = x.dtype
+    params = CombinedGains(LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype)), switch,
+                           options.temperature)
+    count0 = jnp.floor((x[0] + offset) / spec.resolution)
+    mt0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, count0.shape), mt_init(dtype))
+    no_edge = empty_row(count0)
+    first = _reading_at(count0, mt_output(mt0, spec, options.stale_bound), no_edge)
+    est0 = jax.vmap(lambda r: estimator.init(params, r))(first)  # the step is written per trajectory
+
+    def step(carry, block):
+        mt_state, est_state, last = carry
+        reading = read_period_block(block, spec, offset)
+        seen = mt_output(mt_state, spec, options.stale_bound)
+        est_state, out = jax.vmap(lambda s, r: estimator.step(s, r, params))(
+            est_state, _reading_at(reading.counts, seen, last))
+        return (mt_update(mt_state, seen, reading, spec), est_state, reading), (reading, seen, out)
+
+    _, (readings, mt, out) = jax.lax.scan(step, (mt0, est0, no_edge), period_blocks(x, v, spec))
+    lae = LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v)
+    return OpenLoopResult(readings, mt, out.aux.a_nd, lae, CombinedResult(out.a, out.aux.use_lae))

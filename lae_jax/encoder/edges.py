@@ -383,6 +383,25 @@ def read_encoder_batch(x, v, spec: EncoderSpec, *, offset=0.0) -> EncoderReading
     EncoderReadings
         Fields shaped ``[K, B]``.
     """
+    x, v = check_batch_path(x, v, spec)
+    return _read_encoder_batch(x, v, spec, offset)
+
+
+def check_batch_path(x, v, spec: EncoderSpec):
+    """A time-major batch path as arrays, refused unless ``[K*substeps + 1, B]``, float and finite.
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1, B]
+        Positions (m) and velocities (m/s) of B motions on the sub-step grid.
+    spec : EncoderSpec
+        Encoder, sampling and clock.
+
+    Returns
+    -------
+    tuple
+        ``(x, v)`` as JAX arrays.
+    """
     try:
         x, v = jnp.asarray(x), jnp.asarray(v)
     except (TypeError, ValueError) as exc:
@@ -393,24 +412,61 @@ def read_encoder_batch(x, v, spec: EncoderSpec, *, offset=0.0) -> EncoderReading
     _check_path(x[:, 0], v[:, 0], spec)  # grid length, dtype
     check_finite_array("x", x)
     check_finite_array("v", v)
-    return _read_encoder_batch(x, v, spec, offset)
+    return x, v
+
+
+def period_blocks(x, v, spec: EncoderSpec):
+    """Scan inputs of a time-major batch path, one period per step (:func:`read_period_block`).
+
+    Parameters
+    ----------
+    x, v : array [K*substeps + 1, B]
+        Positions (m) and velocities (m/s) on the sub-step grid.
+    spec : EncoderSpec
+        Sub-steps per period.
+
+    Returns
+    -------
+    tuple
+        ``(x_start, x_end, v_start, v_end)``: each period's sub-step starts ``[K, substeps, B]``
+        and its end point ``[K, B]``, views of the path (nothing copied).
+    """
+    S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
+    starts = lambda a: a[:-1].reshape((K, S) + a.shape[1:])  # noqa: E731
+    return starts(x), x[S::S], starts(v), v[S::S]
+
+
+def read_period_block(block, spec: EncoderSpec, offset=0.0) -> EncoderReadings:
+    """Readings of one period of a batch from its :func:`period_blocks` row, hard quantiser.
+
+    The period's window ``[substeps + 1, B]`` is assembled and scaled to counts here, inside the
+    scan step and in cache: building every window of the record first was a memory-bound copy
+    of both paths (a quarter of the encoder's time).
+
+    Parameters
+    ----------
+    block : tuple
+        ``(x_start [substeps, B], x_end [B], v_start [substeps, B], v_end [B])``.
+    spec : EncoderSpec
+        Encoder, sampling and clock.
+    offset : float
+        Encoder phase in metres.
+
+    Returns
+    -------
+    EncoderReadings
+        Fields shaped ``[B]``.
+    """
+    x_start, x_end, v_start, v_end = block
+    p = (jnp.concatenate([x_start, x_end[None]]) + offset) / spec.resolution
+    m = jnp.concatenate([v_start, v_end[None]]) * (spec.substep_period / spec.resolution)
+    return _hard_readings_substeps_first(p, m, spec.ticks_per_substep)
 
 
 @partial(jax.jit, static_argnums=(2,))
 def _read_encoder_batch(x, v, spec, offset):
-    # Each period's window [S+1, B] is assembled and scaled to counts inside the scan step, in
-    # cache: building every window of the record first was a memory-bound copy of both paths
-    # (a quarter of the encoder's time).
-    S, K = spec.substeps, (jnp.shape(x)[0] - 1) // spec.substeps
-    starts = lambda a: a[:-1].reshape((K, S) + a.shape[1:])  # noqa: E731
-
-    def step(carry, window):
-        x_start, x_end, v_start, v_end = window
-        p = (jnp.concatenate([x_start, x_end[None]]) + offset) / spec.resolution
-        m = jnp.concatenate([v_start, v_end[None]]) * (spec.substep_period / spec.resolution)
-        return carry, _hard_readings_substeps_first(p, m, spec.ticks_per_substep)
-
-    return jax.lax.scan(step, None, (starts(x), x[S::S], starts(v), v[S::S]))[1]
+    step = lambda carry, block: (carry, read_period_block(block, spec, offset))  # noqa: E731
+    return jax.lax.scan(step, None, period_blocks(x, v, spec))[1]
 
 
 def period_readings(p, m, spec: EncoderSpec, quantizer: qz.Quantizer = qz.Quantizer()) -> EncoderReadings:

@@ -44,6 +44,21 @@ def test_batch_is_vmap_of_single_runs(spec):
         np.testing.assert_allclose(np.asarray(batch.combined.a[:, b]), np.asarray(single.combined.a), rtol=1e-12, atol=1e-12)
 
 
+def test_batch_scan_equals_the_chain_of_single_runs_stage_by_stage(spec):
+    # the batch runs encoder, M/T and estimator in one scan; each stage must be the single run's
+    # (default options: test_batch_is_vmap_of_single_runs)
+    options = EstimatorOptions(stale_bound=True, nd_use_window=True, hysteresis=0.2)
+    t = substep_times(120, spec)
+    fam = profiles.random_family(jax.random.PRNGKey(5), 2, t, 0.02)
+    g, sw = lae_gains(60.0, 0.8, spec.Ts), SwitchParams(jnp.asarray(0.002), jnp.asarray(0.04))
+    batch = open_loop_batch(fam.x, fam.v, spec, g, sw, offset=0.2e-6, options=options)
+    assert int(jnp.sum(batch.readings.has_edge)) > 20 and bool(jnp.any(~batch.combined.use_lae))
+    for b in range(2):
+        single = open_loop(fam.x[:, b], fam.v[:, b], spec, g, sw, offset=0.2e-6, options=options)
+        for got, want in zip(jax.tree_util.tree_leaves(batch), jax.tree_util.tree_leaves(single)):
+            np.testing.assert_array_equal(np.asarray(got)[:, b], np.asarray(want))
+
+
 def test_jitted_pipeline_does_not_recompile(spec):
     compiles = []
 
