@@ -150,7 +150,7 @@ def _bisect(c, lo, hi, level, rising):
     return jax.lax.fori_loop(0, BISECTION_STEPS, body, (lo, hi))[1]
 
 
-def _first_tick(c, lo, hi, level, rising, ticks: int):
+def _first_tick(c, lo, hi, level, rising, ticks: int, unroll: bool = False):
     """``floor(u*ticks)`` of the first crossing ``u`` in ``(lo, hi]`` of a monotone piece, by
     bisection over whole clock ticks: the latched tick needs no more than the tick the crossing
     falls in (``ceil(log2(ticks)) + 1`` steps instead of :data:`BISECTION_STEPS`).
@@ -165,14 +165,21 @@ def _first_tick(c, lo, hi, level, rising, ticks: int):
         q = _horner(c, jnp.clip(j / ticks, lo, hi))
         return jnp.where(rising, q >= level, q < level)
 
-    lo_j, hi_j = jnp.floor(lo * ticks), jnp.ceil(hi * ticks)
-    # unrolled: a handful of steps fuse into one loop over the lanes, where a fori_loop launched
-    # each step's selects and carry copies separately (0.85x the encoder's time at 64 lanes)
-    for _ in range(max(1, int(np.ceil(np.log2(ticks)))) + 1):
+    def body(_, bounds):
+        lo_j, hi_j = bounds
         mid = jnp.floor(0.5 * (lo_j + hi_j))
         hit = crossed(mid)
-        lo_j, hi_j = jnp.where(hit, lo_j, mid), jnp.where(hit, mid, hi_j)
-    return hi_j - 1.0
+        return jnp.where(hit, lo_j, mid), jnp.where(hit, mid, hi_j)
+
+    steps = max(1, int(np.ceil(np.log2(ticks)))) + 1
+    bounds = (jnp.floor(lo * ticks), jnp.ceil(hi * ticks))
+    if unroll:  # the steps fuse into one loop over the lanes: 0.85x the open-loop encoder's time
+        for j in range(steps):
+            bounds = body(j, bounds)
+        return bounds[1] - 1.0
+    # a fori_loop where the encoder runs inside the loop's period: unrolled, its program compiles
+    # 0.3 s longer and runs no faster
+    return jax.lax.fori_loop(0, steps, body, bounds)[1] - 1.0
 
 
 def _piece_bracket(brk, floors, piece, within):
@@ -304,7 +311,7 @@ def _hard_period_readings(p, m, ticks_sub: int) -> EncoderReadings:
     return _hard_readings_substeps_first(jnp.moveaxis(p, -1, 0), jnp.moveaxis(m, -1, 0), ticks_sub)
 
 
-def _hard_readings_substeps_first(p, m, ticks_sub: int) -> EncoderReadings:
+def _hard_readings_substeps_first(p, m, ticks_sub: int, unroll_ticks: bool = False) -> EncoderReadings:
     """:func:`period_readings` with the hard quantiser, by the work a latched tick needs.
 
     ``p`` and ``m`` are ``[substeps + 1, ...]``: the sub-steps lead and the lanes (periods,
@@ -354,7 +361,7 @@ def _hard_readings_substeps_first(p, m, ticks_sub: int) -> EncoderReadings:
     _, (first_sub, n0_first, c_first, brk, floors, has_edge), _ = jax.lax.while_loop(unresolved, next_candidate, state)
     piece = jnp.argmax(floors[1:] != floors[:-1], axis=0)
     lo, hi, level, rising = _piece_bracket(brk, floors, piece, 0.0)
-    tick_in_sub = _first_tick(c_first, lo, hi, level, rising, ticks_sub)
+    tick_in_sub = _first_tick(c_first, lo, hi, level, rising, ticks_sub, unroll_ticks)
     count_local = jnp.where(rising, level, level - 1.0)
     start = p[0]
     counts = jnp.floor(start)
@@ -460,7 +467,7 @@ def read_period_block(block, spec: EncoderSpec, offset=0.0) -> EncoderReadings:
     x_start, x_end, v_start, v_end = block
     p = (jnp.concatenate([x_start, x_end[None]]) + offset) / spec.resolution
     m = jnp.concatenate([v_start, v_end[None]]) * (spec.substep_period / spec.resolution)
-    return _hard_readings_substeps_first(p, m, spec.ticks_per_substep)
+    return _hard_readings_substeps_first(p, m, spec.ticks_per_substep, unroll_ticks=True)
 
 
 @partial(jax.jit, static_argnums=(2,))
