@@ -59,6 +59,20 @@ def test_batch_scan_equals_the_chain_of_single_runs_stage_by_stage(spec):
             np.testing.assert_array_equal(np.asarray(got)[:, b], np.asarray(want))
 
 
+def test_batch_refuses_bad_paths_and_gains_before_any_work(spec):
+    t = substep_times(20, spec)
+    fam = profiles.random_family(jax.random.PRNGKey(6), 2, t)
+    g = lae_gains(50.0, 0.707, spec.Ts)
+    with pytest.raises(ValueError, match=r"x must contain only finite values|x.*finite"):
+        open_loop_batch(fam.x.at[5, 1].set(jnp.nan), fam.v, spec, g)
+    with pytest.raises(ValueError, match=r"\[K\*substeps \+ 1, B\]"):
+        open_loop_batch(fam.x[:, 0], fam.v[:, 0], spec, g)
+    with pytest.raises(ValueError, match="vmin"):
+        open_loop_batch(fam.x, fam.v, spec, g, SwitchParams(jnp.asarray(-1.0), jnp.asarray(0.05)))
+    with pytest.raises(ValueError, match="KD2"):
+        open_loop_batch(fam.x, fam.v, spec, g._replace(KD2=jnp.asarray(5.0 / spec.Ts)))
+
+
 def test_jitted_pipeline_does_not_recompile(spec):
     compiles = []
 
