@@ -61,9 +61,10 @@ def test_batch_scan_equals_the_chain_of_single_runs_stage_by_stage(spec):
 
 def test_batch_refuses_bad_paths_and_gains_before_any_work(spec):
     t = substep_times(20, spec)
-    fam = profiles.random_family(jax.random.PRNGKey(6), 2, t)
+    one = profiles.sine(t)  # eager, no compilation: every refusal comes before any work
+    fam = one._replace(x=jnp.stack([one.x, one.x], axis=1), v=jnp.stack([one.v, one.v], axis=1))
     g = lae_gains(50.0, 0.707, spec.Ts)
-    with pytest.raises(ValueError, match=r"x must contain only finite values|x.*finite"):
+    with pytest.raises(ValueError, match=r"x.*finite"):
         open_loop_batch(fam.x.at[5, 1].set(jnp.nan), fam.v, spec, g)
     with pytest.raises(ValueError, match=r"\[K\*substeps \+ 1, B\]"):
         open_loop_batch(fam.x[:, 0], fam.v[:, 0], spec, g)
