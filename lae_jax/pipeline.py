@@ -12,7 +12,7 @@ import jax.numpy as jnp
 from lae_jax.encoder import quantizer as qz
 from lae_jax.encoder.edges import check_batch_path, period_blocks, read_encoder, read_period_block
 from lae_jax.estimators.gains import check_jury
-from lae_jax.estimators.interface import Reading, empty_row, readings_of, run_jit
+from lae_jax.estimators.interface import empty_row, reading_from, readings_of, run_jit
 from lae_jax.estimators.paper import Combined, CombinedGains, CombinedResult, LAEResult, check_switch
 from lae_jax.encoder.mt import mt_init, mt_output, mt_update, mt_velocity
 from lae_jax.params import EncoderSpec, LAEGains, SwitchParams
@@ -133,12 +133,20 @@ def estimate(readings: EncoderReadings, spec: EncoderSpec, gains: LAEGains, swit
     check_switch(switch)
     check_jury(gains, spec.Ts)  # an unstable LAE diverges to NaN within the run
     # one scan of the combined estimator gives ND and the LAE as its internals
+    estimator, params = _combined(spec, gains, switch, options, readings.counts.dtype)
+    return (mt, *_stages(run_jit(estimator, params, readings_of(readings, mt))))
+
+
+def _combined(spec, gains, switch, options, dtype):
+    """The chain's combined estimator and its params, the gains in the readings' dtype."""
     estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, nd_use_window=options.nd_use_window)
-    dtype = readings.counts.dtype
     gains = LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype))
-    out = run_jit(estimator, CombinedGains(gains, switch, options.temperature), readings_of(readings, mt))
-    est = LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v)
-    return mt, out.aux.a_nd, est, CombinedResult(out.a, out.aux.use_lae)
+    return estimator, CombinedGains(gains, switch, options.temperature)
+
+
+def _stages(out):
+    """``(a_nd, lae, combined)`` of :class:`OpenLoopResult` from the combined estimator's output."""
+    return out.aux.a_nd, LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v), CombinedResult(out.a, out.aux.use_lae)
 
 
 def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, options=EstimatorOptions()):
@@ -165,27 +173,16 @@ def open_loop_batch(x, v, spec, gains, switch=SwitchParams(), *, offset=0.0, opt
     return _open_loop_batch(x, v, spec, gains, switch, offset, options)
 
 
-def _reading_at(count, seen: MTVelocity, prev: EncoderReadings) -> Reading:
-    """What an estimator step gets at ``t_k``: the count, the M/T values seen and the last period's edge
-    (one row of :func:`lae_jax.estimators.interface.readings_of`)."""
-    return Reading(count, v=seen.v, dv=seen.dv, published=seen.published, window_ticks=seen.window_ticks,
-                   pulses=seen.pulses, open_ticks=seen.open_ticks, has_edge=prev.has_edge, edge_tick=prev.edge_tick,
-                   edge_count=prev.edge_count)
-
-
 @partial(jax.jit, static_argnums=(2, 6))
 def _open_loop_batch(x, v, spec, gains, switch, offset, options):
     # The chain in one scan over periods, the batch the vectorised axis: a period's readings go
     # straight to M/T and the combined estimator, where three scans wrote every stage to memory
     # and read it back (0.75x the time of encoder, M/T and estimator scanned one after another).
-    estimator = Combined(spec, rule=options.rule, hysteresis=options.hysteresis, nd_use_window=options.nd_use_window)
-    dtype = x.dtype
-    params = CombinedGains(LAEGains(jnp.asarray(gains.KD1, dtype), jnp.asarray(gains.KD2, dtype)), switch,
-                           options.temperature)
+    estimator, params = _combined(spec, gains, switch, options, x.dtype)
     count0 = jnp.floor((x[0] + offset) / spec.resolution)
-    mt0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, count0.shape), mt_init(dtype))
+    mt0 = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, count0.shape), mt_init(x.dtype))
     no_edge = empty_row(count0)
-    first = _reading_at(count0, mt_output(mt0, spec, options.stale_bound), no_edge)
+    first = reading_from(count0, no_edge, mt_output(mt0, spec, options.stale_bound))
     est0 = jax.vmap(lambda r: estimator.init(params, r))(first)  # the step is written per trajectory
 
     def step(carry, block):
@@ -193,9 +190,8 @@ def _open_loop_batch(x, v, spec, gains, switch, offset, options):
         reading = read_period_block(block, spec, offset)
         seen = mt_output(mt_state, spec, options.stale_bound)
         est_state, out = jax.vmap(lambda s, r: estimator.step(s, r, params))(
-            est_state, _reading_at(reading.counts, seen, last))
+            est_state, reading_from(reading.counts, last, seen))
         return (mt_update(mt_state, seen, reading, spec), est_state, reading), (reading, seen, out)
 
     _, (readings, mt, out) = jax.lax.scan(step, (mt0, est0, no_edge), period_blocks(x, v, spec))
-    lae = LAEResult(a=out.aux.a_lae, x=out.aux.x, v=out.v)
-    return OpenLoopResult(readings, mt, out.aux.a_nd, lae, CombinedResult(out.a, out.aux.use_lae))
+    return OpenLoopResult(readings, mt, *_stages(out))

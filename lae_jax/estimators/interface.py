@@ -178,11 +178,31 @@ def readings_of(enc: EncoderReadings, mt: MTVelocity | None = None, edges=None) 
     Reading
         Row ``k`` has the count and M/T values at ``t_k`` and the edges of ``[t_{k-1}, t_k)``.
     """
-    prev = previous_rows(enc)
+    return reading_from(enc.counts, previous_rows(enc), mt, None if edges is None else previous_slots(edges))
+
+
+def reading_from(count, last: EncoderReadings, mt: MTVelocity | None = None, edges=None) -> Reading:
+    """The :class:`Reading` at ``t_k`` from its parts (a row, or time-major records of them).
+
+    Parameters
+    ----------
+    count : array
+        Count at ``t_k``.
+    last : EncoderReadings
+        First latched edge of ``[t_{k-1}, t_k)`` (:func:`empty_row` at ``k = 0``).
+    mt : MTVelocity, optional
+        M/T values seen at ``t_k``; its fields stay None without it.
+    edges : EdgeStream, optional
+        Every latched edge of ``[t_{k-1}, t_k)``.
+
+    Returns
+    -------
+    Reading
+    """
     mt_fields = {} if mt is None else dict(v=mt.v, dv=mt.dv, published=mt.published, window_ticks=mt.window_ticks,
                                            pulses=mt.pulses, open_ticks=mt.open_ticks)
-    return Reading(jnp.asarray(enc.counts), has_edge=prev.has_edge, edge_tick=prev.edge_tick,
-                   edge_count=prev.edge_count, edges=None if edges is None else previous_slots(edges), **mt_fields)
+    return Reading(jnp.asarray(count), has_edge=last.has_edge, edge_tick=last.edge_tick,
+                   edge_count=last.edge_count, edges=edges, **mt_fields)
 
 
 def check_estimator(estimator) -> None:
