@@ -9,6 +9,7 @@ from lae_jax.control.loop import EstimatorGains, LoopConfig, LoopResult, check_e
 from lae_jax.devices import over_devices
 from lae_jax.params import EncoderSpec
 from lae_jax.plant.draws import PlantDraws
+from lae_jax.plant.effects import absent_forces, without_forces
 
 
 def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, a_ref, spec: EncoderSpec,
@@ -47,7 +48,7 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
         held more edges than the estimator's edge slots.
     """
     fields = result_fields(fields)
-    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields)
+    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields, absent_forces(draws.plants))
     check_edge_slots(res, config)
     return res
 
@@ -86,9 +87,10 @@ def _only(res: LoopResult, fields) -> LoopResult:
     return res._replace(**{f: None for f in res._fields if f not in fields and f != "edge_overflow"})
 
 
-@partial(jax.jit, static_argnames=("spec", "config", "fields"))
-def _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields=None):
-    run = lambda plant, offset: _only(closed_loop(v_ref, a_ref, plant, controller, estimator, spec,  # noqa: E731
-                                                  config=config, offset=offset), fields)
+@partial(jax.jit, static_argnames=("spec", "config", "fields", "absent"))
+def _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields=None, absent=()):
+    # a force zero in every draw is put back as a known zero, so the sub-steps skip it
+    run = lambda plant, offset: _only(closed_loop(v_ref, a_ref, without_forces(plant, absent), controller,  # noqa: E731
+                                                  estimator, spec, config=config, offset=offset), fields)
     # the draws are split over every device (one code path for one or many)
     return over_devices(jax.vmap(run, out_axes=1), (draws.plants, draws.offsets), (0, 0), out_axis=1)

@@ -48,7 +48,8 @@ from lae_jax.control.law import (
     pi_velocity,
 )
 from lae_jax.plant.axis import PlantState, RigOptions, check_options, delayed_inputs, plant_init, plant_period
-from lae_jax.plant.effects import RigModel, disturbance as input_disturbance, has_effect, periodic
+from lae_jax.plant.effects import (RigModel, absent_forces, disturbance as input_disturbance, has_effect, periodic,
+                                   without_forces)
 from lae_jax.validation import check_finite_array, is_concrete
 
 #: Edge slots per period of the time-stamping estimator in the loop (0.1 m/s is 80 per Ts here).
@@ -681,8 +682,9 @@ def reference_position(v_ref, Ts, x0=0.0):
     return jnp.asarray(x0, v_ref.dtype) + jnp.concatenate([jnp.zeros((1,), v_ref.dtype), steps])
 
 
-@partial(jax.jit, static_argnames=("spec", "config"))
-def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref):
+@partial(jax.jit, static_argnames=("spec", "config", "absent"))
+def _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref, absent=()):
+    plant = without_forces(plant, absent)  # the traced rig's known zeros, so the sub-steps skip them
     init = loop_init(x0, spec, config, offset, v_ref.dtype, gains=estimator, plant=plant)
     if isinstance(controller, PDPosition) and x_ref is None:
         x_ref = reference_position(v_ref, spec.Ts, x0)
@@ -765,6 +767,7 @@ def closed_loop(
         x_ref = jnp.asarray(x_ref, v_ref.dtype)
     else:
         x_ref = None  # computed in the kernel for the PD law; the PI law reads none
-    res = _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref)
+    res = _closed_loop(v_ref, a_ref, disturbance, plant, controller, estimator, spec, config, x0, offset, x_ref,
+                       absent=absent_forces(plant))
     check_edge_slots(res, config)
     return res

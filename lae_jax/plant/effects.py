@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from lae_jax.plant import friction as fr
-from lae_jax.validation import check_finite_array, check_nonnegative, check_positive
+from lae_jax.validation import check_finite_array, check_nonnegative, check_positive, is_concrete
 
 #: Effects a diagnosis can name (besides ``"none"``), in the order they are tried.
 VOCABULARY = ("coulomb", "viscous", "stribeck", "offset", "cogging", "encoder_cyclic", "position_force",
@@ -511,6 +511,71 @@ def has_harmonics(d: Disturbance) -> bool:
 def _nonzero(value) -> bool:
     """Whether a strength is nonzero (in any draw of a batch of models)."""
     return bool(np.any(np.asarray(value) != 0.0))
+
+
+#: The forces of a sub-step that a simulation leaves out when their strength is a zero known
+#: before tracing (:func:`absent_forces`): XLA keeps ``0 * sin(x)`` otherwise, half of a
+#: closed loop's time on a rig without them.
+OPTIONAL_FORCES = ("cogging", "position_force", "offset")
+
+
+def _strengths(model: RigModel, name: str) -> tuple:
+    if name == "cogging":
+        return (model.cogging.amplitude,)
+    if name == "position_force":
+        return tuple(model.position_force.coefficients)
+    return (model.offset,)
+
+
+def absent_forces(model: RigModel) -> tuple:
+    """The :data:`OPTIONAL_FORCES` whose strengths are concrete zeros.
+
+    A jitted simulation takes the model as traced arguments, so it cannot see these zeros; it
+    gets the names as a static argument and :func:`without_forces` puts the zeros back.
+
+    Parameters
+    ----------
+    model : RigModel
+        A model, or a batch of drawn models (a force is absent when it is zero in every draw).
+
+    Returns
+    -------
+    tuple of str
+        Names in the order of :data:`OPTIONAL_FORCES`; a traced strength never counts as zero.
+    """
+    return tuple(name for name in OPTIONAL_FORCES
+                 if all(is_concrete(c) and not _nonzero(c) for c in _strengths(model, name)))
+
+
+def without_forces(model: RigModel, names: tuple) -> RigModel:
+    """``model`` with the strengths of the forces ``names`` set to Python zeros.
+
+    The simulation's sub-step skips a force whose strength is a zero known before tracing,
+    with the same result (adding an exact zero).
+
+    Parameters
+    ----------
+    model : RigModel
+        A model, traced or not (under ``vmap``: one draw).
+    names : tuple of str
+        From :func:`absent_forces` of the concrete model.
+
+    Returns
+    -------
+    RigModel
+    """
+    unknown = set(names) - set(OPTIONAL_FORCES)
+    if unknown:
+        raise ValueError(f"unknown optional force(s) {sorted(unknown)}; they are {OPTIONAL_FORCES}")
+    out = model
+    if "cogging" in names:
+        out = out._replace(cogging=out.cogging._replace(amplitude=0.0))
+    if "position_force" in names:
+        pf = out.position_force
+        out = out._replace(position_force=pf._replace(coefficients=type(pf.coefficients)(*(0.0,) * len(pf.coefficients))))
+    if "offset" in names:
+        out = out._replace(offset=0.0)
+    return out
 
 
 def has_effect(model: RigModel, name: str) -> bool:

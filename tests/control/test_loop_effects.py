@@ -136,3 +136,61 @@ def test_loop_effects_reads_a_batch_of_drawn_rigs():
     fx = loop_effects(draws.plants, TS)
     longest = float(np.max(np.asarray(draws.plants.input_delay)))
     assert fx == {"input_delay_periods": int(np.ceil(longest / TS)), "encoder_cyclic": False, "input_disturbance": True}
+
+
+def _sines(fn, *args) -> int:
+    """How many ``sin`` the traced program of ``fn`` evaluates (nested jaxprs included)."""
+    import re
+
+    return len(re.findall(r"\bsin\b", str(jax.make_jaxpr(fn)(*args))))
+
+
+def test_absent_forces_are_the_concrete_zeros():
+    from lae_jax.plant.effects import OPTIONAL_FORCES, absent_forces, without_forces
+
+    assert absent_forces(paper_rig()) == OPTIONAL_FORCES
+    cogged = paper_rig()._replace(cogging=cogging_params(0.05, 37 * R, 0.4), offset=0.02)
+    assert absent_forces(cogged) == ("position_force",)
+    # a batch of draws: absent only where every draw is zero
+    batch = jax.tree_util.tree_map(lambda a: np.stack([np.asarray(a, float)] * 2), paper_rig())
+    assert absent_forces(batch) == OPTIONAL_FORCES
+    assert absent_forces(batch._replace(offset=np.array([0.0, 1e-3]))) == ("cogging", "position_force")
+    # a traced strength is never taken for a zero
+    seen = []
+    jax.jit(lambda rig: seen.append(absent_forces(rig)) or rig.mass)(paper_rig())
+    assert seen == [()]
+    with pytest.raises(ValueError, match="unknown optional force"):
+        without_forces(paper_rig(), ("friction",))
+
+
+def test_a_rig_without_cogging_is_simulated_without_its_sine_and_with_the_same_result():
+    """The loop takes the rig as traced arguments; its known zeros come back as static ones."""
+    v_ref = 2e-3 * jnp.sin(2 * jnp.pi * 3.0 * jnp.arange(300) * TS)
+    a_ref = jnp.gradient(v_ref, TS)
+    paper = lambda vr, ar, rig: closed_loop(vr, ar, rig, paper_controller(25.0), EST, SPEC)  # noqa: E731
+    from lae_jax.plant.rig import paper_controller
+
+    assert _sines(lambda vr, ar: paper(vr, ar, paper_rig()).v, v_ref, a_ref) == 0
+    assert _sines(lambda vr, ar, rig: paper(vr, ar, rig).v, v_ref, a_ref, paper_rig()) > 0  # traced: computed
+    cogged = paper_rig()._replace(cogging=cogging_params(0.02, 37 * R, 0.4))
+    assert _sines(lambda vr, ar: paper(vr, ar, cogged).v, v_ref, a_ref) > 0
+    for rig in (paper_rig(), cogged):  # skipping an exact zero changes no bit
+        known = paper(v_ref, a_ref, rig)
+        traced = jax.jit(lambda rig: paper(v_ref, a_ref, rig))(rig)
+        for name in ("x", "v", "counts", "edge_tick", "a_e", "u"):
+            np.testing.assert_array_equal(np.asarray(getattr(known, name)), np.asarray(getattr(traced, name)), name)
+    assert np.max(np.abs(np.asarray(paper(v_ref, a_ref, cogged).x - paper(v_ref, a_ref, paper_rig()).x))) > 0
+
+
+def test_plant_draws_without_cogging_are_simulated_without_its_sine():
+    from lae_jax.control.batch import loop_batch
+    from lae_jax.plant.draws import draw_plants
+    from lae_jax.plant.rig import paper_controller
+
+    z = jnp.zeros(50)
+    run = lambda draws: loop_batch(paper_controller(25.0), EST, draws, z, z, SPEC).v  # noqa: E731
+    plain = draw_plants(jax.random.PRNGKey(0), 3, SPEC, paper_rig(), spread=0.2)
+    assert _sines(lambda: run(plain)) == 0
+    cogged = draw_plants(jax.random.PRNGKey(0), 3, SPEC, paper_rig()._replace(cogging=cogging_params(0.02, 37 * R)),
+                         spread=0.2)
+    assert _sines(lambda: run(cogged)) > 0
