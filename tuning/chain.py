@@ -36,6 +36,7 @@ from lae_jax.io.atomic import write_json_atomic, write_text_atomic
 from lae_jax.io.model_file import read_model, write_model
 from lae_jax.params import SwitchParams
 from lae_jax.plant.axis import plant_init, plant_period
+from lae_jax.plant.effects import absent_forces, without_forces
 from lae_jax.rig_setup import rig_setup
 
 from tuning.optim import objectives as obj
@@ -100,8 +101,11 @@ def true_acceleration(res, draws, spec, options):
         (``x`` checks the re-integration against the loop's own).
     """
     h = spec.Ts / spec.substeps
+    absent = absent_forces(draws.plants)
 
     def one(u, plant, x0):
+        plant = without_forces(plant, absent)  # a force zero in every draw skips its sub-step term
+
         def period(state, uk):
             nxt, path = plant_period(state, uk, plant, spec, options=options)
             return nxt, (path.x[0], path.v)

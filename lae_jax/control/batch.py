@@ -9,11 +9,11 @@ from lae_jax.control.loop import EstimatorGains, LoopConfig, LoopResult, check_e
 from lae_jax.devices import over_devices
 from lae_jax.params import EncoderSpec
 from lae_jax.plant.draws import PlantDraws
-from lae_jax.plant.effects import absent_forces, without_forces
+from lae_jax.plant.effects import check_absent, without_forces
 
 
 def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, a_ref, spec: EncoderSpec,
-               config: LoopConfig = LoopConfig(), fields: tuple | None = None):
+               config: LoopConfig = LoopConfig(), fields: tuple | None = None, absent: tuple | None = None):
     """Closed loop over every plant draw for one controller and one estimator (time-major ``[K, D]``).
 
     Parameters
@@ -35,6 +35,10 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
         :data:`lae_jax.control.scores.SCORED_FIELDS`); the others come back as None, and what only
         they need is neither computed nor written (a quarter to a third of a scored loop's time).
         ``edge_overflow`` is always kept (checked here). Default: every field.
+    absent : tuple of str, optional
+        The forces zero in every draw, which the sub-steps skip
+        (:func:`lae_jax.plant.effects.absent_forces`); default: those of ``draws``. A caller
+        whose draws are traced (inside its own ``jit``) passes those of the concrete draws.
 
     Returns
     -------
@@ -45,10 +49,12 @@ def loop_batch(controller, estimator: EstimatorGains, draws: PlantDraws, v_ref, 
     ------
     ValueError
         When a name in ``fields`` is not a field of the result; outside a trace, when a period
-        held more edges than the estimator's edge slots.
+        held more edges than the estimator's edge slots; when ``absent`` names a force that a
+        concrete draw has.
     """
     fields = result_fields(fields)
-    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields, absent_forces(draws.plants))
+    absent = check_absent(draws.plants, absent)
+    res = _loop_batch(controller, estimator, draws, v_ref, a_ref, spec, config, fields, absent)
     check_edge_slots(res, config)
     return res
 

@@ -547,6 +547,37 @@ def absent_forces(model: RigModel) -> tuple:
                  if all(is_concrete(c) and not _nonzero(c) for c in _strengths(model, name)))
 
 
+def check_absent(model: RigModel, names: tuple | None) -> tuple:
+    """The absent forces a caller gives for ``model``, checked, or :func:`absent_forces` of it.
+
+    Parameters
+    ----------
+    model : RigModel
+        A model or a batch of drawn models, traced or not.
+    names : tuple of str or None
+        Names of :data:`OPTIONAL_FORCES`; None: those of ``model``.
+
+    Returns
+    -------
+    tuple of str
+        In the order of :data:`OPTIONAL_FORCES` (a static argument).
+
+    Raises
+    ------
+    ValueError
+        When a name is unknown, or names a force whose concrete strength is nonzero.
+    """
+    if names is None:
+        return absent_forces(model)
+    unknown = sorted(set(names) - set(OPTIONAL_FORCES))
+    if unknown:
+        raise ValueError(f"unknown optional force(s) {unknown}; they are {OPTIONAL_FORCES}")
+    for name in names:
+        if any(is_concrete(c) and _nonzero(c) for c in _strengths(model, name)):
+            raise ValueError(f"the rig's {name} is nonzero: it cannot be left out as absent")
+    return tuple(n for n in OPTIONAL_FORCES if n in names)
+
+
 def without_forces(model: RigModel, names: tuple) -> RigModel:
     """``model`` with the strengths of the forces ``names`` set to Python zeros.
 

@@ -194,3 +194,28 @@ def test_plant_draws_without_cogging_are_simulated_without_its_sine():
     cogged = draw_plants(jax.random.PRNGKey(0), 3, SPEC, paper_rig()._replace(cogging=cogging_params(0.02, 37 * R)),
                          spread=0.2)
     assert _sines(lambda: run(cogged)) > 0
+    # draws traced inside a caller's jit: the caller names the absent forces of the concrete ones
+    from lae_jax.plant.effects import absent_forces
+
+    inside = lambda d, absent: loop_batch(paper_controller(25.0), EST, d, z, z, SPEC, absent=absent).v  # noqa: E731
+    assert _sines(lambda d: inside(d, None), plain) > 0
+    assert _sines(lambda d: inside(d, absent_forces(plain.plants)), plain) == 0
+
+
+def test_absent_forces_a_caller_names_are_checked():
+    from lae_jax.control.batch import loop_batch
+    from lae_jax.plant.draws import draw_plants
+    from lae_jax.plant.effects import check_absent
+    from lae_jax.plant.rig import paper_controller
+
+    cogged = paper_rig()._replace(cogging=cogging_params(0.02, 37 * R))
+    assert check_absent(cogged, None) == ("position_force", "offset")
+    assert check_absent(cogged, ("offset", "position_force")) == ("position_force", "offset")
+    with pytest.raises(ValueError, match="cogging is nonzero"):
+        check_absent(cogged, ("cogging",))
+    with pytest.raises(ValueError, match="unknown optional force"):
+        check_absent(cogged, ("stiction",))
+    draws = draw_plants(jax.random.PRNGKey(0), 2, SPEC, cogged, spread=0.2)
+    z = jnp.zeros(20)
+    with pytest.raises(ValueError, match="cogging is nonzero"):
+        loop_batch(paper_controller(25.0), EST, draws, z, z, SPEC, absent=("cogging",))

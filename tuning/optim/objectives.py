@@ -26,6 +26,7 @@ from lae_jax.estimators.gains import lae_gains
 from lae_jax.control.loop import EstimatorGains, LoopConfig, loop_effects
 from lae_jax.params import EncoderSpec, SwitchParams
 from lae_jax.plant.draws import PLANT_RANGES, PlantDraws, draw_plants  # noqa: F401  (re-exported)
+from lae_jax.plant.effects import check_absent
 from lae_jax.plant.rig import calibration_reference, paper_controller, paper_rig
 
 from tuning.optim.space import TunableGains
@@ -104,7 +105,7 @@ def open_loop_objective(gains: TunableGains, data: EstimationSet, spec: EncoderS
 
 
 def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, config=LoopConfig(), mapping="pole_matched",
-               peer=None, controller=None, fields=None):
+               peer=None, controller=None, fields=None, absent=None):
     """Closed loop over every plant draw for the given gains (:func:`lae_jax.control.batch.loop_batch`).
 
     Parameters
@@ -129,6 +130,9 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
     fields : tuple of str, optional
         The result fields wanted, the others None (``fields`` of
         :func:`lae_jax.control.batch.loop_batch`); default all.
+    absent : tuple of str, optional
+        The forces zero in every draw (``absent`` of :func:`lae_jax.control.batch.loop_batch`);
+        default: those of ``draws``, which a caller with traced draws passes from concrete ones.
 
     Returns
     -------
@@ -138,14 +142,15 @@ def loop_batch(gains: TunableGains, draws: PlantDraws, v_ref, a_ref, spec, confi
     # Python floats and arrays of gains compile one loop, not two (weak and strong types)
     dtype = jnp.asarray(v_ref).dtype
     gains = TunableGains(*(jnp.asarray(x, dtype) for x in gains))
-    return _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller, batch.result_fields(fields))
+    return _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller, batch.result_fields(fields),
+                       check_absent(draws.plants, absent))
 
 
-@partial(jax.jit, static_argnames=("spec", "config", "mapping", "fields"))
-def _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller, fields=None):
+@partial(jax.jit, static_argnames=("spec", "config", "mapping", "fields", "absent"))
+def _loop_batch(gains, draws, v_ref, a_ref, spec, config, mapping, peer, controller, fields=None, absent=()):
     est = EstimatorGains(lae_gains(gains.wb_hz, gains.zeta, spec.Ts, mapping), SwitchParams(gains.vmin, gains.C), peer)
     ctrl = (paper_controller() if controller is None else controller)._replace(Ka=gains.Ka)
-    return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config, fields)
+    return batch.loop_batch(ctrl, est, draws, v_ref, a_ref, spec, config, fields, absent)
 
 
 def closed_loop_score(scores: dict, margin, limits=LIMITS, reference=None) -> tuple:

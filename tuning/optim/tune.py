@@ -38,6 +38,7 @@ from lae_jax.estimation_set import estimation_set
 from lae_jax.devices import device_report
 from lae_jax.io.atomic import save_figure_atomic, write_json_atomic, write_text_atomic
 from lae_jax.encoder.quantizer import quantizer
+from lae_jax.plant.effects import absent_forces
 from lae_jax.rig_setup import paper_setup, with_spread
 
 from tuning.figures import shared_legend
@@ -117,11 +118,11 @@ def _shortlist(best, best_value, *searches, size: int = 8, slack: float = 1.15, 
 GRID_CHUNK = 16
 
 
-@partial(jax.jit, static_argnames=("spec", "config"))
-def _grid_batch(gains, draws, v_ref, a_ref, ctrl, spec, config):
+@partial(jax.jit, static_argnames=("spec", "config", "absent"))
+def _grid_batch(gains, draws, v_ref, a_ref, ctrl, spec, config, absent):
     """:func:`tuning.optim.objectives.loop_batch` for a batch of gains (leading axis), compiled once."""
     return jax.vmap(lambda g: obj.loop_batch(g, draws, v_ref, a_ref, spec, config, MAPPING, controller=ctrl,
-                                         fields=SCORED_FIELDS))(gains)
+                                         fields=SCORED_FIELDS, absent=absent))(gains)
 
 
 def _grid_runs(points, draws, ref, spec, config, ctrl):
@@ -135,7 +136,7 @@ def _grid_runs(points, draws, ref, spec, config, ctrl):
         gains = [g for _, g, _ in part]
         gains += gains[:1] * (GRID_CHUNK - len(gains))
         stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack([jnp.asarray(x, ref.v.dtype) for x in leaves]), *gains)
-        res = _grid_batch(stacked, draws, ref.v, ref.a, ctrl, spec, config)
+        res = _grid_batch(stacked, draws, ref.v, ref.a, ctrl, spec, config, absent_forces(draws.plants))
         check_edge_slots(res, config)
         for j, (row, _, margin) in enumerate(part):
             yield row, jax.tree_util.tree_map(lambda f, j=j: f[j], res), margin
