@@ -519,6 +519,12 @@ def _nonzero(value) -> bool:
 OPTIONAL_FORCES = ("cogging", "position_force", "offset")
 
 
+def _check_force_names(names) -> None:
+    unknown = sorted(set(names) - set(OPTIONAL_FORCES))
+    if unknown:
+        raise ValueError(f"unknown optional force(s) {unknown}; they are {OPTIONAL_FORCES}")
+
+
 def _strengths(model: RigModel, name: str) -> tuple:
     if name == "cogging":
         return (model.cogging.amplitude,)
@@ -569,9 +575,7 @@ def check_absent(model: RigModel, names: tuple | None) -> tuple:
     """
     if names is None:
         return absent_forces(model)
-    unknown = sorted(set(names) - set(OPTIONAL_FORCES))
-    if unknown:
-        raise ValueError(f"unknown optional force(s) {unknown}; they are {OPTIONAL_FORCES}")
+    _check_force_names(names)
     for name in names:
         if any(is_concrete(c) and _nonzero(c) for c in _strengths(model, name)):
             raise ValueError(f"the rig's {name} is nonzero: it cannot be left out as absent")
@@ -595,9 +599,7 @@ def without_forces(model: RigModel, names: tuple) -> RigModel:
     -------
     RigModel
     """
-    unknown = set(names) - set(OPTIONAL_FORCES)
-    if unknown:
-        raise ValueError(f"unknown optional force(s) {sorted(unknown)}; they are {OPTIONAL_FORCES}")
+    _check_force_names(names)
     out = model
     if "cogging" in names:
         out = out._replace(cogging=out.cogging._replace(amplitude=0.0))
