@@ -550,7 +550,7 @@ def absent_forces(model: RigModel) -> tuple:
         Names in the order of :data:`OPTIONAL_FORCES`; a traced strength never counts as zero.
     """
     return tuple(name for name in OPTIONAL_FORCES
-                 if all(is_concrete(c) and not _nonzero(c) for c in _strengths(model, name)))
+                 if all(is_concrete(c) for c in _strengths(model, name)) and not has_effect(model, name))
 
 
 def check_absent(model: RigModel, names: tuple | None) -> tuple:
