@@ -3,19 +3,24 @@
 Checked against the separately written rig simulation (:mod:`lae_jax.plant.rigsim`), which runs the
 same rig and PD law with every effect: with Ka = 0 the two compute the same closed loop.
 """
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from lae_jax.control.batch import loop_batch
 from lae_jax.control.law import ControllerLaw, PDPosition
 from lae_jax.encoder.quantizer import quantizer
 from lae_jax.control.loop import EstimatorGains, LoopConfig, check_effects, closed_loop, loop_effects
 from lae_jax.estimators.gains import lae_gains
 from lae_jax.params import SwitchParams, encoder_spec
 from lae_jax.plant import axis, rigsim
-from lae_jax.plant.effects import Disturbance, cogging_params
-from lae_jax.plant.rig import paper_rig
+from lae_jax.plant.draws import draw_plants
+from lae_jax.plant.effects import (OPTIONAL_FORCES, Disturbance, absent_forces, check_absent, cogging_params,
+                                   without_forces)
+from lae_jax.plant.rig import paper_controller, paper_rig
 
 SPEC = encoder_spec()
 R, TS = SPEC.resolution, SPEC.Ts
@@ -130,8 +135,6 @@ def test_the_cyclic_error_needs_the_rig_at_the_first_count():
 
 def test_loop_effects_reads_a_batch_of_drawn_rigs():
     """The longest drawn delay sizes the buffer; an effect present in any draw switches it on."""
-    from lae_jax.plant.draws import draw_plants
-
     draws = draw_plants(jax.random.PRNGKey(0), 4, SPEC, _rig(delay=2.6 * TS, amplitude=0.1), spread=0.2)
     fx = loop_effects(draws.plants, TS)
     longest = float(np.max(np.asarray(draws.plants.input_delay)))
@@ -140,14 +143,10 @@ def test_loop_effects_reads_a_batch_of_drawn_rigs():
 
 def _sines(fn, *args) -> int:
     """How many ``sin`` the traced program of ``fn`` evaluates (nested jaxprs included)."""
-    import re
-
     return len(re.findall(r"\bsin\b", str(jax.make_jaxpr(fn)(*args))))
 
 
 def test_absent_forces_are_the_concrete_zeros():
-    from lae_jax.plant.effects import OPTIONAL_FORCES, absent_forces, without_forces
-
     assert absent_forces(paper_rig()) == OPTIONAL_FORCES
     cogged = paper_rig()._replace(cogging=cogging_params(0.05, 37 * R, 0.4), offset=0.02)
     assert absent_forces(cogged) == ("position_force",)
@@ -168,8 +167,6 @@ def test_a_rig_without_cogging_is_simulated_without_its_sine_and_with_the_same_r
     v_ref = 2e-3 * jnp.sin(2 * jnp.pi * 3.0 * jnp.arange(300) * TS)
     a_ref = jnp.gradient(v_ref, TS)
     paper = lambda vr, ar, rig: closed_loop(vr, ar, rig, paper_controller(25.0), EST, SPEC)  # noqa: E731
-    from lae_jax.plant.rig import paper_controller
-
     assert _sines(lambda vr, ar: paper(vr, ar, paper_rig()).v, v_ref, a_ref) == 0
     assert _sines(lambda vr, ar, rig: paper(vr, ar, rig).v, v_ref, a_ref, paper_rig()) > 0  # traced: computed
     cogged = paper_rig()._replace(cogging=cogging_params(0.02, 37 * R, 0.4))
@@ -183,10 +180,6 @@ def test_a_rig_without_cogging_is_simulated_without_its_sine_and_with_the_same_r
 
 
 def test_plant_draws_without_cogging_are_simulated_without_its_sine():
-    from lae_jax.control.batch import loop_batch
-    from lae_jax.plant.draws import draw_plants
-    from lae_jax.plant.rig import paper_controller
-
     z = jnp.zeros(50)
     run = lambda draws: loop_batch(paper_controller(25.0), EST, draws, z, z, SPEC).v  # noqa: E731
     plain = draw_plants(jax.random.PRNGKey(0), 3, SPEC, paper_rig(), spread=0.2)
@@ -195,19 +188,12 @@ def test_plant_draws_without_cogging_are_simulated_without_its_sine():
                          spread=0.2)
     assert _sines(lambda: run(cogged)) > 0
     # draws traced inside a caller's jit: the caller names the absent forces of the concrete ones
-    from lae_jax.plant.effects import absent_forces
-
     inside = lambda d, absent: loop_batch(paper_controller(25.0), EST, d, z, z, SPEC, absent=absent).v  # noqa: E731
     assert _sines(lambda d: inside(d, None), plain) > 0
     assert _sines(lambda d: inside(d, absent_forces(plain.plants)), plain) == 0
 
 
 def test_absent_forces_a_caller_names_are_checked():
-    from lae_jax.control.batch import loop_batch
-    from lae_jax.plant.draws import draw_plants
-    from lae_jax.plant.effects import check_absent
-    from lae_jax.plant.rig import paper_controller
-
     cogged = paper_rig()._replace(cogging=cogging_params(0.02, 37 * R))
     assert check_absent(cogged, None) == ("position_force", "offset")
     assert check_absent(cogged, ("offset", "position_force")) == ("position_force", "offset")

@@ -131,12 +131,13 @@ def _grid_runs(points, draws, ref, spec, config, ctrl):
     Yields ``(row, LoopResult [K, D], margins)`` in the order given; the last chunk is padded with
     its first point (one compiled shape) and the padding dropped.
     """
+    absent = absent_forces(draws.plants)  # the draws are traced in _grid_batch: named once, here
     for start in range(0, len(points), GRID_CHUNK):
         part = points[start:start + GRID_CHUNK]
         gains = [g for _, g, _ in part]
         gains += gains[:1] * (GRID_CHUNK - len(gains))
         stacked = jax.tree_util.tree_map(lambda *leaves: jnp.stack([jnp.asarray(x, ref.v.dtype) for x in leaves]), *gains)
-        res = _grid_batch(stacked, draws, ref.v, ref.a, ctrl, spec, config, absent_forces(draws.plants))
+        res = _grid_batch(stacked, draws, ref.v, ref.a, ctrl, spec, config, absent)
         check_edge_slots(res, config)
         for j, (row, _, margin) in enumerate(part):
             yield row, jax.tree_util.tree_map(lambda f, j=j: f[j], res), margin
